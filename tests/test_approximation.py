@@ -1,0 +1,183 @@
+"""The box-compound approximation: exact fits, concave parts, determinism, cache, quality figures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from warpick import Approximation, Method, WarpickError, approximate, load_mesh
+from warpick.approximation import _fit_box, quality
+
+from conftest import ROOT, extrude
+
+
+def _box_approx(centers, halves, quats=None, method=Method.BOXES) -> Approximation:
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    halves = np.asarray(halves, dtype=float).reshape(-1, 3)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(centers), 1)) if quats is None else np.asarray(quats, float)
+    hulls = tuple(
+        (trimesh.creation.box(extents=2 * h).vertices + c, trimesh.creation.box().faces) for c, h in zip(centers, halves)
+    )
+    return Approximation(method, centers, quats, halves, hulls, 0.0, 0.0, 0.0, "", {})
+
+
+def test_box_fits_back_to_itself(box_mesh, cache_dir):
+    approx = approximate(box_mesh)
+    assert approx.box_count == 1
+    np.testing.assert_allclose(np.sort(approx.half_extents_m[0]), [0.005, 0.01, 0.015], atol=1e-6)
+    np.testing.assert_allclose(approx.centers_m[0], box_mesh.centroid, atol=1e-6)
+    # The fitted box, drawn from its centre and quaternion [x, y, z, w], is the input box.
+    fitted = approx.box_meshes()[0]
+    np.testing.assert_allclose(
+        np.sort(np.round(fitted.vertices, 7), axis=0), np.sort(np.round(box_mesh.vertices, 7), axis=0), atol=1e-6
+    )
+    assert approx.coverage == pytest.approx(1.0, abs=1e-3)
+    assert approx.excess == pytest.approx(0.0, abs=1e-3)
+
+
+def test_l_shape_needs_two_boxes(l_mesh, cache_dir):
+    approx = approximate(l_mesh)
+    assert approx.box_count >= 2
+    assert approx.coverage >= 0.95
+    assert approx.excess <= 0.05
+    single = approximate(l_mesh, max_boxes=1)
+    assert single.box_count == 1
+    # One box over the L's 40 x 30 mm bounds: the L is 600 of 1200 mm^2, so about half is excess.
+    assert single.excess == pytest.approx(0.5, abs=0.02)
+
+
+def test_every_hull_lies_in_its_box(cache_dir):
+    """Checks quaternion order and box frames: each convex part is inside the box fitted to it."""
+    approx = approximate(load_mesh(ROOT / "data" / "parts" / "hex_nut.obj"))
+    for (vertices, _), centre, rot, half in zip(
+        approx.hulls, approx.centers_m, approx.box_rotations(), approx.half_extents_m
+    ):
+        local = (vertices - centre) @ rot
+        assert (np.abs(local) <= half + 1e-9).all()
+        assert np.isclose(np.linalg.det(rot), 1.0)
+    np.testing.assert_allclose(np.linalg.norm(approx.quats_xyzw, axis=1), 1.0)
+
+
+def test_same_seed_same_boxes(l_mesh, tmp_path):
+    a = approximate(l_mesh, seed=3, cache=False)
+    b = approximate(l_mesh, seed=3, cache=False)
+    np.testing.assert_array_equal(a.centers_m, b.centers_m)
+    np.testing.assert_array_equal(a.quats_xyzw, b.quats_xyzw)
+    np.testing.assert_array_equal(a.half_extents_m, b.half_extents_m)
+    assert (a.coverage, a.excess) == (b.coverage, b.excess)
+
+
+def test_cache_hit_is_used(l_mesh, cache_dir, monkeypatch):
+    first = approximate(l_mesh)
+    assert not first.from_cache
+    assert len(list((cache_dir / "approx").glob("*.json"))) == 1
+    import coacd
+
+    def no_coacd(*args, **kwargs):
+        raise AssertionError("CoACD ran although the cache had the result")
+
+    monkeypatch.setattr(coacd, "run_coacd", no_coacd)
+    again = approximate(l_mesh)
+    assert again.from_cache
+    np.testing.assert_array_equal(again.centers_m, first.centers_m)
+    assert again.coverage == first.coverage and again.seconds == first.seconds
+    with pytest.raises(AssertionError, match="CoACD ran"):
+        approximate(l_mesh, seed=1)  # another parameter is another key
+
+
+def test_corrupt_cache_entry_is_recomputed(l_mesh, cache_dir):
+    first = approximate(l_mesh)
+    (entry,) = (cache_dir / "approx").glob("*.json")
+    entry.write_text('{"format": "warpick.approximation", "version": 1, "boxes": [')
+    with pytest.warns(UserWarning, match="corrupt approximation cache entry"):
+        again = approximate(l_mesh)
+    assert not again.from_cache
+    np.testing.assert_array_equal(again.centers_m, first.centers_m)
+    assert json.loads(entry.read_text())["format"] == "warpick.approximation"  # rewritten whole
+    assert approximate(l_mesh).from_cache
+
+
+def test_hulls_method(l_mesh, cache_dir):
+    approx = approximate(l_mesh, method="hulls")
+    assert approx.method is Method.HULLS and approx.shape_count == len(approx.hulls) >= 2
+    assert approx.coverage >= 0.95
+    for vertices, faces in approx.hulls:
+        assert trimesh.Trimesh(vertices, faces).is_convex
+
+
+def test_more_parts_than_max_boxes_are_merged(l_mesh, cache_dir, monkeypatch):
+    """If CoACD returns more parts than allowed, the cheapest pairs are merged."""
+    import coacd
+
+    cubes = []
+    for x in range(4):
+        cube = trimesh.creation.box(extents=(0.01, 0.01, 0.01))
+        cube.apply_translation([0.01 * x + 0.005, 0.005, 0.005])
+        cubes.append((cube.vertices, cube.faces))
+    monkeypatch.setattr(coacd, "run_coacd", lambda *a, **k: cubes)
+    approx = approximate(l_mesh, max_boxes=2, cache=False)
+    assert approx.box_count == 2
+    # Four cubes in a row merge into two 20 x 10 x 10 mm boxes.
+    np.testing.assert_allclose(np.sort(approx.half_extents_m, axis=1), [[0.005, 0.005, 0.01]] * 2, atol=1e-9)
+
+
+def test_quality_against_analytic_volumes(box_mesh):
+    """Coverage and excess of hand-made proxies of a 2 x 1 x 1 cm block, by exact volume ratios."""
+    block = trimesh.creation.box(extents=(0.02, 0.01, 0.01))
+    half_inside = _box_approx([[-0.005, 0, 0]], [[0.005, 0.005, 0.005]])
+    cov, exc = quality(block, half_inside, samples=20_000, seed=0)
+    assert cov == pytest.approx(0.5, abs=0.015) and exc == pytest.approx(0.0, abs=1e-9)
+    # A proxy 3 x 1 x 1 cm: covers all, a third of it is excess; two overlapping boxes count once.
+    overlapping = _box_approx([[-0.005, 0, 0], [0.005, 0, 0]], [[0.01, 0.005, 0.005], [0.01, 0.005, 0.005]])
+    cov, exc = quality(block, overlapping, samples=20_000, seed=0)
+    assert cov == pytest.approx(1.0, abs=1e-9) and exc == pytest.approx(1 / 3, abs=0.015)
+
+
+@pytest.mark.parametrize(
+    ("name", "expected_excess"),
+    [
+        ("hex_prism", 1 - 0.75),  # a regular hexagon fills 3/4 of its across-corners x across-flats box
+        ("elliptic_cylinder", 1 - np.pi / 4),  # an ellipse fills pi/4 of its bounding rectangle
+    ],
+)
+def test_paper_parts_in_one_box(name, expected_excess, cache_dir):
+    approx = approximate(load_mesh(ROOT / "data" / "parts" / f"{name}.obj"), max_boxes=1)
+    assert approx.box_count == 1
+    assert approx.excess == pytest.approx(expected_excess, abs=0.015)
+    assert approx.coverage == pytest.approx(1.0, abs=1e-3)
+
+
+def test_round_trip_through_json(l_mesh, cache_dir):
+    approx = approximate(l_mesh)
+    doc = json.loads(json.dumps(approx.to_dict()))
+    assert doc["quaternion_order"] == "xyzw" and doc["units"] == "m"
+    back = Approximation.from_dict(doc)
+    np.testing.assert_array_equal(back.quats_xyzw, approx.quats_xyzw)
+    assert back.method is approx.method and back.coverage == approx.coverage
+
+
+def test_bad_parameters(l_mesh):
+    with pytest.raises(WarpickError, match="max_boxes must be a whole number >= 1, got 0"):
+        approximate(l_mesh, max_boxes=0)
+    with pytest.raises(WarpickError, match="unknown method 'spheres'; use one of boxes, hulls"):
+        approximate(l_mesh, method="spheres")
+    with pytest.raises(WarpickError, match="threshold must be in"):
+        approximate(l_mesh, threshold=0)
+
+
+def test_fit_box_is_minimal_for_a_rotated_box():
+    rot = trimesh.transformations.euler_matrix(0.1, 0.2, 0.3)[:3, :3]
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * [0.01, 0.02, 0.03]
+    centre, quat, half = _fit_box(corners @ rot.T + [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(np.sort(half), [0.01, 0.02, 0.03], atol=1e-9)
+    np.testing.assert_allclose(centre, [0.1, 0.2, 0.3], atol=1e-9)
+    assert quat[3] >= 0
+
+
+def test_concave_parts_get_several_boxes(cache_dir):
+    u = extrude(np.array([[0, 0], [30, 0], [30, 30], [20, 30], [20, 10], [10, 10], [10, 30], [0, 30]]) * 1e-3, 0.01)
+    approx = approximate(u)
+    assert approx.box_count >= 3 and approx.coverage >= 0.95 and approx.excess <= 0.1

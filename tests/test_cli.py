@@ -1,0 +1,89 @@
+"""The ``warpick`` command line: decompose's table, JSON and preview; one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from warpick.cli import main
+
+from conftest import ROOT
+
+PARTS = ROOT / "data" / "parts"
+
+
+def test_decompose_table_json_and_preview(tmp_path, cache_dir, capsys):
+    out, png = tmp_path / "res" / "boxes.json", tmp_path / "preview.png"
+    rc = main(["decompose", str(PARTS / "l_bracket.obj"), str(PARTS / "hex_prism.obj"), "--max-boxes", "4",
+               "--out", str(out), "--preview", str(png)])
+    assert rc == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["part", "boxes", "coverage", "excess", "seconds"]
+    rows = {line.split()[0]: line.split() for line in lines[1:3]}
+    assert set(rows) == {"l_bracket", "hex_prism"}
+    assert int(rows["l_bracket"][1]) >= 2 and float(rows["l_bracket"][2]) >= 0.95
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "warpick.decomposition"
+    part = doc["parts"][0]
+    assert part["name"] == "l_bracket" and part["params"]["max_boxes"] == 4 and part["quaternion_order"] == "xyzw"
+    assert len(part["boxes"]) == int(rows["l_bracket"][1])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The second run is served from the cache and says so.
+    assert main(["decompose", str(PARTS / "l_bracket.obj"), "--max-boxes", "4"]) == 0
+    assert "(cached)" in capsys.readouterr().out
+
+
+def test_hulls_table_header(cache_dir, capsys):
+    assert main(["decompose", str(PARTS / "l_bracket.obj"), "--method", "hulls"]) == 0
+    assert capsys.readouterr().out.split()[1] == "hulls"
+
+
+def test_bad_mesh_is_one_line_and_nothing_is_written(tmp_path, cache_dir, capsys):
+    bad = tmp_path / "broken.stl"
+    bad.write_bytes(b"\x00garbage" * 20)
+    out = tmp_path / "keep.json"
+    out.write_text("previous results\n")
+    rc = main(["decompose", str(PARTS / "l_bracket.obj"), str(bad), "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"warpick: error: {bad}: ")
+    assert "empty mesh" in err[0] or "not a mesh" in err[0]
+    assert out.read_text() == "previous results\n"
+
+
+def test_millimetre_file_hint_and_units_flag(tmp_path, cache_dir, capsys, box_mesh):
+    path = tmp_path / "mm.obj"
+    box_mesh.copy().apply_scale(1000).export(path)
+    assert main(["decompose", str(path)]) == 2
+    assert "--units mm" in capsys.readouterr().err
+    assert main(["decompose", str(path), "--units", "mm"]) == 0
+
+
+def test_repair_is_reported(tmp_path, cache_dir, capsys, box_mesh):
+    import trimesh
+
+    path = tmp_path / "holed.stl"
+    trimesh.Trimesh(box_mesh.vertices, box_mesh.faces[1:]).export(path)
+    assert main(["decompose", str(path)]) == 0
+    assert f"warpick: warning: {path}: repaired: closed 3 open edges" in capsys.readouterr().err
+
+
+def test_output_folder_is_refused(tmp_path, capsys):
+    assert main(["decompose", str(PARTS / "l_bracket.obj"), "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [["--max-boxes", "0"], ["--method", "spheres"]])
+def test_bad_flags_exit_with_usage(flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["decompose", str(PARTS / "l_bracket.obj"), *flag])
+    assert exc.value.code == 2
+    assert "error: argument" in capsys.readouterr().err
+
+
+def test_console_script_runs():
+    result = subprocess.run([sys.executable, "-m", "warpick.cli", "--version"], capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.startswith("warpick ")

@@ -1,0 +1,27 @@
+"""``import warpick`` stays light: heavy libraries load only when a name that needs them is used."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+HEAVY = ("torch", "newton", "coacd", "warp", "trimesh", "lightning", "matplotlib")
+
+
+def _loaded_after(code: str) -> set[str]:
+    probe = f"import sys\n{code}\nprint(' '.join(m for m in {HEAVY!r} if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    return set(result.stdout.split())
+
+
+def test_import_warpick_is_light():
+    assert _loaded_after("import warpick") == set()
+
+
+def test_public_names_resolve_lazily():
+    import warpick
+
+    for name in warpick.__all__:
+        assert getattr(warpick, name) is not None
+    # Loading the mesh API pulls in trimesh, not the simulator or learning stack.
+    assert _loaded_after("import warpick; warpick.load_mesh") == {"trimesh"}

@@ -1,0 +1,47 @@
+"""warpick: learning-based industrial bin-picking trained with an approximate physics simulator.
+
+The public API is re-exported here and imported lazily: ``import warpick`` loads neither
+trimesh, Warp, Newton, CoACD nor torch until a name that needs them is used.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+_EXPORTS = {
+    # errors
+    "WarpickError": "errors",
+    "MeshError": "errors",
+    "MeshRepairWarning": "errors",
+    # mesh loading
+    "Part": "mesh",
+    "load_mesh": "mesh",
+    "validate_mesh": "mesh",
+    "load_part": "mesh",
+    "load_catalog": "mesh",
+    "bundled_parts": "mesh",
+    "bundled_catalog": "mesh",
+    "mesh_sha256": "mesh",
+    "mesh_contains": "mesh",
+    # approximation
+    "Approximation": "approximation",
+    "Method": "approximation",
+    "approximate": "approximation",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'warpick' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(__all__)

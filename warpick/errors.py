@@ -1,0 +1,13 @@
+"""Exceptions warpick raises for bad input; the command line prints them as one line."""
+
+
+class WarpickError(Exception):
+    """Base class: the message names the input and the problem, and says what to do."""
+
+
+class MeshError(WarpickError, ValueError):
+    """A mesh file or mesh array that warpick cannot use."""
+
+
+class MeshRepairWarning(UserWarning):
+    """A mesh was changed on load (degenerate faces dropped, holes closed, normals fixed)."""

@@ -1,0 +1,77 @@
+"""Pictures: previews of a part's mesh with its collision proxy (matplotlib, Agg; imported lazily)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+PREVIEW_VIEWS = (("top", 90.0, -90.0), ("front", 0.0, -90.0), ("iso", 25.0, -55.0))
+"""(name, elevation [deg], azimuth [deg]) of the preview's columns."""
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
+    """Draw each part's exact mesh (grey) with its proxy shapes (coloured) from a few views.
+
+    Args:
+        path: PNG to write (its folder is created).
+        items: sequence of ``(name, mesh, approximation)``; one row per part, one column per view
+            in :data:`PREVIEW_VIEWS`.
+    """
+    plt = _pyplot()
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from .approximation import Method
+
+    items = list(items)
+    fig = plt.figure(figsize=(3.2 * len(PREVIEW_VIEWS), 3.0 * len(items)))
+    colours = plt.get_cmap("tab10")
+    for row, (name, mesh, approx) in enumerate(items):
+        shapes = approx.box_meshes() if approx.method is Method.BOXES else [
+            _hull_mesh(v, f) for v, f in approx.hulls
+        ]
+        lo, hi = mesh.bounds
+        for shape in shapes:
+            lo, hi = np.minimum(lo, shape.bounds[0]), np.maximum(hi, shape.bounds[1])
+        centre, radius = (lo + hi) / 2.0, float((hi - lo).max()) / 2.0
+        for col, (view, elev, azim) in enumerate(PREVIEW_VIEWS):
+            ax = fig.add_subplot(len(items), len(PREVIEW_VIEWS), row * len(PREVIEW_VIEWS) + col + 1, projection="3d")
+            ax.add_collection3d(
+                Poly3DCollection(mesh.vertices[mesh.faces], facecolor=(0.6, 0.6, 0.6, 0.55), edgecolor="none")
+            )
+            for k, shape in enumerate(shapes):
+                rgb = colours(k % 10)[:3]
+                ax.add_collection3d(
+                    Poly3DCollection(
+                        shape.vertices[shape.faces], facecolor=(*rgb, 0.12), edgecolor=(*rgb, 0.9), linewidth=0.4
+                    )
+                )
+            for axis, c in zip("xyz", centre):
+                getattr(ax, f"set_{axis}lim")(c - radius, c + radius)
+            ax.set_box_aspect((1, 1, 1))
+            ax.view_init(elev=elev, azim=azim)
+            ax.set_axis_off()
+            title = f"{name}: {approx.shape_count} {approx.method.value}" if col == 0 else view
+            ax.set_title(title, fontsize=9)
+    fig.suptitle("exact mesh (grey) and collision proxy (coloured)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def _hull_mesh(vertices: np.ndarray, faces: np.ndarray):
+    import trimesh
+
+    return trimesh.Trimesh(vertices, faces, process=False)
