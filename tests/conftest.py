@@ -78,3 +78,27 @@ def _ear_clip(poly: np.ndarray) -> list[np.ndarray]:
             break
     tris.append(np.array(idx))
     return tris
+
+
+def trimesh_depth(camera, scene: trimesh.Trimesh) -> np.ndarray:
+    """Reference depth [m] by trimesh's ray casting (one ray per pixel centre; NaN on a miss)."""
+    vv, uu = np.mgrid[0 : camera.height_px, 0 : camera.width_px]
+    origins = camera.pixel_to_world(uu.ravel(), vv.ravel(), 0.0)
+    directions = camera.pixel_to_world(uu.ravel(), vv.ravel(), 1.0) - origins
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    locations, rays, _ = scene.ray.intersects_location(origins, directions, multiple_hits=True)
+    depth = np.full(len(origins), np.nan)
+    along_axis = camera.position_m[2] - locations[:, 2]
+    order = np.argsort(-along_axis)  # the nearest hit of each ray is written last
+    depth[rays[order]] = along_axis[order]
+    return depth.reshape(camera.height_px, camera.width_px)
+
+
+def posed(mesh: trimesh.Trimesh, pose7) -> trimesh.Trimesh:
+    """A copy of ``mesh`` moved by a pose [x, y, z, qx, qy, qz, qw] (metres, scalar-last)."""
+    from scipy.spatial.transform import Rotation
+
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.from_quat(pose7[3:]).as_matrix()
+    transform[:3, 3] = pose7[:3]
+    return mesh.copy().apply_transform(transform)

@@ -29,6 +29,11 @@ _EXPORTS = {
     "Approximation": "approximation",
     "Method": "approximation",
     "approximate": "approximation",
+    # depth camera
+    "OrthoCamera": "camera",
+    "PinholeCamera": "camera",
+    "DepthRenderer": "camera",
+    "DepthNoise": "camera",
 }
 
 __all__ = ["__version__", *_EXPORTS]
