@@ -75,6 +75,15 @@ def test_pixel_world_round_trip():
     assert top_left[0] < 0 and top_left[1] > 0  # u grows with world x, v with world -y
 
 
+def test_each_render_returns_its_own_image():
+    camera = OrthoCamera(8, 8, 0.01)
+    renderer = DepthRenderer(camera, [trimesh.creation.box((0.02, 0.02, 0.02))], [0], instance_body=[0])
+    first = renderer.render([[0, 0, 0, 0, 0, 0, 1]])
+    kept = first.copy()
+    renderer.render([[0, 0, 0.1, 0, 0, 0, 1]])
+    np.testing.assert_array_equal(first, kept)
+
+
 def test_noise_is_off_by_default_and_seeded():
     camera = OrthoCamera(16, 16, 0.01)
     renderer = DepthRenderer(camera, [trimesh.creation.box((1, 1, 0.1))], [0])

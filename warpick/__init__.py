@@ -34,6 +34,20 @@ _EXPORTS = {
     "PinholeCamera": "camera",
     "DepthRenderer": "camera",
     "DepthNoise": "camera",
+    # scene
+    "Scene": "scene",
+    "Tray": "scene",
+    "Gripper": "scene",
+    "SolverConfig": "scene",
+    "PileConfig": "scene",
+    "Pile": "scene",
+    "Proxy": "scene",
+    # pick trials
+    "Grasp": "pick",
+    "TrialConfig": "pick",
+    "TrialResult": "pick",
+    "TrialRunner": "pick",
+    "sample_grasps": "pick",
 }
 
 __all__ = ["__version__", *_EXPORTS]

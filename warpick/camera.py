@@ -238,7 +238,7 @@ class DepthRenderer:
                 outputs=[self._depth],
                 device=self.device,
             )
-        depth = self._depth.numpy()
+        depth = self._depth.numpy().copy()  # numpy() is a view of the buffer on the CPU
         depth[~np.isfinite(depth)] = np.nan
         if noise is not None:
             depth = noise.apply(depth, rng if rng is not None else np.random.default_rng())

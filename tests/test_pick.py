@@ -1,0 +1,80 @@
+"""Pick trials: a centred grasp on a lone part succeeds, a far one misses, walls block, repeatable."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import warpick
+from warpick.camera import OrthoCamera
+from warpick.pick import Grasp, TrialRunner, heights_from_depth, plan_descent, sample_grasps, TrialConfig
+from warpick.scene import Scene
+
+
+@pytest.fixture(scope="module")
+def lone():
+    """Two worlds, each one hex prism settled on the floor, with depth points and a trial runner."""
+    parts = {p.name: p for p in warpick.bundled_parts()}
+    scene = Scene([parts["hex_prism"]], part_count=1, worlds=2)
+    piles = scene.settle([0, 1])
+    camera = OrthoCamera(125, 125, 0.002)
+    renderer = scene.depth_renderer(camera)
+    points = [heights_from_depth(renderer.render(p.poses), camera) for p in piles]
+    return scene, piles, points, TrialRunner(scene)
+
+
+def _across(pile) -> Grasp:
+    """A grasp at the prism's centre, closing across its long axis."""
+    axis = Rotation.from_quat(pile.poses[0, 3:]).apply([0.0, 0.0, 1.0])
+    return Grasp(float(pile.poses[0, 0]), float(pile.poses[0, 1]), float(np.arctan2(axis[1], axis[0]) + np.pi / 2))
+
+
+def test_centred_grasp_succeeds_and_far_grasp_misses(lone):
+    scene, piles, points, runner = lone
+    part_xy = piles[1].poses[0, :2]
+    away = part_xy - 0.1 * part_xy / np.linalg.norm(part_xy)  # 10 cm off, towards the open middle
+    results = runner.run(piles, [_across(piles[0]), Grasp(float(away[0]), float(away[1]), 0.3)], points)
+    hit, miss = results
+    assert hit.success and hit.kind == "success" and hit.lifted_count == 1
+    assert hit.grip_opening_m == pytest.approx(0.024, abs=0.003)  # across the corners, 24 mm
+    assert not miss.success and miss.kind == "miss" and miss.lifted_count == 0
+    # The descent rule: tips aim grasp_depth below the surface at the grasp point.
+    h = scene.parts[0].mesh.extents.min()
+    assert hit.z_target_m == pytest.approx(h - TrialConfig().grasp_depth_m, abs=0.002)
+    assert hit.z_stop_m == pytest.approx(hit.z_target_m, abs=1e-4) and not hit.blocked
+
+
+def test_idle_worlds_and_same_records(lone):
+    _, piles, points, runner = lone
+    grasps = [_across(piles[0]), None]
+    first = runner.run(piles, grasps, points)
+    again = runner.run(piles, grasps, points)
+    assert first[1] is None and again[1] is None
+    drop_wall = lambda r: {k: v for k, v in dataclasses.asdict(r).items() if k != "wall_s"}  # noqa: E731
+    assert drop_wall(first[0]) == drop_wall(again[0])
+
+
+def test_finger_over_a_wall_is_blocked(lone):
+    scene, piles, points, _ = lone
+    near_wall = Grasp(scene.tray.inner_x_m / 2 - 0.035, 0.0, 0.0)  # the +x finger comes down on the wall
+    z_start, z_target, _ = plan_descent(points[0], near_wall, scene, TrialConfig())
+    assert z_start >= scene.tray.wall_height_m and z_target < 0.01
+    runner = TrialRunner(scene, TrialConfig(lift_m=0.02, hold_s=0.05))
+    result = runner.run(piles, [near_wall, None], points)[0]
+    assert result.blocked and result.kind == "blocked"
+    assert result.z_stop_m == pytest.approx(scene.tray.wall_height_m, abs=0.002)
+
+
+def test_sampled_grasps_aim_at_the_top_part(lone):
+    scene, piles, _, _ = lone
+    rng = np.random.default_rng(0)
+    grasps = sample_grasps(piles[0], scene, 50, rng, position_noise_m=0.002)
+    xy = np.array([[g.x_m, g.y_m] for g in grasps])
+    assert np.linalg.norm(xy.mean(axis=0) - piles[0].poses[0, :2]) < 0.002
+    assert all(0.0 <= g.yaw_rad < np.pi for g in grasps)
+    assert grasps[0].opening_m == pytest.approx(scene.parts[0].mesh.extents.max() + 0.01)
+    spread = sample_grasps(piles[0], scene, 200, rng, random_share=1.0)
+    assert np.ptp([g.x_m for g in spread]) > 0.15

@@ -1,0 +1,92 @@
+"""Piles on Newton: settling, discarding blow-ups, exact-mesh depth of the settled poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+import warpick
+from warpick import WarpickError
+from warpick.camera import OrthoCamera
+from warpick.scene import Proxy, Scene, Tray, expand_counts
+
+from conftest import posed, trimesh_depth
+
+
+@pytest.fixture(scope="module")
+def parts():
+    return {p.name: p for p in warpick.bundled_parts()}
+
+
+@pytest.fixture(scope="module")
+def three_part_scene(parts):
+    return Scene([parts["hex_prism"], parts["l_bracket"]], counts=[2, 1], worlds=2)
+
+
+def test_lone_part_settles_on_the_floor(parts):
+    scene = Scene([parts["hex_prism"]], part_count=1, worlds=1)
+    (pile,) = scene.settle([3])
+    assert pile.ok and pile.settled and pile.reason == ""
+    # A hexagonal prism comes to rest on a side face: its centre 10.4 mm (half across flats) up.
+    assert pile.poses[0, 2] == pytest.approx(0.012 * np.cos(np.pi / 6), abs=0.001)
+    assert pile.max_speed_m_s < 0.02 and abs(pile.min_separation_m) < 0.002
+    assert Tray().inside_xy(pile.poses[:, :3]).all()
+
+
+def test_exploding_starts_are_discarded_with_a_reason(parts):
+    scene = Scene([parts["hex_prism"]], part_count=2, worlds=3)
+    fine = scene.drop_poses(0)
+    overlapping = fine.copy()
+    overlapping[1] = overlapping[0]  # two parts in one place
+    sunk = fine.copy()
+    sunk[0, 2] = -0.004  # half inside the floor
+    piles = scene.settle([0, 1, 2], poses=np.stack([fine, overlapping, sunk]))
+    assert piles[0].ok
+    for pile in piles[1:]:
+        assert not pile.ok
+        assert any(word in pile.reason for word in ("exploded", "left the tray", "penetration", "NaN"))
+
+
+def test_depth_of_the_settled_pile_is_the_exact_meshes(three_part_scene, parts):
+    scene = three_part_scene
+    piles = scene.settle([0, 1])
+    assert all(p.ok for p in piles)
+    camera = OrthoCamera(100, 100, 0.0025)
+    renderer = scene.depth_renderer(camera)
+    for pile in piles:
+        depth = renderer.render(pile.poses)
+        exact = [posed(scene.parts[t].mesh, pose) for t, pose in zip(pile.part_types, pile.poses)]
+        ref = trimesh_depth(camera, trimesh.util.concatenate(exact + scene.tray.meshes()))
+        close = np.abs(depth - ref) <= 1e-4
+        assert close.mean() >= 0.999
+        # The collision boxes are not what the camera sees: their raycast differs somewhere.
+        boxes = []
+        for t, pose in zip(pile.part_types, pile.poses):
+            approx = warpick.approximate(scene.parts[t].mesh)
+            boxes += [posed(b, pose) for b in approx.box_meshes()]
+        box_ref = trimesh_depth(camera, trimesh.util.concatenate(boxes + scene.tray.meshes()))
+        assert (np.abs(depth - box_ref) > 1e-3).sum() > 20
+
+
+def test_same_seed_same_pile(three_part_scene):
+    a = three_part_scene.settle([5, 6])
+    b = three_part_scene.settle([5, 6])
+    for p, q in zip(a, b):
+        np.testing.assert_array_equal(p.poses, q.poses)
+
+
+def test_worlds_are_independent_piles(three_part_scene):
+    piles = three_part_scene.settle([7, 8])
+    assert [p.part_names for p in piles] == [["hex_prism", "hex_prism", "l_bracket"]] * 2
+    assert not np.allclose(piles[0].poses, piles[1].poses)
+
+
+def test_bad_inputs(parts, three_part_scene):
+    with pytest.raises(WarpickError, match="2 counts given for 1 part types"):
+        expand_counts([parts["hex_prism"]], [1, 2], 0)
+    with pytest.raises(WarpickError, match="unknown proxy 'spheres'"):
+        Scene([parts["hex_prism"]], proxy="spheres")
+    with pytest.raises(WarpickError, match="1 seeds given for 2 worlds"):
+        three_part_scene.settle([1])
+    assert [p.value for p in Proxy] == ["boxes", "hulls", "reference"]
