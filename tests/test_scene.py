@@ -28,8 +28,11 @@ def test_lone_part_settles_on_the_floor(parts):
     scene = Scene([parts["hex_prism"]], part_count=1, worlds=1)
     (pile,) = scene.settle([3])
     assert pile.ok and pile.settled and pile.reason == ""
-    # A hexagonal prism comes to rest on a side face: its centre 10.4 mm (half across flats) up.
-    assert pile.poses[0, 2] == pytest.approx(0.012 * np.cos(np.pi / 6), abs=0.001)
+    # It rests on the floor: its lowest vertex at z = 0 (within the solver's contact tolerance),
+    # on a stable face: the centre 10.4 mm (half across flats) or 20 mm (half its length) up.
+    lowest = posed(parts["hex_prism"].mesh, pile.poses[0]).vertices[:, 2].min()
+    assert lowest == pytest.approx(0.0, abs=0.0008)
+    assert min(abs(pile.poses[0, 2] - h) for h in (0.012 * np.cos(np.pi / 6), 0.02)) < 0.001
     assert pile.max_speed_m_s < 0.02 and abs(pile.min_separation_m) < 0.002
     assert Tray().inside_xy(pile.poses[:, :3]).all()
 

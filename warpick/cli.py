@@ -60,6 +60,79 @@ def _decompose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from .mesh import load_part
+    from .scene import Proxy
+    from .simulate import SimulateConfig, shard_paths, simulate
+
+    parts = [load_part(p, units=args.units) for p in args.parts]
+    if args.counts is not None and len(args.counts) != len(parts):
+        raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    for path in shard_paths(args.out, args.workers):
+        _check_writable(path)
+    config = SimulateConfig(
+        piles=args.piles, trials_per_pile=args.trials_per_pile, seed=args.seed, worlds=args.worlds,
+        workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
+        counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, image_px=args.image_px,
+        random_share=args.random_share,
+    )
+    report = simulate(parts, args.out, config, overwrite=args.overwrite, progress=not args.quiet)
+    rate = report.successes / report.trials if report.trials else 0.0
+    print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
+          f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
+    print("kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(report.kinds.items())))
+    for reason, count in report.discarded.items():
+        print(f"discarded {count}: {reason}")
+    print("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))
+    for path in report.paths:
+        print(f"wrote {path}")
+    if report.interrupted:
+        print("warpick: interrupted; the shards hold every trial finished so far", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from collections import Counter
+
+    from .log import expand_paths, read_shard
+
+    total, successes, kinds, piles, discarded = 0, 0, Counter(), 0, 0
+    shards = []
+    for path in expand_paths(args.files):
+        shard = read_shard(path)
+        shards.append(shard)
+        n = len(shard.trials)
+        ok = sum(bool(t["success"]) for t in shard.trials)
+        bad = sum(1 for p in shard.piles.values() if p.get("info") and not p["info"].get("ok", True))
+        state = "TRUNCATED (writer did not finish)" if shard.truncated else "complete"
+        print(f"{path}: {len(shard.piles)} piles ({bad} discarded), {n} trials, {ok} successes "
+              f"({ok / n if n else 0:.0%}); {state}")
+        total, successes, piles, discarded = total + n, successes + ok, piles + len(shard.piles), discarded + bad
+        kinds.update(t["kind"] for t in shard.trials)
+    if len(shards) > 1:
+        print(f"all: {piles} piles ({discarded} discarded), {total} trials, {successes} successes "
+              f"({successes / total if total else 0:.0%})")
+    print("outcomes: " + (", ".join(f"{k} {kinds[k]}" for k in sorted(kinds)) or "none"))
+    if args.png is not None:
+        from .viz import save_trials_picture
+
+        _check_writable(args.png)
+        pile_id, pile, shard = _pick_pile(shards, args.pile)
+        trials = [t for t in shard.trials if t["pile_id"] == pile_id]
+        save_trials_picture(args.png, pile["depth"], pile["info"], trials, title=f"{shard.path.name}: pile {pile_id}")
+        print(f"wrote {args.png} (pile {pile_id}, {len(trials)} trials)")
+    return 0
+
+
+def _pick_pile(shards, wanted: str | None):
+    for shard in shards:
+        for pile_id, pile in shard.piles.items():
+            if "depth" in pile and pile.get("info") and (wanted is None or pile_id == wanted):
+                return pile_id, pile, shard
+    raise WarpickError(f"no pile {wanted!r} with a depth image in these files" if wanted else "no pile to draw")
+
+
 def _check_writable(path: Path) -> None:
     """Fail before any long work when an output file cannot be written."""
     if path.is_dir():
@@ -117,6 +190,37 @@ def build_parser() -> argparse.ArgumentParser:
     dec.add_argument("--preview", type=Path, metavar="FILE.png", help="draw mesh and boxes from a few views")
     dec.add_argument("--no-cache", action="store_true", help="recompute even when the cache has the result")
     dec.set_defaults(run=_decompose)
+
+    sim = sub.add_parser(
+        "simulate",
+        help="simulate piles and pick trials into MCAP shards",
+        description="Drop piles of parts in a tray, render exact-mesh depth, run parallel-jaw pick trials and "
+        "log every trial to MCAP (one shard per worker).",
+    )
+    sim.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
+    sim.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per pile")
+    sim.add_argument("--part-count", type=_positive_int, default=12, help="parts per pile without --counts (12)")
+    sim.add_argument("--piles", type=_positive_int, required=True, metavar="N", help="piles to simulate")
+    sim.add_argument("--trials-per-pile", type=_positive_int, default=16, metavar="K", help="trials per pile (16)")
+    sim.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="output shard (-wK per worker)")
+    sim.add_argument("--seed", type=int, default=0, help="run seed (0)")
+    sim.add_argument("--workers", type=_positive_int, default=1, metavar="W", help="processes, one per core (1)")
+    sim.add_argument("--worlds", type=_positive_int, default=4, metavar="B", help="worlds stepped together (4)")
+    sim.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="boxes", help="collision proxy")
+    sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
+    sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
+    sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
+    sim.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
+    sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.set_defaults(run=_simulate)
+
+    ins = sub.add_parser("inspect", help="summarise MCAP shards; draw a pile with its trials",
+                         description="Counts, success rate, outcome histogram and truncation of MCAP shards.")
+    ins.add_argument("files", nargs="+", metavar="FILE.mcap", help="shards (paths or globs)")
+    ins.add_argument("--png", type=Path, metavar="OUT.png", help="draw a pile's depth with its trials")
+    ins.add_argument("--pile", help="which pile to draw (default: the first)")
+    ins.set_defaults(run=_inspect)
     return parser
 
 

@@ -124,9 +124,9 @@ class PileConfig:
     """How piles are dropped and when they count as settled or as blown up."""
 
     drop_z_m: float = 0.04
-    """Height of the lowest part's centre at the drop [m]; the others stack above it."""
+    """Height of the lowest layer of dropped parts [m] (centres)."""
     drop_spacing_m: float | None = None
-    """Vertical spacing of the dropped parts [m]; default the largest part's diagonal."""
+    """Vertical spacing of the drop layers [m]; default the largest part's diagonal."""
     xy_margin_m: float = 0.03
     """Parts start at least this far inside the walls [m]."""
     settle_speed_m_s: float = 0.02
@@ -355,19 +355,35 @@ class Scene:
     # --- piles -------------------------------------------------------------------------------
 
     def drop_poses(self, seed: int, pile: PileConfig = PileConfig()) -> np.ndarray:
-        """Random drop poses [N, 7] for one pile: shuffled order, stacked in a height band."""
+        """Random drop poses [N, 7] for one pile: random orientations, in layers of a jittered grid.
+
+        The tray interior (less the xy margin) is cut into cells as large as the largest part's
+        diagonal; each layer fills the cells in random order, and layers stack ``drop_spacing_m``
+        apart from ``drop_z_m`` up, so parts start apart and fall no higher than they must.
+        """
         from scipy.spatial.transform import Rotation
 
         rng = np.random.default_rng(seed)
         n = len(self.part_types)
-        diag = max(float(np.linalg.norm(p.mesh.extents)) for p in self.parts)
-        spacing = pile.drop_spacing_m or diag
-        reach = max(float(np.linalg.norm(self.parts[t].mesh.extents)) / 2 for t in self.part_types)
-        lim = np.array([self.tray.inner_x_m, self.tray.inner_y_m]) / 2 - pile.xy_margin_m - reach / 2
-        if (lim <= 0).any():
+        cell = max(float(np.linalg.norm(p.mesh.extents)) for p in self.parts)
+        spacing = pile.drop_spacing_m or cell
+        span = np.array([self.tray.inner_x_m, self.tray.inner_y_m]) - 2 * pile.xy_margin_m
+        cells_xy = np.floor(span / cell).astype(int)
+        if (cells_xy < 1).any():
             raise WarpickError("the parts are too large for the tray and its xy margin")
-        xy = rng.uniform(-lim, lim, size=(n, 2))
-        z = pile.drop_z_m + spacing * rng.permutation(n)
+        per_layer = int(cells_xy.prod())
+        order = rng.permutation(n)
+        xy = np.zeros((n, 2))
+        z = np.zeros(n)
+        for k, part in enumerate(order):
+            layer, slot = divmod(k, per_layer)
+            if slot == 0:
+                slots = rng.permutation(per_layer)
+            i, j = divmod(int(slots[slot]), cells_xy[1])
+            centre = -span / 2 + (np.array([i, j]) + 0.5) * span / cells_xy
+            jitter = (span / cells_xy - cell) / 2
+            xy[part] = centre + rng.uniform(-1, 1, 2) * np.maximum(jitter, 0.0)
+            z[part] = pile.drop_z_m + layer * spacing + rng.uniform(0.0, 0.2) * spacing
         quats = Rotation.random(n, random_state=rng).as_quat()
         return np.column_stack([xy, z, quats])
 

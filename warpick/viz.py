@@ -75,3 +75,32 @@ def _hull_mesh(vertices: np.ndarray, faces: np.ndarray):
     import trimesh
 
     return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def save_trials_picture(path: str | Path, depth_m: np.ndarray, info: dict, trials, *, title: str = "") -> Path:
+    """A pile's depth image with every trial's gripper segment: green success, red failure."""
+    plt = _pyplot()
+
+    from .camera import camera_from_dict
+
+    camera = camera_from_dict(info["camera"])
+    fig, ax = plt.subplots(figsize=(6.4, 6))
+    image = ax.imshow(depth_m, cmap="viridis_r")
+    fig.colorbar(image, ax=ax, label="depth [m]")
+    for t in trials:
+        half = t.get("opening_m", 0.05) / 2
+        c, s = np.cos(t["yaw_rad"]), np.sin(t["yaw_rad"])
+        z = t.get("z_stop_m", 0.0) + t.get("descent_depth_m", 0.0)
+        ends = np.array([[t["x_m"] - half * c, t["y_m"] - half * s, z], [t["x_m"] + half * c, t["y_m"] + half * s, z]])
+        uv = camera.world_to_pixel(ends)
+        colour = "lime" if t["success"] else "red"
+        ax.plot(uv[:, 0], uv[:, 1], color=colour, linewidth=1.5, alpha=0.8)
+        ax.plot(uv[:, 0], uv[:, 1], "s", color=colour, markersize=3)
+    ax.set_title(title or info.get("pile_id", ""), fontsize=9)
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -1,0 +1,80 @@
+"""Generation runs: shards, same seed -> same records, progress, the simulate and inspect commands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import warpick
+from warpick.cli import main
+from warpick.log import read_shard
+from warpick.simulate import SimulateConfig, shard_paths, simulate
+
+from conftest import ROOT
+
+TINY = SimulateConfig(piles=2, trials_per_pile=2, worlds=2, part_count=3, image_px=64)
+
+
+@pytest.fixture(scope="module")
+def parts():
+    by_name = {p.name: p for p in warpick.bundled_parts()}
+    return [by_name["hex_prism"], by_name["hex_nut"]]
+
+
+def _strip(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k != "timings"}
+
+
+def test_run_logs_every_trial_and_repeats(tmp_path, parts):
+    a = simulate(parts, tmp_path / "a.mcap", TINY, progress=False)
+    b = simulate(parts, tmp_path / "b.mcap", TINY, progress=False)
+    assert a.piles == 2 and a.trials + 2 * sum(a.discarded.values()) == 4
+    assert set(a.timings_s) == {"settle", "render", "pick", "write"} and a.timings_s["pick"] > 0
+    sa, sb = read_shard(tmp_path / "a.mcap"), read_shard(tmp_path / "b.mcap")
+    assert not sa.truncated and len(sa.trials) == a.trials
+    assert [_strip(t) for t in sa.trials] == [_strip(t) for t in sb.trials]
+    trial = sa.trials[0]
+    assert {"x_m", "y_m", "u_px", "v_px", "yaw_rad", "opening_m", "descent_depth_m", "success", "lifted_count",
+            "kind", "proxy", "timings"} <= set(trial)
+    info = sa.piles[trial["pile_id"]]["info"]
+    assert info["camera"]["kind"] == "orthographic" and len(info["parts"]) == 3
+    assert all(len(p["mesh_sha256"]) == 64 and len(p["quat_xyzw"]) == 4 for p in info["parts"])
+    depth = sa.piles[trial["pile_id"]]["depth"]
+    assert depth.shape == (64, 64) and depth.dtype == np.float32
+    # u, v of the grasp is where the camera sees x, y.
+    cam = TINY.camera()
+    np.testing.assert_allclose(cam.world_to_pixel(np.array([trial["x_m"], trial["y_m"], 0.0])),
+                               [trial["u_px"], trial["v_px"]], atol=1e-6)
+
+
+def test_existing_output_is_kept(tmp_path, parts):
+    out = tmp_path / "keep.mcap"
+    out.write_bytes(b"precious")
+    with pytest.raises(warpick.WarpickError, match="keep.mcap: exists"):
+        simulate(parts, out, TINY, progress=False)
+    assert out.read_bytes() == b"precious"
+
+
+def test_shard_names():
+    assert shard_paths("runs/x.mcap", 1) == [shard_paths("runs/x.mcap", 1)[0]]
+    assert [p.name for p in shard_paths("runs/x.mcap", 2)] == ["x-w0.mcap", "x-w1.mcap"]
+
+
+def test_simulate_and_inspect_commands(tmp_path, capsys):
+    out, png = tmp_path / "run.mcap", tmp_path / "pile.png"
+    prism = str(ROOT / "data" / "parts" / "hex_prism.obj")
+    rc = main(["simulate", "--parts", prism, "--part-count", "2", "--piles", "2", "--trials-per-pile", "2",
+               "--worlds", "2", "--image-px", "48", "--out", str(out), "--quiet"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "trials" in printed and f"wrote {out}" in printed
+    assert main(["inspect", str(out), "--png", str(png)]) == 0
+    printed = capsys.readouterr().out
+    assert "complete" in printed and "outcomes:" in printed
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(out.read_bytes()[: out.stat().st_size // 2])
+    assert main(["inspect", str(cut)]) == 0
+    assert "TRUNCATED" in capsys.readouterr().out
+    assert main(["simulate", "--parts", prism, "--piles", "1", "--counts", "1", "2", "--out", str(tmp_path / "x.mcap")]) == 2
+    assert "2 --counts for 1 --parts" in capsys.readouterr().err

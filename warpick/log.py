@@ -1,0 +1,279 @@
+"""MCAP logs of piles and pick trials, written as trials finish; the reader training uses.
+
+One shard file per worker. Topics (JSON messages described by JSON schemas, zstd chunks):
+
+- ``/pile/depth``: ``foxglove.RawImage``, encoding ``32FC1`` (float32 metres, NaN = no hit),
+  one per pile; Foxglove shows it as an image.
+- ``/pile/info``: ``warpick.PileInfo``: pile id, camera model and parameters, tray geometry,
+  every part's name, mesh sha256, position [m] and quaternion ``[x, y, z, w]`` after settling:
+  enough to re-render the depth image.
+- ``/trial``: ``warpick.Trial``: pile id, grasp x, y [m] and u, v [px], yaw [rad], opening [m],
+  descent depth [m], success, lifted_count, kind, proxy mode, timings.
+
+A metadata record ``warpick`` holds the full config, the versions, the seeds and the schema
+version. Chunks are small and the file is flushed after every message, so after a crash (even
+SIGKILL) the file reads up to its last finished chunk; the reader says it was truncated.
+"""
+
+from __future__ import annotations
+
+import base64
+import glob
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from .errors import WarpickError
+
+SCHEMA_VERSION = 1
+TOPIC_DEPTH = "/pile/depth"
+TOPIC_INFO = "/pile/info"
+TOPIC_TRIAL = "/trial"
+CHUNK_SIZE = 64 * 1024
+
+RAW_IMAGE_SCHEMA = {
+    "title": "foxglove.RawImage",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "frame_id": {"type": "string"},
+        "width": {"type": "integer"},
+        "height": {"type": "integer"},
+        "encoding": {"type": "string"},
+        "step": {"type": "integer"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+    },
+}
+
+PILE_INFO_SCHEMA = {
+    "title": "warpick.PileInfo",
+    "type": "object",
+    "properties": {
+        "schema_version": {"type": "integer"},
+        "pile_id": {"type": "string"},
+        "seed": {"type": "integer"},
+        "camera": {"type": "object", "description": "kind (orthographic|pinhole), size [px], pixel size [m] or "
+                   "intrinsics [px], pose (position [m], quaternion xyzw, OpenCV frame)"},
+        "tray": {"type": "object", "description": "inner size, wall height and thickness, floor thickness [m]"},
+        "proxy": {"type": "string"},
+        "quaternion_order": {"const": "xyzw"},
+        "parts": {"type": "array", "items": {"type": "object", "properties": {
+            "name": {"type": "string"}, "mesh_sha256": {"type": "string"},
+            "position_m": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+            "quat_xyzw": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}}},
+        "settle_s": {"type": "number"},
+    },
+    "required": ["schema_version", "pile_id", "camera", "tray", "parts"],
+}
+
+TRIAL_SCHEMA = {
+    "title": "warpick.Trial",
+    "type": "object",
+    "properties": {
+        "schema_version": {"type": "integer"},
+        "pile_id": {"type": "string"},
+        "trial_index": {"type": "integer"},
+        "x_m": {"type": "number"}, "y_m": {"type": "number"},
+        "u_px": {"type": "number"}, "v_px": {"type": "number"},
+        "yaw_rad": {"type": "number"},
+        "opening_m": {"type": "number"},
+        "descent_depth_m": {"type": "number", "description": "how far below the surface at the grasp the tips went"},
+        "z_target_m": {"type": "number"}, "z_stop_m": {"type": "number"},
+        "grip_opening_m": {"type": "number"},
+        "success": {"type": "boolean"},
+        "lifted_count": {"type": "integer"},
+        "kind": {"enum": ["success", "miss", "slip", "multi", "blocked", "unstable"]},
+        "proxy": {"type": "string"},
+        "timings": {"type": "object", "description": "sim_s (simulated), wall_s [s]"},
+    },
+    "required": ["schema_version", "pile_id", "x_m", "y_m", "yaw_rad", "success", "kind"],
+}
+
+
+class ShardWriter:
+    """Writes one MCAP shard; use as a context manager so the file is always finished.
+
+    Args:
+        path: the ``.mcap`` file to create (its folder is created); written in place, so that a
+            killed run leaves a readable, truncated shard.
+        metadata: the run's config, versions and seeds (stored as the ``warpick`` record).
+    """
+
+    def __init__(self, path: str | Path, *, metadata: dict):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise WarpickError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="warpick")
+        schema = lambda name, doc: self._writer.register_schema(name, "jsonschema", json.dumps(doc).encode())  # noqa: E731
+        self._depth = self._writer.register_channel(TOPIC_DEPTH, "json", schema("foxglove.RawImage", RAW_IMAGE_SCHEMA))
+        self._info = self._writer.register_channel(TOPIC_INFO, "json", schema("warpick.PileInfo", PILE_INFO_SCHEMA))
+        self._trial = self._writer.register_channel(TOPIC_TRIAL, "json", schema("warpick.Trial", TRIAL_SCHEMA))
+        self._writer.add_metadata("warpick", {"schema_version": str(SCHEMA_VERSION), **{
+            k: v if isinstance(v, str) else json.dumps(v) for k, v in metadata.items()}})
+        self._sequence = 0
+        self._closed = False
+        self.trial_count = 0
+
+    def _add(self, channel: int, doc: dict, time_ns: int) -> None:
+        self._sequence += 1
+        self._writer.add_message(channel, time_ns, json.dumps(doc).encode(), time_ns, self._sequence)
+        self._file.flush()
+
+    def write_pile(self, pile_id: str, depth_m: np.ndarray, info: dict, *, time_ns: int) -> None:
+        """Log a pile's depth image (float32 metres [H, W]) and its info (``warpick.PileInfo``)."""
+        depth = np.ascontiguousarray(depth_m, dtype="<f4")
+        image = {
+            "timestamp": {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000},
+            "frame_id": pile_id,
+            "width": int(depth.shape[1]),
+            "height": int(depth.shape[0]),
+            "encoding": "32FC1",
+            "step": int(depth.shape[1]) * 4,
+            "data": base64.b64encode(depth.tobytes()).decode(),
+        }
+        self._add(self._depth, image, time_ns)
+        self._add(self._info, {"schema_version": SCHEMA_VERSION, "pile_id": pile_id, "quaternion_order": "xyzw", **info},
+                  time_ns)
+
+    def write_pile_discarded(self, pile_id: str, info: dict, *, time_ns: int) -> None:
+        """Log a pile that blew up: its info (with ``ok`` false and the ``reason``), no depth."""
+        self._add(self._info, {"schema_version": SCHEMA_VERSION, "pile_id": pile_id, "quaternion_order": "xyzw", **info},
+                  time_ns)
+
+    def write_trial(self, trial: dict, *, time_ns: int) -> None:
+        """Log one finished trial (``warpick.Trial``)."""
+        self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
+        self.trial_count += 1
+
+    def close(self) -> None:
+        """Finish the file (summary, footer)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class Shard:
+    """What one shard holds: metadata, piles (info and depth by pile id) and trials in order."""
+
+    path: Path
+    metadata: dict = field(default_factory=dict)
+    piles: dict = field(default_factory=dict)
+    """pile id -> {"info": dict, "depth": float32 [H, W]}."""
+    trials: list = field(default_factory=list)
+    truncated: bool = False
+
+    @property
+    def schema_version(self) -> int | None:
+        value = self.metadata.get("schema_version")
+        return int(value) if value is not None else None
+
+
+def read_shard(path: str | Path) -> Shard:
+    """Read a whole shard; a truncated file (crash, SIGKILL) is read up to its last whole chunk."""
+    from mcap.records import Channel, Footer, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    shard = Shard(path)
+    channels: dict[int, str] = {}
+    depths: dict[str, np.ndarray] = {}
+    finished = False
+    try:
+        with open(path, "rb") as f:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Metadata) and record.name == "warpick":
+                    shard.metadata = dict(record.metadata)
+                elif isinstance(record, Message):
+                    _take_message(shard, depths, channels.get(record.channel_id), record.data)
+                elif isinstance(record, Footer):
+                    finished = True
+    except FileNotFoundError:
+        raise WarpickError(f"{path}: file not found") from None
+    except WarpickError:
+        raise
+    except Exception as exc:  # a cut record raises mcap's EndOfFile, struct or zstd errors
+        if not shard.metadata and not channels:
+            raise WarpickError(f"{path}: not a warpick MCAP shard ({type(exc).__name__}: {exc})") from None
+    shard.truncated = not finished
+    if shard.schema_version is None:
+        raise WarpickError(f"{path}: no warpick metadata record; not a warpick shard")
+    if shard.schema_version != SCHEMA_VERSION:
+        raise WarpickError(f"{path}: schema version {shard.schema_version}, this warpick reads {SCHEMA_VERSION}")
+    for pile_id, depth in depths.items():
+        shard.piles.setdefault(pile_id, {"info": None})["depth"] = depth
+    return shard
+
+
+def _take_message(shard: Shard, depths: dict, topic: str | None, data: bytes) -> None:
+    doc = json.loads(data)
+    if topic == TOPIC_DEPTH:
+        if doc.get("encoding") != "32FC1":
+            raise WarpickError(f"{shard.path}: depth encoding {doc.get('encoding')!r}, expected 32FC1")
+        raw = base64.b64decode(doc["data"])
+        depths[doc["frame_id"]] = np.frombuffer(raw, dtype="<f4").reshape(doc["height"], doc["width"]).copy()
+    elif topic == TOPIC_INFO:
+        shard.piles.setdefault(doc["pile_id"], {})["info"] = doc
+    elif topic == TOPIC_TRIAL:
+        shard.trials.append(doc)
+
+
+def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
+    """Paths and glob patterns -> sorted shard paths; an error when nothing matches."""
+    out: list[Path] = []
+    for p in paths:
+        text = str(p)
+        matches = sorted(glob.glob(text)) if any(c in text for c in "*?[") else [text]
+        if not matches:
+            raise WarpickError(f"{text}: no files match")
+        out += [Path(m) for m in matches]
+    if not out:
+        raise WarpickError("no MCAP files given")
+    return out
+
+
+@dataclass
+class TrialSample:
+    """One trial with its pile's depth image (what training reads)."""
+
+    trial: dict
+    depth_m: np.ndarray
+    pile: dict
+    shard: Path
+
+
+def iter_trials(paths: Iterable[str | Path]) -> Iterator[TrialSample]:
+    """Every trial of the shards (paths or globs) with its pile's depth and info.
+
+    A truncated shard is used up to its last whole chunk, with a warning naming it.
+    """
+    for path in expand_paths(paths):
+        shard = read_shard(path)
+        if shard.truncated:
+            warnings.warn(f"{path}: truncated (the writer did not finish); using its {len(shard.trials)} "
+                          "complete trials", stacklevel=2)
+        for trial in shard.trials:
+            pile = shard.piles.get(trial["pile_id"])
+            if pile is None or "depth" not in pile or pile.get("info") is None:
+                continue  # the pile's records were in the lost chunk
+            yield TrialSample(trial, pile["depth"], pile["info"], path)
