@@ -78,3 +78,18 @@ def test_sampled_grasps_aim_at_the_top_part(lone):
     assert grasps[0].opening_m == pytest.approx(scene.parts[0].mesh.extents.max() + 0.01)
     spread = sample_grasps(piles[0], scene, 200, rng, random_share=1.0)
     assert np.ptp([g.x_m for g in spread]) > 0.15
+
+
+def test_near_parts_keep_neighbours_and_supports():
+    from warpick.scene import Pile
+
+    parts = {p.name: p for p in warpick.bundled_parts()}
+    scene = Scene([parts["hex_prism"]], part_count=4, worlds=1)
+    r = float(np.linalg.norm(parts["hex_prism"].mesh.extents)) / 2  # bounding radius, 25 mm
+    reach = np.hypot(0.03 + 0.008, 0.01)
+    xs = [0.0, reach + r + 0.01, reach + 3 * r, 0.11]  # under; near; on the near one; far
+    poses = np.array([[x, -0.1 if i == 3 else 0.0, 0.01, 0, 0, 0, 1] for i, x in enumerate(xs)])
+    pile = Pile(0, 0, ["hex_prism"] * 4, np.zeros(4, dtype=int), poses)
+    kept = TrialRunner(scene)._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06)
+    assert kept.tolist() == [True, True, True, False]
+    assert TrialRunner(scene, TrialConfig(near_margin_m=None)).config.near_margin_m is None

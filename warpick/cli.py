@@ -157,14 +157,23 @@ def _write_text_atomic(path: Path, text: str) -> None:
         raise WarpickError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _int_at_least(minimum: int):
+    """An argparse type: a whole number >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+_positive_int = _int_at_least(1)
+_non_negative_int = _int_at_least(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,9 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--piles", type=_positive_int, required=True, metavar="N", help="piles to simulate")
     sim.add_argument("--trials-per-pile", type=_positive_int, default=16, metavar="K", help="trials per pile (16)")
     sim.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="output shard (-wK per worker)")
-    sim.add_argument("--seed", type=int, default=0, help="run seed (0)")
+    sim.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (0)")
     sim.add_argument("--workers", type=_positive_int, default=1, metavar="W", help="processes, one per core (1)")
-    sim.add_argument("--worlds", type=_positive_int, default=4, metavar="B", help="worlds stepped together (4)")
+    sim.add_argument("--worlds", type=_positive_int, default=16, metavar="B",
+                     help="worlds stepped together per worker (16; at most its piles)")
     sim.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="boxes", help="collision proxy")
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")

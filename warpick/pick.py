@@ -61,6 +61,12 @@ class TrialConfig:
     lifted_fraction: float = 0.5
     explode_speed_m_s: float = 5.0
     penetration_m: float = 0.006
+    near_margin_m: float | None = 0.02
+    """Simulate only the parts near the gripper: a part stays dynamic when its bounding circle
+    comes within this margin [m] of the open fingers' reach, or overlaps (twice removed) a part
+    that stays, so that what supports them stays too; the rest are parked out of the scene for
+    the trial. ``None`` simulates every part (see ``benchmarks/bench_near_only.py`` for the
+    agreement of the two)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -212,6 +218,19 @@ class TrialRunner:
             self.finger_body = wp.array(scene.finger_bodies.ravel().astype(np.int32), dtype=wp.int32)
             self.z_at_lift_end = wp.zeros(scene.model.body_count, dtype=float)
 
+    def _near_parts(self, pile: Pile, grasp: Grasp, opening: float) -> np.ndarray:
+        """Which parts of a pile can matter to a grasp (bool [N]); see ``TrialConfig.near_margin_m``."""
+        scene = self.scene
+        radius = np.array([float(np.linalg.norm(scene.parts[t].mesh.extents)) / 2 for t in pile.part_types])
+        xy = pile.poses[:, :2]
+        reach = np.hypot(opening / 2 + scene.gripper.finger_thickness_m, scene.gripper.finger_width_m / 2)
+        gap = np.linalg.norm(xy - [grasp.x_m, grasp.y_m], axis=1) - radius - reach
+        kept = gap <= self.config.near_margin_m
+        for _ in range(2):  # what the kept parts lean on or lie under
+            d = np.linalg.norm(xy[:, None] - xy[None], axis=2) - radius[:, None] - radius[None]
+            kept = kept | ((d <= 0) & kept[None, :]).any(axis=1)
+        return kept
+
     def max_steps(self, z_drop_m: float) -> int:
         """Worst-case steps of a trial whose descent is ``z_drop_m`` long."""
         c = self.config
@@ -250,7 +269,11 @@ class TrialRunner:
             openings[w] = _opening(grasps[w], scene)
             xs[w], ys[w], yaws[w] = grasps[w].x_m, grasps[w].y_m, grasps[w].yaw_rad
         poses = np.stack([p.poses for p in piles])
-        scene.set_part_poses(poses)
+        kept = np.ones(poses.shape[:2], dtype=bool)
+        if cfg.near_margin_m is not None:
+            for w in np.flatnonzero(active):
+                kept[w] = self._near_parts(piles[w], grasps[w], openings[w])
+        scene.set_part_poses(poses, parked=~kept)
         z_start = np.where(active, plans[:, 0], FINGER_PARK_Z_M)
         self.grasp_x.assign(xs.astype(np.float32))
         self.grasp_y.assign(ys.astype(np.float32))
@@ -284,14 +307,16 @@ class TrialRunner:
             for _ in range(50):
                 scene.step(before_collide=drive)
             steps += 50
-            qd = scene.state.body_qd.numpy()[scene.part_bodies]
-            exploded |= ~np.isfinite(qd).all(axis=(1, 2)) | (np.linalg.norm(np.nan_to_num(qd[..., :3], nan=1e9), axis=2).max(axis=1) > cfg.explode_speed_m_s)
+            scene.check_contact_capacity()
+            qd = np.where(kept[..., None], scene.state.body_qd.numpy()[scene.part_bodies], 0.0)  # parked: falling
+            speed = np.linalg.norm(np.nan_to_num(qd[..., :3], nan=1e9), axis=2).max(axis=1)
+            exploded |= ~np.isfinite(qd).all(axis=(1, 2)) | (speed > cfg.explode_speed_m_s)
             if (self.phase.numpy() == int(PHASE_DONE)).all():
                 break
         wall = (time.perf_counter() - start) / max(int(active.sum()), 1)
-        return self._judge(piles, grasps, active, plans, openings, exploded, steps * dt, wall)
+        return self._judge(piles, grasps, active, plans, openings, exploded, kept, steps * dt, wall)
 
-    def _judge(self, piles, grasps, active, plans, openings, exploded, sim_s, wall_s) -> list[TrialResult | None]:
+    def _judge(self, piles, grasps, active, plans, openings, exploded, kept, sim_s, wall_s) -> list[TrialResult | None]:
         scene, cfg = self.scene, self.config
         q = scene.state.body_q.numpy()
         z_lift = self.z_at_lift_end.numpy()
@@ -304,9 +329,9 @@ class TrialRunner:
             if not active[w]:
                 results.append(None)
                 continue
-            bodies = scene.part_bodies[w]
-            rise = q[bodies, 2] - piles[w].poses[:, 2]
-            rise_at_lift = z_lift[bodies] - piles[w].poses[:, 2]
+            bodies = scene.part_bodies[w][kept[w]]  # parked parts took no part in the trial
+            rise = q[bodies, 2] - piles[w].poses[kept[w], 2]
+            rise_at_lift = z_lift[bodies] - piles[w].poses[kept[w], 2]
             lifted = rise > cfg.lifted_fraction * cfg.lift_m
             lifted_at_lift = rise_at_lift > cfg.lifted_fraction * cfg.lift_m
             count = int(lifted.sum())

@@ -114,6 +114,11 @@ class SolverConfig:
     """Coulomb friction of parts and tray."""
     rigid_contact_relaxation: float = 0.8
     angular_damping: float = 0.0
+    contacts_per_body: int = 40
+    """Contact buffer capacity per body. XPBD loops over the whole buffer every iteration, so on
+    a CPU a tight buffer is most of its speed (Newton's estimate is ~15x what a pile uses; 15-part
+    piles of the bundled parts peak at 19 per body). A run
+    that fills it stops with an error naming this setting."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -305,7 +310,8 @@ class Scene:
         )
         self.state, self._next = model.state(), model.state()
         self.control = model.control()
-        self.pipeline = newton.CollisionPipeline(model)
+        self.contact_capacity = int(s.contacts_per_body * model.body_count)
+        self.pipeline = newton.CollisionPipeline(model, rigid_contact_max=self.contact_capacity)
         self.contacts = self.pipeline.contacts()
 
         shape_body = model.shape_body.numpy()
@@ -387,12 +393,19 @@ class Scene:
         quats = Rotation.random(n, random_state=rng).as_quat()
         return np.column_stack([xy, z, quats])
 
-    def set_part_poses(self, poses_per_world: np.ndarray) -> None:
-        """Place every world's parts ([W, N, 7]) at rest; park the fingers."""
+    def set_part_poses(self, poses_per_world: np.ndarray, *, parked: np.ndarray | None = None) -> None:
+        """Place every world's parts ([W, N, 7]) at rest; park the fingers.
+
+        ``parked`` ([W, N] bool) moves those parts out of the scene instead: far below the tray,
+        apart from each other, where they fall freely and touch nothing.
+        """
         wp = self.wp
         q = self.state.body_q.numpy()
         qd = self.state.body_qd.numpy()
-        poses = np.asarray(poses_per_world, dtype=np.float64).reshape(self.world_count, -1, 7)
+        poses = np.array(poses_per_world, dtype=np.float64).reshape(self.world_count, -1, 7)
+        if parked is not None:
+            w, k = np.nonzero(parked)
+            poses[w, k, :3] = np.column_stack([0.5 * k - 5.0, 0.5 * w - 5.0, np.full(len(k), -50.0)])
         q[self.part_bodies.ravel()] = poses.reshape(-1, 7)
         qd[self.part_bodies.ravel()] = 0.0
         for w in range(self.world_count):
@@ -425,6 +438,7 @@ class Scene:
             for _ in range(pile.check_every_steps):
                 self.step()
             step += pile.check_every_steps
+            self.check_contact_capacity()
             q, qd = self._part_state()
             # Least separation over the last interval: a settled pile's, not the drop's impacts.
             sep = self.world_part_sep.numpy().copy()  # numpy() is a view on the CPU: copy before the reset
@@ -454,6 +468,15 @@ class Scene:
                 p.reason = f"deep penetration ({-p.min_separation_m * 1000:.1f} mm) between collision shapes"
             p.wall_s = time.perf_counter() - start
         return piles
+
+    def check_contact_capacity(self) -> None:
+        """Raise when the last step filled the contact buffer (contacts would be dropped)."""
+        count = int(self.contacts.rigid_contact_count.numpy()[0])
+        if count >= self.contact_capacity:
+            raise WarpickError(
+                f"the contact buffer is full ({count} contacts, {self.solver_config.contacts_per_body} per body); "
+                "raise SolverConfig.contacts_per_body"
+            )
 
     def _part_state(self) -> tuple[np.ndarray, np.ndarray]:
         q = self.state.body_q.numpy()[self.part_bodies]

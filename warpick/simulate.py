@@ -33,7 +33,8 @@ class SimulateConfig:
     piles: int = 10
     trials_per_pile: int = 16
     seed: int = 0
-    worlds: int = 4
+    worlds: int = 16
+    """Worlds per model, stepped together (capped at a worker's pile count)."""
     workers: int = 1
     proxy: str = "boxes"
     max_boxes: int = 10
@@ -93,8 +94,9 @@ def shard_paths(out: str | Path, workers: int) -> list[Path]:
     return [out.with_name(f"{out.stem}-w{k}{out.suffix or '.mcap'}") for k in range(workers)]
 
 
-def pile_seed(seed: int, pile_index: int) -> int:
-    return int(np.random.SeedSequence([seed, pile_index]).generate_state(1)[0])
+def pile_seed(seed: int, pile_index: int, *, idle: bool = False) -> int:
+    """The drop seed of pile ``pile_index`` of a run (``idle``: a filler world's, never logged)."""
+    return int(np.random.SeedSequence([seed, pile_index, int(idle)]).generate_state(1)[0])
 
 
 def simulate(
@@ -104,6 +106,8 @@ def simulate(
     """Generate ``config.piles`` piles with their trials into one MCAP shard per worker."""
     if config.piles < 1 or config.trials_per_pile < 1 or config.worlds < 1 or config.workers < 1:
         raise WarpickError("piles, trials per pile, worlds and workers must all be >= 1")
+    if config.seed < 0:
+        raise WarpickError(f"seed must be >= 0, got {config.seed}")
     paths = shard_paths(out, config.workers)
     existing = [p for p in paths if p.exists()]
     if existing and not overwrite:
@@ -190,8 +194,11 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
 
     report = SimulateReport([Path(path)])
     progress = _Progress(sink)
+    if not pile_indices:
+        return report
+    worlds = min(config.worlds, len(pile_indices))
     scene = Scene(
-        parts, counts=config.counts, part_count=config.part_count, worlds=config.worlds, proxy=config.proxy,
+        parts, counts=config.counts, part_count=config.part_count, worlds=worlds, proxy=config.proxy,
         max_boxes=config.max_boxes, tray=config.tray, gripper=config.gripper, solver=config.solver, device=device,
     )
     runner = TrialRunner(scene, config.trial)
@@ -208,10 +215,10 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     t0 = time.time_ns()
     with ShardWriter(path, metadata=metadata) as writer:
         try:
-            for batch_start in range(0, len(pile_indices), config.worlds):
-                batch = pile_indices[batch_start : batch_start + config.worlds]
+            for batch_start in range(0, len(pile_indices), worlds):
+                batch = pile_indices[batch_start : batch_start + worlds]
                 seeds = [pile_seed(config.seed, i) for i in batch]
-                seeds += [pile_seed(config.seed, -1 - k) for k in range(config.worlds - len(batch))]  # idle worlds
+                seeds += [pile_seed(config.seed, k, idle=True) for k in range(worlds - len(batch))]  # idle worlds
                 tick = time.perf_counter()
                 piles = scene.settle(seeds, pile=config.pile)
                 report.timings_s["settle"] += time.perf_counter() - tick

@@ -1,0 +1,77 @@
+"""Do labels from near-only simulation agree with simulating every part?
+
+Run:  .venv/bin/python benchmarks/bench_near_only.py [--piles 16] [--trials-per-pile 8]
+
+Settles the same 15-part piles once, then runs every trial twice from the same settled state:
+with ``TrialConfig.near_margin_m`` at its default (far parts parked) and with ``None`` (every
+part dynamic). Prints, last, one JSON line: the share of trials whose success label and kind
+agree, and the speed of each. The issue's bar: labels agree on >= 98 % of trials.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--piles", type=int, default=16)
+    parser.add_argument("--trials-per-pile", type=int, default=8)
+    args = parser.parse_args()
+
+    import numpy as np
+
+    import warpick
+    from warpick.camera import OrthoCamera
+    from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
+    from warpick.scene import Scene
+
+    by_name = {p.name: p for p in warpick.bundled_parts()}
+    scene = Scene([by_name[n] for n in PARTS], part_count=15, worlds=args.piles)
+    piles = scene.settle(list(range(100, 100 + args.piles)))
+    camera = OrthoCamera()
+    renderer = scene.depth_renderer(camera)
+    points = [heights_from_depth(renderer.render(p.poses), camera) if p.ok else None for p in piles]
+    rng = np.random.default_rng(0)
+    grasps = [sample_grasps(p, scene, args.trials_per_pile, rng) if p.ok else [None] * args.trials_per_pile
+              for p in piles]
+    points = [p if p is not None else np.zeros((1, 1, 3)) for p in points]
+    runs, seconds = {}, {}
+    for name, margin in (("near_only", TrialConfig().near_margin_m), ("full", None)):
+        runner = TrialRunner(scene, TrialConfig(near_margin_m=margin))
+        runner.run(piles, [g[0] for g in grasps], points)  # warm-up (kernels compiled)
+        tick = time.perf_counter()
+        runs[name] = [r for k in range(args.trials_per_pile) for r in runner.run(piles, [g[k] for g in grasps], points)
+                      if r is not None]
+        seconds[name] = time.perf_counter() - tick
+    near, full = runs["near_only"], runs["full"]
+    same_success = sum(a.success == b.success for a, b in zip(near, full))
+    same_kind = sum(a.kind == b.kind for a, b in zip(near, full))
+    figures = {
+        "trials": len(full),
+        "success_label_agreement": round(same_success / len(full), 4),
+        "kind_agreement": round(same_kind / len(full), 4),
+        "success_rate_full": round(sum(r.success for r in full) / len(full), 3),
+        "success_rate_near_only": round(sum(r.success for r in near) / len(near), 3),
+        "kinds_full": dict(Counter(r.kind for r in full)),
+        "kinds_near_only": dict(Counter(r.kind for r in near)),
+        "trials_per_s_full": round(len(full) / seconds["full"], 3),
+        "trials_per_s_near_only": round(len(near) / seconds["near_only"], 3),
+        "speedup": round(seconds["full"] / seconds["near_only"], 3),
+        "bar": 0.98,
+    }
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()

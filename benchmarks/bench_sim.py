@@ -1,0 +1,102 @@
+"""Trial-generation throughput on this machine, against the PyBullet peer's figures.
+
+Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 16] [--trials-per-pile 20] [--worlds 16]
+
+Generates 15-part piles of bundled parts (box proxies, 2 ms steps) with one worker (one core),
+then times one reference 15-part pile settling alone. Prints, last, one JSON line:
+trials and successes per core-hour, the time split (settle, render, pick, write), wall-s per
+simulated s of the reference pile, and the 500 x 500 depth render time. The peer (a PyBullet
+implementation of the same protocol on this machine): ~12,400 trials and ~6,000 successes per
+core-hour, 0.12 wall-s per simulated s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+PEER = {"trials_per_core_hour": 12400, "successes_per_core_hour": 6000, "wall_s_per_sim_s": 0.12}
+PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--piles", type=int, default=16)
+    parser.add_argument("--trials-per-pile", type=int, default=20)
+    parser.add_argument("--worlds", type=int, default=16)
+    parser.add_argument("--parts-per-pile", type=int, default=15)
+    args = parser.parse_args()
+
+    import numpy as np
+
+    import warpick
+    from warpick.camera import OrthoCamera
+    from warpick.scene import Scene
+    from warpick.simulate import SimulateConfig, simulate
+
+    by_name = {p.name: p for p in warpick.bundled_parts()}
+    parts = [by_name[n] for n in PARTS]
+    config = SimulateConfig(piles=args.piles, trials_per_pile=args.trials_per_pile, worlds=args.worlds,
+                            part_count=args.parts_per_pile, seed=1)
+    # Warm-up: compile every kernel once, outside the timings.
+    with tempfile.TemporaryDirectory() as tmp:
+        simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=args.worlds,
+                 part_count=args.parts_per_pile), progress=False)
+        report = simulate(parts, Path(tmp) / "bench.mcap", config, progress=False)
+
+    # Reference pile: one world, 15 parts, stepped 1 simulated second after the drop.
+    scene = Scene(parts, part_count=15, worlds=1)
+    scene.set_part_poses(scene.drop_poses(0)[None])
+    for _ in range(10):
+        scene.step()
+    steps = 500
+    tick = time.perf_counter()
+    for _ in range(steps):
+        scene.step()
+    scene.state.body_q.numpy()
+    wall_per_sim = (time.perf_counter() - tick) / (steps * scene.solver_config.dt_s)
+
+    renderer = scene.depth_renderer(OrthoCamera())
+    poses = scene.state.body_q.numpy()[scene.part_bodies[0]]
+    renderer.render(poses)
+    tick = time.perf_counter()
+    for _ in range(10):
+        renderer.render(poses)
+    render_ms = (time.perf_counter() - tick) / 10 * 1000
+
+    hours = report.wall_s / 3600.0  # one worker = one core
+    figures = {
+        "trials": report.trials,
+        "successes": report.successes,
+        "piles": report.piles,
+        "discarded_piles": sum(report.discarded.values()),
+        "kinds": dict(report.kinds),
+        "wall_s": round(report.wall_s, 2),
+        "trials_per_core_hour": round(report.trials / hours),
+        "successes_per_core_hour": round(report.successes / hours),
+        "success_rate": round(report.successes / max(report.trials, 1), 3),
+        "time_split_s": {k: round(v, 2) for k, v in report.timings_s.items()},
+        "wall_s_per_sim_s_15_part_pile": round(wall_per_sim, 3),
+        "depth_500x500_ms": round(render_ms, 2),
+        "worlds": args.worlds,
+        "peer": PEER,
+        "ratio_trials_vs_peer": round(report.trials / hours / PEER["trials_per_core_hour"], 3),
+        "ratio_successes_vs_peer": round(report.successes / hours / PEER["successes_per_core_hour"], 3),
+        "ratio_step_speed_vs_peer": round(PEER["wall_s_per_sim_s"] / wall_per_sim, 3),
+        "python": sys.version.split()[0],
+        "warpick": warpick.__version__,
+        "numpy": np.__version__,
+    }
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
