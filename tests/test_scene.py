@@ -93,3 +93,12 @@ def test_bad_inputs(parts, three_part_scene):
     with pytest.raises(WarpickError, match="1 seeds given for 2 worlds"):
         three_part_scene.settle([1])
     assert [p.value for p in Proxy] == ["boxes", "hulls", "reference"]
+
+
+@pytest.mark.parametrize("proxy", ["hulls", "reference"])
+def test_convex_hull_proxies_settle(parts, proxy):
+    boxes = Scene([parts["l_bracket"]], part_count=2, worlds=1)
+    scene = Scene([parts["l_bracket"]], part_count=2, worlds=1, proxy=proxy)
+    assert scene.model.shape_count > boxes.model.shape_count - 2  # hulls replace the boxes
+    (pile,) = scene.settle([0])
+    assert pile.ok and pile.min_separation_m > -0.002

@@ -78,3 +78,19 @@ def test_simulate_and_inspect_commands(tmp_path, capsys):
     assert "TRUNCATED" in capsys.readouterr().out
     assert main(["simulate", "--parts", prism, "--piles", "1", "--counts", "1", "2", "--out", str(tmp_path / "x.mcap")]) == 2
     assert "2 --counts for 1 --parts" in capsys.readouterr().err
+
+
+def test_two_workers_write_two_shards(tmp_path, parts):
+    config = SimulateConfig(piles=2, trials_per_pile=1, worlds=1, workers=2, part_count=2, image_px=32)
+    report = simulate(parts, tmp_path / "run.mcap", config, progress=False)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["run-w0.mcap", "run-w1.mcap"]
+    shards = [read_shard(tmp_path / n) for n in names]
+    assert sum(len(s.trials) for s in shards) == report.trials
+    assert [len(s.piles) for s in shards] == [1, 1]
+    # The same piles as a one-worker run: pile i's seed does not depend on the split.
+    single = simulate(parts, tmp_path / "one.mcap", SimulateConfig(**{**config.__dict__, "workers": 1}), progress=False)
+    one = read_shard(tmp_path / "one.mcap")
+    first = {k: v["info"]["parts"] for k, v in shards[0].piles.items()}
+    assert all(one.piles[k]["info"]["parts"] == v for k, v in first.items())
+    assert single.piles == 2

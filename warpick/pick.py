@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
 from .errors import WarpickError
-from .scene import FINGER_PARK_Z_M, Pile, Scene
+from .scene import FINGER_PARK_POSES, Pile, Scene, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
 
@@ -37,9 +37,9 @@ KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
 class TrialConfig:
     """Motion, timing and judging of a pick trial [m, s, m/s]."""
 
-    descend_speed_m_s: float = 0.1
-    close_speed_m_s: float = 0.05
-    lift_speed_m_s: float = 0.1
+    descend_speed_m_s: float = 0.2
+    close_speed_m_s: float = 0.1
+    lift_speed_m_s: float = 0.2
     lift_m: float = 0.10
     hold_s: float = 0.3
     squeeze_m: float = 0.001
@@ -61,6 +61,8 @@ class TrialConfig:
     lifted_fraction: float = 0.5
     explode_speed_m_s: float = 5.0
     penetration_m: float = 0.006
+    check_every_steps: int = 25
+    """Steps between checks for ended trials (a world starts its next trial at a check)."""
     near_margin_m: float | None = 0.02
     """Simulate only the parts near the gripper: a part stays dynamic when its bounding circle
     comes within this margin [m] of the open fingers' reach, or overlaps (twice removed) a part
@@ -245,52 +247,36 @@ class TrialRunner:
         return int(np.ceil(t / self.scene.solver_config.dt_s)) + 8
 
     def run(self, piles: Sequence[Pile], grasps: Sequence[Grasp | None], points: Sequence[np.ndarray]) -> list[TrialResult | None]:
-        """One trial per world: ``grasps[w]`` on ``piles[w]`` (``None``: world idle).
+        """One trial per world: ``grasps[w]`` on ``piles[w]`` (``None``: world idle)."""
+        results: list[TrialResult | None] = [None] * self.scene.world_count
+        for w, _, result in self.run_queues(piles, [[] if g is None else [g] for g in grasps], points):
+            results[w] = result
+        return results
+
+    def run_queues(
+        self, piles: Sequence[Pile], grasps: Sequence[Sequence[Grasp]], points: Sequence[np.ndarray]
+    ) -> Iterator[tuple[int, int, TrialResult]]:
+        """Every grasp of ``grasps[w]`` on ``piles[w]``; yields ``(world, index, result)`` as each ends.
+
+        Worlds run at once; a world whose trial ends starts its next one at the following check
+        (every ``check_every_steps``), so no world waits for the slowest. A world with nothing
+        left, or with a discarded pile, is parked and costs nothing.
 
         Args:
             piles: the settled pile of each world.
-            grasps: the grasp of each world, or ``None`` to leave that world idle.
+            grasps: the grasps to try on each world's pile, in order.
             points: world points of each pile's depth image [H, W, 3] (:func:`heights_from_depth`).
         """
-        from .kernels.gripper import PHASE_DESCEND, PHASE_DONE, gripper_step, record_lift_heights
+        from .kernels.gripper import PHASE_DONE, gripper_step, record_lift_heights
 
         scene, cfg = self.scene, self.config
         wp = scene.wp
         n = scene.world_count
         if not (len(piles) == len(grasps) == len(points) == n):
-            raise WarpickError(f"need one pile, grasp and depth image per world ({n})")
-        start = time.perf_counter()
-        active = np.array([g is not None and p.ok for p, g in zip(piles, grasps)])
-        plans = np.zeros((n, 3))
-        openings = np.zeros(n)
-        xs, ys, yaws = np.zeros(n), np.zeros(n), np.zeros(n)
-        for w in np.flatnonzero(active):
-            plans[w] = plan_descent(points[w], grasps[w], scene, cfg)
-            openings[w] = _opening(grasps[w], scene)
-            xs[w], ys[w], yaws[w] = grasps[w].x_m, grasps[w].y_m, grasps[w].yaw_rad
-        poses = np.stack([p.poses for p in piles])
-        kept = np.ones(poses.shape[:2], dtype=bool)
-        if cfg.near_margin_m is not None:
-            for w in np.flatnonzero(active):
-                kept[w] = self._near_parts(piles[w], grasps[w], openings[w])
-        scene.set_part_poses(poses, parked=~kept)
-        z_start = np.where(active, plans[:, 0], FINGER_PARK_Z_M)
-        self.grasp_x.assign(xs.astype(np.float32))
-        self.grasp_y.assign(ys.astype(np.float32))
-        self.grasp_yaw.assign(yaws.astype(np.float32))
-        self.z_target.assign(np.where(active, plans[:, 1], FINGER_PARK_Z_M).astype(np.float32))
-        self.z_tip.assign(z_start.astype(np.float32))
-        self.phase.assign(np.where(active, int(PHASE_DESCEND), int(PHASE_DONE)).astype(np.int32))
-        self.phase_time.zero_()
-        self.blocked.zero_()
-        self.grip_opening.zero_()
-        self.z_stop.assign(z_start.astype(np.float32))
-        self.half_open.assign(np.repeat(np.where(active, openings, 0.1) / 2, 2).astype(np.float32))
-        self.z_at_lift_end.assign(scene.state.body_q.numpy()[:, 2].astype(np.float32))
-        scene.reset_separations(fingers=True, worlds=True)  # the gripper reads the last step's: none yet
-
+            raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
+        queues = [list(g) if p.ok else [] for p, g in zip(piles, grasps)]
+        trials = [None] * n  # per world: dict of the running trial, or None
         dt = scene.solver_config.dt_s
-        budget = self.max_steps(float((z_start - plans[:, 1])[active].max()) if active.any() else 0.0)
         inputs = [self.params, dt, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y, self.grasp_yaw,
                   self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
                   self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop]
@@ -301,61 +287,131 @@ class TrialRunner:
                       inputs=[self.lift_end_flag, scene.body_world, state.body_q], outputs=[self.z_at_lift_end],
                       device=scene.device)
 
-        steps = 0
-        exploded = np.zeros(n, dtype=bool)
-        while steps < budget:
-            for _ in range(50):
+        step = 0
+        self._start(piles, points, queues, trials, list(range(n)), step)
+        while any(t is not None for t in trials):
+            tick = time.perf_counter()
+            for _ in range(cfg.check_every_steps):
                 scene.step(before_collide=drive)
-            steps += 50
+            step += cfg.check_every_steps
             scene.check_contact_capacity()
-            qd = np.where(kept[..., None], scene.state.body_qd.numpy()[scene.part_bodies], 0.0)  # parked: falling
-            speed = np.linalg.norm(np.nan_to_num(qd[..., :3], nan=1e9), axis=2).max(axis=1)
-            exploded |= ~np.isfinite(qd).all(axis=(1, 2)) | (speed > cfg.explode_speed_m_s)
-            if (self.phase.numpy() == int(PHASE_DONE)).all():
-                break
-        wall = (time.perf_counter() - start) / max(int(active.sum()), 1)
-        return self._judge(piles, grasps, active, plans, openings, exploded, kept, steps * dt, wall)
-
-    def _judge(self, piles, grasps, active, plans, openings, exploded, kept, sim_s, wall_s) -> list[TrialResult | None]:
-        scene, cfg = self.scene, self.config
-        q = scene.state.body_q.numpy()
-        z_lift = self.z_at_lift_end.numpy()
-        z_stop = self.z_stop.numpy()
-        blocked = self.blocked.numpy()
-        grip = self.grip_opening.numpy()
-        sep = scene.world_part_sep.numpy()
-        results: list[TrialResult | None] = []
-        for w in range(scene.world_count):
-            if not active[w]:
-                results.append(None)
+            running = [w for w in range(n) if trials[w] is not None]
+            share = (time.perf_counter() - tick) / len(running)
+            qd = scene.state.body_qd.numpy()[scene.part_bodies]
+            phase = self.phase.numpy()
+            ended = []
+            for w in running:
+                t = trials[w]
+                t["wall_s"] += share
+                v = qd[w][t["kept"]]
+                if not np.isfinite(v).all() or np.linalg.norm(v[:, :3], axis=1).max(initial=0.0) > cfg.explode_speed_m_s:
+                    t["exploded"] = True
+                if phase[w] == int(PHASE_DONE) or step - t["start_step"] >= t["budget"]:
+                    ended.append(w)
+            if not ended:
                 continue
-            bodies = scene.part_bodies[w][kept[w]]  # parked parts took no part in the trial
-            rise = q[bodies, 2] - piles[w].poses[kept[w], 2]
-            rise_at_lift = z_lift[bodies] - piles[w].poses[kept[w], 2]
-            lifted = rise > cfg.lifted_fraction * cfg.lift_m
-            lifted_at_lift = rise_at_lift > cfg.lifted_fraction * cfg.lift_m
-            count = int(lifted.sum())
-            stray = ~scene.tray.inside_xy(q[bodies, :3], margin_m=0.01) & ~lifted
-            unstable = bool(exploded[w] or not np.isfinite(q[bodies]).all() or stray.any() or sep[w] < -cfg.penetration_m)
-            if unstable:
-                kind = "unstable"
-            elif count == 1:
-                kind = "success"
-            elif count >= 2:
-                kind = "multi"
-            elif blocked[w]:
-                kind = "blocked"
-            elif lifted_at_lift.any():
-                kind = "slip"
-            else:
-                kind = "miss"
-            results.append(
-                TrialResult(
-                    world=w, grasp=grasps[w], opening_m=float(openings[w]), z_start_m=float(plans[w, 0]),
-                    z_target_m=float(plans[w, 1]), z_stop_m=float(z_stop[w]),
-                    descent_depth_m=float(plans[w, 2] - z_stop[w]),
-                    success=kind == "success", lifted_count=count, kind=kind, blocked=bool(blocked[w]),
-                    grip_opening_m=float(grip[w]), sim_s=sim_s, wall_s=wall_s,
-                )
-            )
-        return results
+            state = self._read_state()
+            for w in ended:
+                t = trials[w]
+                yield w, t["index"], self._judge(w, piles[w], t, state, (step - t["start_step"]) * dt)
+            self._start(piles, points, queues, trials, ended, step)
+
+    def _start(self, piles, points, queues, trials, worlds, step) -> None:
+        """Begin the next queued trial in each of ``worlds`` (or park the world when none is left)."""
+        from .kernels.gripper import PHASE_DESCEND, PHASE_DONE
+
+        scene, cfg = self.scene, self.config
+        wp = scene.wp
+        arrays = {name: getattr(self, name).numpy().copy() for name in (
+            "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "phase", "phase_time", "blocked", "grip_opening",
+            "z_stop", "half_open", "z_at_lift_end")}
+        finger_sep = scene.finger_sep.numpy().copy()
+        world_sep = scene.world_part_sep.numpy().copy()
+        q = scene.state.body_q.numpy().copy()
+        qd = scene.state.body_qd.numpy().copy()
+        for w in worlds:
+            previous = trials[w]
+            trials[w] = None
+            bodies = scene.part_bodies[w]
+            fingers = scene.finger_bodies[w]
+            if not queues[w]:
+                arrays["phase"][w] = int(PHASE_DONE)
+                q[bodies, :3] = park_positions(w, np.arange(len(bodies)))
+                qd[bodies] = 0.0
+                q[fingers], qd[fingers] = FINGER_PARK_POSES, 0.0
+                continue
+            grasp = queues[w].pop(0)
+            index = 0 if previous is None else previous["index"] + 1
+            z_start, z_target, h_centre = plan_descent(points[w], grasp, scene, cfg)
+            opening = _opening(grasp, scene)
+            kept = np.ones(len(bodies), dtype=bool)
+            if cfg.near_margin_m is not None:
+                kept = self._near_parts(piles[w], grasp, opening)
+            poses = piles[w].poses.copy()
+            poses[~kept, :3] = park_positions(w, np.flatnonzero(~kept))
+            q[bodies] = poses
+            qd[bodies] = 0.0
+            arrays["grasp_x"][w], arrays["grasp_y"][w], arrays["grasp_yaw"][w] = grasp.x_m, grasp.y_m, grasp.yaw_rad
+            arrays["z_target"][w], arrays["z_tip"][w], arrays["z_stop"][w] = z_target, z_start, z_start
+            arrays["phase"][w], arrays["phase_time"][w] = int(PHASE_DESCEND), 0.0
+            arrays["blocked"][w], arrays["grip_opening"][w] = 0, 0.0
+            arrays["half_open"][2 * w : 2 * w + 2] = opening / 2
+            arrays["z_at_lift_end"][bodies] = poses[:, 2]
+            finger_sep[2 * w : 2 * w + 2] = 1.0e6  # the gripper reads the last step's: none yet
+            world_sep[w] = 1.0e6
+            trials[w] = {"index": index, "grasp": grasp, "plan": (z_start, z_target, h_centre), "opening": opening,
+                         "kept": kept, "start_step": step, "budget": self.max_steps(z_start - z_target),
+                         "exploded": False, "wall_s": 0.0}
+        for name, values in arrays.items():
+            getattr(self, name).assign(values)
+        scene.finger_sep.assign(finger_sep)
+        scene.world_part_sep.assign(world_sep)
+        scene.state.body_q.assign(wp.array(q, dtype=wp.transform, device=scene.device))
+        scene.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=scene.device))
+
+    def _read_state(self) -> dict:
+        scene = self.scene
+        return {
+            "q": scene.state.body_q.numpy().copy(),
+            "z_lift": self.z_at_lift_end.numpy().copy(),
+            "z_stop": self.z_stop.numpy().copy(),
+            "blocked": self.blocked.numpy().copy(),
+            "grip": self.grip_opening.numpy().copy(),
+            "sep": scene.world_part_sep.numpy().copy(),
+        }
+
+    def _judge(self, w: int, pile: Pile, t: dict, state: dict, sim_s: float) -> TrialResult:
+        """The outcome of world ``w``'s trial ``t`` from the parts' heights (module docstring)."""
+        scene, cfg = self.scene, self.config
+        kept = t["kept"]
+        bodies = scene.part_bodies[w][kept]  # parked parts took no part in the trial
+        q = state["q"]
+        rise = q[bodies, 2] - pile.poses[kept, 2]
+        rise_at_lift = state["z_lift"][bodies] - pile.poses[kept, 2]
+        lifted = rise > cfg.lifted_fraction * cfg.lift_m
+        lifted_at_lift = rise_at_lift > cfg.lifted_fraction * cfg.lift_m
+        count = int(lifted.sum())
+        stray = ~scene.tray.inside_xy(q[bodies, :3], margin_m=0.01) & ~lifted
+        unstable = bool(t["exploded"] or not np.isfinite(q[bodies]).all() or stray.any()
+                        or state["sep"][w] < -cfg.penetration_m)
+        blocked = bool(state["blocked"][w])
+        if unstable:
+            kind = "unstable"
+        elif count == 1:
+            kind = "success"
+        elif count >= 2:
+            kind = "multi"
+        elif blocked:
+            kind = "blocked"
+        elif lifted_at_lift.any():
+            kind = "slip"
+        else:
+            kind = "miss"
+        z_start, z_target, h_centre = t["plan"]
+        z_stop = float(state["z_stop"][w])
+        return TrialResult(
+            world=w, grasp=t["grasp"], opening_m=float(t["opening"]), z_start_m=float(z_start),
+            z_target_m=float(z_target), z_stop_m=z_stop, descent_depth_m=float(h_centre - z_stop),
+            success=kind == "success", lifted_count=count, kind=kind, blocked=blocked,
+            grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"],
+        )

@@ -24,6 +24,14 @@ from .mesh import Part
 
 FINGER_PARK_Z_M = 1.0
 """Height [m] at which idle fingers wait, far above any pile."""
+FINGER_PARK_POSES = np.array([[0.0, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1], [0.1, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1]])
+"""Poses of a world's two idle fingers [m, xyzw]."""
+
+
+def park_positions(world: int, part_index: np.ndarray) -> np.ndarray:
+    """Where parts wait out of the scene [m]: 50 m below the tray, 0.5 m apart, touching nothing."""
+    k = np.asarray(part_index)
+    return np.column_stack([0.5 * k - 5.0, np.full(len(k), 0.5 * world - 5.0), np.full(len(k), -50.0)])
 
 
 class Proxy(str, Enum):
@@ -287,7 +295,7 @@ class Scene:
         g = self.gripper
         for side in range(2):
             body = world.add_body(
-                xform=wp.transform((0.1 * side, 0.0, FINGER_PARK_Z_M), wp.quat_identity()), is_kinematic=True,
+                xform=wp.transform(tuple(FINGER_PARK_POSES[side, :3]), wp.quat_identity()), is_kinematic=True,
                 label=f"finger{side}",
             )
             world.add_shape_box(body, hx=g.finger_thickness_m / 2, hy=g.finger_width_m / 2, hz=g.finger_length_m / 2,
@@ -404,14 +412,14 @@ class Scene:
         qd = self.state.body_qd.numpy()
         poses = np.array(poses_per_world, dtype=np.float64).reshape(self.world_count, -1, 7)
         if parked is not None:
-            w, k = np.nonzero(parked)
-            poses[w, k, :3] = np.column_stack([0.5 * k - 5.0, 0.5 * w - 5.0, np.full(len(k), -50.0)])
+            for w in range(self.world_count):
+                k = np.flatnonzero(parked[w])
+                poses[w, k, :3] = park_positions(w, k)
         q[self.part_bodies.ravel()] = poses.reshape(-1, 7)
         qd[self.part_bodies.ravel()] = 0.0
         for w in range(self.world_count):
-            for side, b in enumerate(self.finger_bodies[w]):
-                q[b] = [0.1 * side, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1]
-                qd[b] = 0.0
+            q[self.finger_bodies[w]] = FINGER_PARK_POSES
+            qd[self.finger_bodies[w]] = 0.0
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
 

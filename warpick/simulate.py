@@ -236,7 +236,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                             writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config), time_ns=t0)
                             report.timings_s["write"] += time.perf_counter() - tick
                         points.append(np.zeros((1, 1, 3)))
-                        grasps.append([None] * config.trials_per_pile)
+                        grasps.append([])
                         continue
                     tick = time.perf_counter()
                     depth = renderer.render(pile.poses)
@@ -253,21 +253,19 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                                                     position_noise_m=config.position_noise_m,
                                                     random_share=config.random_share))
                     else:
-                        grasps.append([None] * config.trials_per_pile)
-                for k in range(config.trials_per_pile):
+                        grasps.append([])  # an idle world: parked
+                tick = time.perf_counter()
+                for w, k, result in runner.run_queues(piles, grasps, points):
+                    picked = time.perf_counter()
+                    report.timings_s["pick"] += picked - tick
+                    writer.write_trial(_trial_record(pile_ids[w], k, result, camera, config), time_ns=t0)
+                    report.trials += 1
+                    report.successes += int(result.success)
+                    report.kinds[result.kind] += 1
+                    progress(result.success)
                     tick = time.perf_counter()
-                    results = runner.run(piles, [g[k] for g in grasps], points)
-                    report.timings_s["pick"] += time.perf_counter() - tick
-                    tick = time.perf_counter()
-                    for result in results:
-                        if result is None:
-                            continue
-                        writer.write_trial(_trial_record(pile_ids[result.world], k, result, camera, config), time_ns=t0)
-                        report.trials += 1
-                        report.successes += int(result.success)
-                        report.kinds[result.kind] += 1
-                        progress(result.success)
-                    report.timings_s["write"] += time.perf_counter() - tick
+                    report.timings_s["write"] += tick - picked
+                report.timings_s["pick"] += time.perf_counter() - tick
         except KeyboardInterrupt:
             report.interrupted = True  # the writer still finishes the file
     return report
