@@ -18,8 +18,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e ".[test]"
 	touch $@
 
+DEMO_PARTS := data/parts/hex_prism.obj data/parts/hex_nut.obj data/parts/l_bracket.obj data/parts/pipe_tee.obj
+
 demo: $(VENV)/.installed
 	$(VENV)/bin/warpick decompose data/parts/*.obj --out out/demo/decomposition.json --preview out/demo/preview.png
+	$(VENV)/bin/warpick simulate --parts $(DEMO_PARTS) --part-count 12 --piles 4 --trials-per-pile 8 \
+		--out out/demo/trials.mcap --overwrite
+	$(VENV)/bin/warpick inspect out/demo/trials.mcap --png out/demo/pile.png
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q

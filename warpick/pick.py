@@ -228,9 +228,9 @@ class TrialRunner:
         reach = np.hypot(opening / 2 + scene.gripper.finger_thickness_m, scene.gripper.finger_width_m / 2)
         gap = np.linalg.norm(xy - [grasp.x_m, grasp.y_m], axis=1) - radius - reach
         kept = gap <= self.config.near_margin_m
+        touching = np.linalg.norm(xy[:, None] - xy[None], axis=2) <= radius[:, None] + radius[None]
         for _ in range(2):  # what the kept parts lean on or lie under
-            d = np.linalg.norm(xy[:, None] - xy[None], axis=2) - radius[:, None] - radius[None]
-            kept = kept | ((d <= 0) & kept[None, :]).any(axis=1)
+            kept = kept | (touching & kept[None, :]).any(axis=1)
         return kept
 
     def max_steps(self, z_drop_m: float) -> int:
