@@ -1,6 +1,6 @@
 """Trial-generation throughput on this machine, against the PyBullet peer's figures.
 
-Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 16] [--trials-per-pile 20] [--worlds 16]
+Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 32] [--trials-per-pile 20] [--worlds 32]
 
 Generates 15-part piles of bundled parts (box proxies, 2 ms steps) with one worker (one core),
 then times one reference 15-part pile settling alone. Prints, last, one JSON line:
@@ -29,9 +29,9 @@ PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--piles", type=int, default=16)
+    parser.add_argument("--piles", type=int, default=32)
     parser.add_argument("--trials-per-pile", type=int, default=20)
-    parser.add_argument("--worlds", type=int, default=16)
+    parser.add_argument("--worlds", type=int, default=32)
     parser.add_argument("--parts-per-pile", type=int, default=15)
     args = parser.parse_args()
 

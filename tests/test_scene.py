@@ -102,3 +102,11 @@ def test_convex_hull_proxies_settle(parts, proxy):
     assert scene.model.shape_count > boxes.model.shape_count - 2  # hulls replace the boxes
     (pile,) = scene.settle([0])
     assert pile.ok and pile.min_separation_m > -0.002
+
+
+def test_full_contact_buffer_is_an_error(parts):
+    from warpick.scene import SolverConfig
+
+    scene = Scene([parts["hex_nut"]], part_count=3, worlds=1, solver=SolverConfig(contacts_per_body=1))
+    with pytest.raises(WarpickError, match=r"contact buffer is full .* raise SolverConfig.contacts_per_body"):
+        scene.settle([0])

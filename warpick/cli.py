@@ -214,8 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="output shard (-wK per worker)")
     sim.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (0)")
     sim.add_argument("--workers", type=_positive_int, default=1, metavar="W", help="processes, one per core (1)")
-    sim.add_argument("--worlds", type=_positive_int, default=16, metavar="B",
-                     help="worlds stepped together per worker (16; at most its piles)")
+    sim.add_argument("--worlds", type=_positive_int, default=32, metavar="B",
+                     help="worlds stepped together per worker (32; at most its piles)")
     sim.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="boxes", help="collision proxy")
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")

@@ -33,7 +33,7 @@ class SimulateConfig:
     piles: int = 10
     trials_per_pile: int = 16
     seed: int = 0
-    worlds: int = 16
+    worlds: int = 32
     """Worlds per model, stepped together (capped at a worker's pile count)."""
     workers: int = 1
     proxy: str = "boxes"
