@@ -48,6 +48,12 @@ _EXPORTS = {
     "TrialResult": "pick",
     "TrialRunner": "pick",
     "sample_grasps": "pick",
+    # learning
+    "FeatureConfig": "features",
+    "GraspCNN": "model",
+    "NetConfig": "model",
+    "GraspDataModule": "data",
+    "GraspModule": "train",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -104,3 +104,23 @@ def save_trials_picture(path: str | Path, depth_m: np.ndarray, info: dict, trial
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def save_confusion_picture(path: str | Path, ours: dict, paper: dict) -> Path:
+    """The confusion matrix in the paper's Table II layout, ours beside the paper's."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    for ax, (name, t) in zip(axes, (("warpick", ours), ("paper", paper))):
+        grid = np.array([[t["TP"], t["FP"]], [t["FN"], t["TN"]]], dtype=float)
+        ax.imshow(grid, cmap="Blues")
+        for (i, j), label in zip([(0, 0), (0, 1), (1, 0), (1, 1)], ["TP", "FP", "FN", "TN"]):
+            ax.text(j, i, f"{label}\n{int(grid[i, j])}", ha="center", va="center", fontsize=11)
+        ax.set_xticks([0, 1], ["actual success", "actual failure"])
+        ax.set_yticks([0, 1], ["predicted\nsuccess", "predicted\nfailure"])
+        ax.set_title(f"{name}: P {t['precision']:.3f}  R {t['recall']:.3f}  F {t['F']:.3f}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,188 @@
+"""Training: Table I's structure, overfitting, augmentation = rendering the turned scene, split, CLI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from warpick import WarpickError
+from warpick.camera import DepthRenderer, OrthoCamera
+from warpick.data import DIHEDRAL, GraspDataModule, balance, load_trials, split_by_pile
+from warpick.features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
+from warpick.log import ShardWriter
+from warpick.model import CPU_SMALL, PAPER, GraspCNN, NetConfig
+from warpick.train import GraspModule, confusion_table, main
+
+from conftest import ROOT
+
+TINY = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddings=(0, 0, 1, 1),
+                 channels=(4, 8, 8, 8), fc=16, dropout=0.0)
+
+
+def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0):
+    """A synthetic shard: random-box depth images, trials with alternating (or given) labels."""
+    rng = np.random.default_rng(0)
+    camera = OrthoCamera(size, size, 0.002).to_dict()
+    with ShardWriter(path, metadata={"config": {"gripper": {"finger_thickness_m": 0.008, "finger_width_m": 0.02}}}) as w:
+        for p in range(piles):
+            depth = np.full((size, size), 0.5, np.float32)
+            for _ in range(5):
+                u, v = rng.integers(0, size - 20, 2)
+                depth[v : v + 20, u : u + 12] = rng.uniform(0.45, 0.49)
+            w.write_pile(f"p{p}", depth, {"camera": camera, "tray": {}, "parts": []}, time_ns=p)
+            for k in range(trials):
+                ok = bool((k + p) % 2) if labels is None else labels
+                w.write_trial({"pile_id": f"p{p}", "x_m": 0.0, "y_m": 0.0, "u_px": float(rng.uniform(20, size - 20)),
+                               "v_px": float(rng.uniform(20, size - 20)), "yaw_rad": float(rng.uniform(0, math.pi)),
+                               "opening_m": 0.04, "success": ok, "kind": "success" if ok else "miss"}, time_ns=p)
+    return path
+
+
+def test_layer_structure_follows_table_i():
+    net = GraspCNN(PAPER)
+    convs = {name: m for name, m in net.named_modules() if isinstance(m, torch.nn.Conv2d)}
+    shapes = [(m.in_channels, m.out_channels, m.kernel_size) for m in convs.values()]
+    assert shapes == [(1, 32, (16, 16)), (32, 64, (8, 8)), (1, 32, (16, 16)), (32, 64, (8, 8)),
+                      (128, 64, (5, 5)), (64, 64, (3, 3))]  # 1A, 2A, 1B, 2B, 3 (after the merge), 4
+    pools = [m for m in net.modules() if isinstance(m, torch.nn.MaxPool2d)]
+    assert len(pools) == 6 and all(p.kernel_size == 2 for p in pools)
+    fcs = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    assert [(f.in_features, f.out_features) for f in fcs] == [(4 * 4 * 64, 1024), (1024, 1024), (1024, 2)]
+    assert [m.p for m in net.modules() if isinstance(m, torch.nn.Dropout)] == [0.5, 0.5]
+    assert net.layer_sizes() == [59, 26, 11, 4]  # paper: 55, 24, 10, 4
+    out = net(torch.zeros(2, 1, 250, 250), torch.zeros(2, 1, 250, 250))
+    assert out.shape == (2, 2)
+    small = GraspCNN(CPU_SMALL)
+    assert small(torch.zeros(1, 1, 125, 125), torch.zeros(1, 1, 125, 125)).shape == (1, 2)
+    scripted = torch.jit.script(small.eval())
+    x = torch.rand(3, 1, 125, 125)
+    torch.testing.assert_close(scripted(x, x), small(x, x))
+
+
+def test_tiny_synthetic_set_is_overfitted():
+    torch.manual_seed(0)
+    net = GraspCNN(TINY)
+    depth, gripper = torch.rand(16, 1, 32, 32), torch.rand(16, 1, 32, 32)
+    label = torch.arange(16) % 2
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(300):
+        opt.zero_grad()
+        loss = torch.nn.functional.cross_entropy(net(depth, gripper), label)
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.02
+
+
+@pytest.mark.parametrize(("turns", "flip"), DIHEDRAL)
+def test_turned_gripper_image_is_the_turned_yaw(turns, flip):
+    cfg = FeatureConfig(crop_px=64, input_px=64, pixel_size_m=0.001)
+    yaw, opening = torch.tensor([0.3, 1.2, 2.9]), torch.tensor([0.03, 0.04, 0.02])
+    turned = augment_images(gripper_images(yaw, opening, cfg), turns, flip)
+    torch.testing.assert_close(turned, gripper_images(rotate_yaw(yaw, turns, flip), opening, cfg))
+
+
+@pytest.mark.parametrize("turns", [1, 2, 3])
+def test_turned_depth_crop_is_the_render_of_the_turned_scene(turns):
+    """Turning the crop by k quarter turns = rendering the scene turned k x 90 deg about the grasp."""
+    camera = OrthoCamera(96, 96, 0.002, position_m=(0.0, 0.0, 0.5))
+    u, v = 47.5, 50.5  # an even crop's centre lies between pixels: turn the scene about that point
+    grasp = camera.pixel_to_world(u, v, 0.5)
+    rng = np.random.default_rng(1)
+    boxes = []
+    for _ in range(6):
+        box = trimesh.creation.box(extents=rng.uniform(0.01, 0.04, 3),
+                                   transform=trimesh.transformations.euler_matrix(*rng.uniform(0, 3, 3)))
+        box.apply_translation([*rng.uniform(-0.05, 0.05, 2), 0.02])
+        boxes.append(box)
+    scene = trimesh.util.concatenate(boxes)
+    turned = scene.copy().apply_transform(
+        trimesh.transformations.rotation_matrix(turns * math.pi / 2, [0, 0, 1], point=[grasp[0], grasp[1], 0]))
+    cfg = FeatureConfig(crop_px=64, input_px=64, pixel_size_m=0.002)
+    render = lambda mesh: torch.from_numpy(DepthRenderer(camera, [mesh], [0]).render())  # noqa: E731
+    at = (torch.tensor([u]), torch.tensor([v]))
+    crop = depth_crops(render(scene), *at, cfg)
+    crop_of_turned = depth_crops(render(turned), *at, cfg)
+    same = (augment_images(crop, turns, False) - crop_of_turned).abs() < 1e-4
+    assert same.float().mean() > 0.99
+    # ... and the yaw turns with it: a world turn of +90 deg is rotate_yaw(turns=1).
+    assert float(rotate_yaw(torch.tensor([0.2]), turns, False)) == pytest.approx((0.2 + turns * math.pi / 2) % math.pi)
+
+
+def test_split_keeps_piles_whole_and_balance(tmp_path):
+    table = load_trials([write_shard(tmp_path / "a.mcap", piles=20)])
+    train, val = split_by_pile(table, 0.1, seed=3)
+    assert set(table.pile[train]).isdisjoint(table.pile[val]) and len(val) > 0
+    assert sorted(np.concatenate([train, val]).tolist()) == list(range(len(table.label)))
+    assert split_by_pile(table, 0.1, seed=3)[1].tolist() == val.tolist()
+    kept = balance(train, table.label, 0)
+    assert (table.label[kept] == 1).sum() == (table.label[kept] == 0).sum()
+
+
+def test_datamodule_batches(tmp_path):
+    write_shard(tmp_path / "a.mcap")
+    dm = GraspDataModule([str(tmp_path / "*.mcap")], batch_size=4, crop_px=64, input_px=32, augment=8)
+    dm.setup("fit")
+    depth, gripper, label = next(iter(dm.train_dataloader()))
+    assert depth.shape == gripper.shape == (4, 1, 32, 32) and label.dtype == torch.int64
+    assert 0.0 <= depth.min() and depth.max() <= dm.features.depth_clip
+    assert len(dm.train_dataloader().dataset) == 8 * len(dm.train_indices)
+    assert dm.pile_keys(dm.train_indices).isdisjoint(dm.pile_keys(dm.val_indices))
+
+
+def test_bad_training_input(tmp_path):
+    with pytest.raises(WarpickError, match="no MCAP files given"):
+        GraspDataModule([])
+    with pytest.raises(WarpickError, match="none-.*: no files match"):
+        GraspDataModule([str(tmp_path / "none-*.mcap")]).setup("fit")
+    one_class = write_shard(tmp_path / "ones.mcap", labels=True)
+    with pytest.raises(WarpickError, match="only successes in .*ones.mcap"):
+        load_trials([one_class])
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap")
+    with pytest.raises(WarpickError, match="junk.mcap: not a warpick MCAP shard"):
+        load_trials([junk])
+    good = write_shard(tmp_path / "good.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good.read_bytes()[: int(good.stat().st_size * 0.7)])
+    with pytest.warns(UserWarning, match="cut.mcap: truncated"):
+        table = load_trials([cut])
+    assert 0 < len(table.label) < 60
+
+
+def test_confusion_table():
+    t = confusion_table(torch.tensor([[466, 134], [164, 436]]))
+    assert (t["TP"], t["FP"], t["FN"], t["TN"]) == (436, 134, 164, 466)
+    assert (t["precision"], t["recall"], t["F"]) == (0.765, 0.727, 0.745)  # the paper's Table II
+
+
+def test_cli_fit_one_step(tmp_path):
+    shard = write_shard(tmp_path / "a.mcap")
+    main(["fit", "--config", str(ROOT / "configs" / "cpu-small.yaml"), f"--data.paths=[{shard}]",
+          "--trainer.max_steps=1", "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path / 'run'}",
+          "--data.batch_size=4"])
+    (ckpt,) = (tmp_path / "run" / "checkpoints").glob("last.ckpt")
+    saved = torch.load(ckpt, weights_only=False)
+    assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
+    module = GraspModule.load_from_checkpoint(ckpt)
+    assert module.features.crop_px == 250
+
+
+def test_depth_crop_matches_numpy_slicing():
+    from warpick.features import normalise_depth
+
+    rng = np.random.default_rng(2)
+    image = rng.uniform(0.4, 0.5, (40, 50)).astype(np.float32)
+    cfg = FeatureConfig(crop_px=16, input_px=16, pixel_size_m=0.001)
+    u = np.array([25.2, 0.0, 49.0, -3.0, 10.6])
+    v = np.array([20.0, 0.4, 39.0, 5.0, 44.0])
+    ours = depth_crops(torch.from_numpy(image), torch.from_numpy(u), torch.from_numpy(v), cfg)
+    padded = np.pad(image, 16, constant_values=np.nan)
+    for k in range(len(u)):
+        top, left = int(round(v[k] - 7.5)), int(round(u[k] - 7.5))
+        ref = padded[top + 16 : top + 32, left + 16 : left + 32]
+        expected = normalise_depth(torch.from_numpy(ref)[None, None], cfg)[0]
+        torch.testing.assert_close(ours[k], expected)

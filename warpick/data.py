@@ -1,0 +1,214 @@
+"""Training data from MCAP shards: a ``LightningDataModule`` of (depth crop, gripper image, label).
+
+- Reads one or many shards (paths or globs) with :func:`warpick.log.read_shard`; a truncated
+  shard is used up to its last chunk, with a warning.
+- Channels as in :mod:`warpick.features` (shared with the planner); label 1 = success.
+- Split 90 % / 10 % **by pile** (no pile in both), seeded; the validation split doubles as the
+  test split.
+- Class balance as in the paper: failures subsampled to the number of successes in each split
+  (``balance="subsample"``), or ``"weight"`` (keep all; :attr:`class_weights` for the loss),
+  or ``"none"``.
+- Augmentation (training only): each sample appears in ``augment`` of the 8 flips × quarter
+  turns of its channels (identity first), the yaw turned with them (``augment=6`` grows the
+  paper's 10,800 to 64,800).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Literal
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from .errors import WarpickError
+from .features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
+from .log import expand_paths, read_shard
+
+DIHEDRAL = [(k, flip) for flip in (False, True) for k in range(4)]
+"""The 8 image symmetries as (quarter turns, left-right flip); identity first."""
+
+
+@dataclass
+class TrialTable:
+    """Every usable trial: which pile, where, how, and its label."""
+
+    depths: list[torch.Tensor]
+    """One depth image [H, W] (metres) per pile."""
+    pile_keys: list[str]
+    """Shard path + pile id, per pile."""
+    pile: np.ndarray
+    u_px: np.ndarray
+    v_px: np.ndarray
+    yaw_rad: np.ndarray
+    opening_m: np.ndarray
+    label: np.ndarray
+    pixel_size_m: float
+    gripper: dict
+    """The gripper the trials were run with (``Gripper.to_dict()`` of the run's config)."""
+
+
+def load_trials(paths) -> TrialTable:
+    """Read every trial with its pile's depth from the shards; errors name the file."""
+    depths, keys, rows, pixel_size, gripper = [], [], [], None, None
+    files = expand_paths(paths)
+    for path in files:
+        shard = read_shard(path)
+        config = json.loads(shard.metadata.get("config", "{}"))
+        shard_gripper = config.get("gripper", {})
+        if gripper is None:
+            gripper = shard_gripper
+        elif shard_gripper and shard_gripper != gripper:
+            raise WarpickError(f"{path}: gripper {shard_gripper} differs from the other shards' {gripper}")
+        if shard.truncated:
+            warnings.warn(f"{path}: truncated (the writer did not finish); using its {len(shard.trials)} complete "
+                          "trials", stacklevel=2)
+        index = {}
+        for pile_id, pile in shard.piles.items():
+            info = pile.get("info")
+            if info is None or "depth" not in pile:
+                continue
+            camera = info["camera"]
+            if camera.get("kind") != "orthographic":
+                raise WarpickError(f"{path}: pile {pile_id} has a {camera.get('kind')} camera; training reads "
+                                   "orthographic depth")
+            size = float(camera["pixel_size_m"])
+            if pixel_size is None:
+                pixel_size = size
+            elif abs(size - pixel_size) > 1e-12:
+                raise WarpickError(f"{path}: pixel size {size} m differs from the other shards' {pixel_size} m")
+            index[pile_id] = len(depths)
+            depths.append(torch.from_numpy(pile["depth"]))
+            keys.append(f"{path}:{pile_id}")
+        for t in shard.trials:
+            if t["pile_id"] in index:
+                rows.append((index[t["pile_id"]], t["u_px"], t["v_px"], t["yaw_rad"], t["opening_m"], int(bool(t["success"]))))
+    if not rows:
+        raise WarpickError(f"no trials with a depth image in {', '.join(map(str, files))}")
+    arr = np.array(rows, dtype=np.float64)
+    labels = arr[:, 5].astype(np.int64)
+    if labels.min() == labels.max():
+        only = "successes" if labels[0] else "failures"
+        raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
+    return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
+                      float(pixel_size), gripper or {})
+
+
+def split_by_pile(table: TrialTable, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Trial indices (train, val): whole piles go to one side, seeded."""
+    piles = np.unique(table.pile)
+    rng = np.random.default_rng(seed)
+    rng.shuffle(piles)
+    n_val = min(max(int(math.ceil(val_fraction * len(piles))), 1 if len(piles) > 1 else 0), len(piles) - 1)
+    val_piles = set(piles[:n_val].tolist())
+    in_val = np.array([p in val_piles for p in table.pile])
+    return np.flatnonzero(~in_val), np.flatnonzero(in_val)
+
+
+def balance(indices: np.ndarray, labels: np.ndarray, seed: int) -> np.ndarray:
+    """Subsample the larger class to the size of the smaller (the paper: failures to successes)."""
+    rng = np.random.default_rng(seed)
+    pos, neg = indices[labels[indices] == 1], indices[labels[indices] == 0]
+    n = min(len(pos), len(neg))
+    keep = np.concatenate([rng.permutation(pos)[:n], rng.permutation(neg)[:n]])
+    return np.sort(keep)
+
+
+class GraspDataset(Dataset):
+    """(depth [1, N, N], gripper [1, N, N], label) per (trial, symmetry) pair."""
+
+    def __init__(self, table: TrialTable, indices: np.ndarray, features: FeatureConfig, *, augment: int = 1):
+        self.table, self.indices, self.features = table, np.asarray(indices), features
+        self.symmetries = DIHEDRAL[: max(1, min(int(augment), len(DIHEDRAL)))]
+
+    def __len__(self) -> int:
+        return len(self.indices) * len(self.symmetries)
+
+    def __getitem__(self, item: int):
+        i = int(self.indices[item // len(self.symmetries)])
+        turns, flip = self.symmetries[item % len(self.symmetries)]
+        t = self.table
+        depth = depth_crops(t.depths[t.pile[i]], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), self.features)[0]
+        yaw = torch.tensor([t.yaw_rad[i]], dtype=torch.float32)
+        gripper = gripper_images(rotate_yaw(yaw, turns, flip), torch.tensor([t.opening_m[i]]), self.features)[0]
+        return augment_images(depth, turns, flip), gripper, torch.tensor(t.label[i])
+
+
+class GraspDataModule(L.LightningDataModule):
+    """Trials of MCAP shards as training batches (see the module docstring).
+
+    Args:
+        paths: shard paths or glob patterns.
+        batch_size: samples per batch.
+        val_fraction: share of piles held out for validation (and test).
+        seed: seed of the split and of the class balancing.
+        balance: ``subsample`` (the paper), ``weight`` or ``none``.
+        augment: how many of the 8 flips × quarter turns each training sample appears in (1-8).
+        crop_px: depth crop side in source pixels; input_px: side the network sees.
+        depth_scale_m: depth normalisation scale [m].
+        num_workers: DataLoader worker processes.
+    """
+
+    def __init__(
+        self,
+        paths: list[str],
+        batch_size: int = 32,
+        val_fraction: float = 0.1,
+        seed: int = 0,
+        balance: Literal["subsample", "weight", "none"] = "subsample",
+        augment: int = 1,
+        crop_px: int = 250,
+        input_px: int = 250,
+        depth_scale_m: float = 0.05,
+        num_workers: int = 0,
+    ):
+        super().__init__()
+        if not paths:
+            raise WarpickError("no MCAP files given (--data.paths)")
+        if not 1 <= augment <= 8:
+            raise WarpickError(f"augment must be 1..8 (symmetries per sample), got {augment}")
+        self.save_hyperparameters()
+        self.table: TrialTable | None = None
+        self.features: FeatureConfig | None = None
+        self.class_weights: torch.Tensor | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.table is not None:
+            return
+        h = self.hparams
+        self.table = load_trials(h.paths)
+        fingers = {k: self.table.gripper[k] for k in ("finger_thickness_m", "finger_width_m") if k in self.table.gripper}
+        self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
+                                      depth_scale_m=h.depth_scale_m, **fingers)
+        train, val = split_by_pile(self.table, h.val_fraction, h.seed)
+        if h.balance == "subsample":
+            train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)
+        if h.balance == "weight":
+            counts = np.bincount(self.table.label[train], minlength=2).astype(np.float64)
+            self.class_weights = torch.tensor(counts.sum() / (2 * np.maximum(counts, 1)), dtype=torch.float32)
+        if len(train) == 0:
+            raise WarpickError("no training samples after the split and class balance; give more piles")
+        self.train_indices, self.val_indices = train, val
+
+    def _loader(self, indices, *, augment: int, shuffle: bool) -> DataLoader:
+        dataset = GraspDataset(self.table, indices, self.features, augment=augment)
+        return DataLoader(dataset, batch_size=self.hparams.batch_size, shuffle=shuffle,
+                          num_workers=self.hparams.num_workers, generator=torch.Generator().manual_seed(self.hparams.seed))
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_indices, augment=self.hparams.augment, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_indices, augment=1, shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self.val_dataloader()
+
+    def pile_keys(self, indices: np.ndarray) -> set[str]:
+        """The piles (shard:pile id) behind trial indices."""
+        return {self.table.pile_keys[self.table.pile[i]] for i in indices}

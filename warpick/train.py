@@ -1,0 +1,193 @@
+"""Training the grasp CNN with PyTorch Lightning; the ``warpick-train`` LightningCLI.
+
+``warpick-train fit --config configs/paper.yaml --data.paths '[runs/*.mcap]'``, then
+``warpick-train test --config ... --ckpt_path best``. Cross-entropy over (failure, success),
+Adam or SGD with an optional cosine or step schedule. Metrics at p(success) > 0.5: accuracy,
+precision, recall, F1, confusion matrix, calibration error. The feature settings (crop,
+normalisation, pixel size, gripper geometry) travel in the checkpoint under ``warpick_features``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import lightning as L
+import torch
+import torchmetrics
+from torch import nn
+
+from .features import FeatureConfig
+from .model import GraspCNN, NetConfig
+
+PAPER_TABLE_II = {"TP": 436, "FP": 134, "FN": 164, "TN": 466, "precision": 0.765, "recall": 0.727, "F": 0.745}
+
+
+def _metrics(prefix: str) -> torchmetrics.MetricCollection:
+    return torchmetrics.MetricCollection(
+        {
+            "accuracy": torchmetrics.classification.BinaryAccuracy(),
+            "precision": torchmetrics.classification.BinaryPrecision(),
+            "recall": torchmetrics.classification.BinaryRecall(),
+            "f1": torchmetrics.classification.BinaryF1Score(),
+            "calibration_error": torchmetrics.classification.BinaryCalibrationError(n_bins=10),
+        },
+        prefix=prefix,
+    )
+
+
+class GraspModule(L.LightningModule):
+    """The grasp CNN with its loss, optimiser, schedule and metrics.
+
+    Args:
+        input_px, kernels, strides, paddings, channels, fc, dropout: the network (:class:`NetConfig`;
+            ``input_px`` is linked from the data module by the CLI).
+        lr: learning rate; weight_decay: L2 penalty.
+        optimizer: ``adam`` or ``sgd`` (with ``momentum``).
+        scheduler: ``none``, ``cosine`` (over ``max_epochs`` of the trainer) or ``step``
+            (``step_size`` epochs, factor ``gamma``).
+    """
+
+    def __init__(
+        self,
+        input_px: int = 250,
+        kernels: tuple[int, int, int, int] = (16, 8, 5, 3),
+        strides: tuple[int, int, int, int] = (2, 1, 1, 1),
+        paddings: tuple[int, int, int, int] = (0, 0, 0, 0),
+        channels: tuple[int, int, int, int] = (32, 64, 64, 64),
+        fc: int = 1024,
+        dropout: float = 0.5,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        optimizer: Literal["adam", "sgd"] = "adam",
+        momentum: float = 0.9,
+        scheduler: Literal["none", "cosine", "step"] = "none",
+        step_size: int = 10,
+        gamma: float = 0.5,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        self.net_config = NetConfig(input_px, tuple(kernels), tuple(strides), tuple(paddings), tuple(channels), fc,
+                                    dropout)
+        self.net = GraspCNN(self.net_config)
+        self.loss = nn.CrossEntropyLoss()
+        self.train_metrics = _metrics("train/")
+        self.val_metrics = _metrics("val/")
+        self.test_metrics = _metrics("test/")
+        self.test_confusion = torchmetrics.classification.BinaryConfusionMatrix()
+        self.features: FeatureConfig | None = None
+
+    def forward(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        return self.net(depth, gripper)
+
+    def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is not None and getattr(datamodule, "features", None) is not None:
+            self.features = datamodule.features
+            if datamodule.class_weights is not None:
+                self.loss = nn.CrossEntropyLoss(weight=datamodule.class_weights.to(self.device))
+
+    def _step(self, batch, metrics: torchmetrics.MetricCollection, name: str):
+        depth, gripper, label = batch
+        logits = self(depth, gripper)
+        loss = self.loss(logits, label)
+        p_success = torch.softmax(logits, dim=1)[:, 1]
+        metrics.update(p_success, label)
+        self.log(f"{name}/loss", loss, prog_bar=True, on_step=name == "train", on_epoch=True, batch_size=len(label))
+        return loss, p_success, label
+
+    def training_step(self, batch, batch_idx):
+        return self._step(batch, self.train_metrics, "train")[0]
+
+    def on_train_epoch_end(self):
+        self.log_dict(self.train_metrics.compute())
+        self.train_metrics.reset()
+
+    def validation_step(self, batch, batch_idx):
+        self._step(batch, self.val_metrics, "val")
+
+    def on_validation_epoch_end(self):
+        self.log_dict(self.val_metrics.compute(), prog_bar=True)
+        self.val_metrics.reset()
+
+    def test_step(self, batch, batch_idx):
+        _, p, label = self._step(batch, self.test_metrics, "test")
+        self.test_confusion.update(p, label)
+
+    def on_test_epoch_end(self):
+        self.log_dict(self.test_metrics.compute())
+        self.test_metrics.reset()
+        cm = self.test_confusion.compute().cpu()
+        self.test_confusion.reset()
+        table = confusion_table(cm)
+        print(format_table_ii(table))
+        out = Path(self.trainer.log_dir or self.trainer.default_root_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II}, indent=1))
+        from .viz import save_confusion_picture
+
+        save_confusion_picture(out / "table_ii.png", table, PAPER_TABLE_II)
+        print(f"wrote {out / 'table_ii.png'}")
+
+    def configure_optimizers(self):
+        h = self.hparams
+        if h.optimizer == "sgd":
+            opt = torch.optim.SGD(self.parameters(), lr=h.lr, momentum=h.momentum, weight_decay=h.weight_decay)
+        else:
+            opt = torch.optim.Adam(self.parameters(), lr=h.lr, weight_decay=h.weight_decay)
+        if h.scheduler == "cosine":
+            epochs = max(int(self.trainer.max_epochs or 1), 1)
+            return {"optimizer": opt, "lr_scheduler": torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)}
+        if h.scheduler == "step":
+            return {"optimizer": opt,
+                    "lr_scheduler": torch.optim.lr_scheduler.StepLR(opt, step_size=h.step_size, gamma=h.gamma)}
+        return opt
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        if self.features is not None:
+            checkpoint["warpick_features"] = self.features.to_dict()
+        checkpoint["warpick_net"] = self.net_config.to_dict()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if "warpick_features" in checkpoint:
+            self.features = FeatureConfig(**checkpoint["warpick_features"])
+
+
+def confusion_table(cm: torch.Tensor) -> dict:
+    """TP/FP/FN/TN, precision, recall and F from a binary confusion matrix [[TN, FP], [FN, TP]]."""
+    tn, fp, fn, tp = (int(x) for x in cm.flatten().tolist())
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    f = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {"TP": tp, "FP": fp, "FN": fn, "TN": tn, "precision": round(precision, 3), "recall": round(recall, 3),
+            "F": round(f, 3)}
+
+
+def format_table_ii(ours: dict, paper: dict = PAPER_TABLE_II) -> str:
+    """The paper's Table II layout, ours beside the paper's."""
+    rows = [
+        "                      actual success   actual failure",
+        f"predicted success     TP {ours['TP']:>6d}        FP {ours['FP']:>6d}     (paper: TP {paper['TP']}, FP {paper['FP']})",
+        f"predicted failure     FN {ours['FN']:>6d}        TN {ours['TN']:>6d}     (paper: FN {paper['FN']}, TN {paper['TN']})",
+        f"precision {ours['precision']:.3f}  recall {ours['recall']:.3f}  F {ours['F']:.3f}"
+        f"     (paper: {paper['precision']:.3f}, {paper['recall']:.3f}, {paper['F']:.3f})",
+    ]
+    return "\n".join(rows)
+
+
+def main(args: list[str] | None = None) -> None:
+    """``warpick-train``: LightningCLI over :class:`GraspModule` and :class:`GraspDataModule`."""
+    from lightning.pytorch.cli import LightningCLI
+
+    from .data import GraspDataModule
+
+    class CLI(LightningCLI):
+        def add_arguments_to_parser(self, parser):
+            parser.link_arguments("data.input_px", "model.input_px")
+
+    CLI(GraspModule, GraspDataModule, args=args, save_config_kwargs={"overwrite": True})
+
+
+if __name__ == "__main__":
+    main()
