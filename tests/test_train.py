@@ -186,3 +186,12 @@ def test_depth_crop_matches_numpy_slicing():
         ref = padded[top + 16 : top + 32, left + 16 : left + 32]
         expected = normalise_depth(torch.from_numpy(ref)[None, None], cfg)[0]
         torch.testing.assert_close(ours[k], expected)
+
+
+def test_other_schema_version_is_refused_by_name(tmp_path, monkeypatch):
+    import warpick.log as log
+
+    shard = write_shard(tmp_path / "old.mcap", piles=2, trials=2)
+    monkeypatch.setattr(log, "SCHEMA_VERSION", log.SCHEMA_VERSION + 1)
+    with pytest.raises(WarpickError, match=r"old.mcap: schema version 1, this warpick reads 2"):
+        GraspDataModule([str(shard)]).setup("fit")
