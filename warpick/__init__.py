@@ -54,6 +54,9 @@ _EXPORTS = {
     "NetConfig": "model",
     "GraspDataModule": "data",
     "GraspModule": "train",
+    # planner
+    "Planner": "planner",
+    "CandidateGrid": "planner",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -125,6 +125,79 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from .planner import CandidateGrid, export_planner
+
+    _check_writable(args.out)
+    grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)
+    meta = export_planner(args.checkpoint, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
+                          opening_m=args.opening_m, depth_range_m=(args.depth_min_m, args.depth_max_m))
+    print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
+          f"depth, config {meta['config_sha256'][:12]}")
+    return 0
+
+
+def _plan(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from .planner import Planner
+
+    planner = Planner.load(args.planner)
+    depth = _read_depth(args.depth, args.depth_scale)
+    tick = time.perf_counter()
+    out = planner(depth)
+    ms = (time.perf_counter() - tick) * 1000
+    u, v, yaw, p = (float(x) for x in out["best"])
+    size = planner.metadata["pixel_size_m"]
+    h, w = planner.metadata["image_hw_px"]
+    x_m, y_m = (u - (w - 1) / 2) * size, -(v - (h - 1) / 2) * size  # orthographic, centred on the image
+    result = {"u_px": u, "v_px": v, "x_m": x_m, "y_m": y_m, "yaw_rad": yaw, "p_success": p,
+              "candidates": int(out["grasps"].shape[0]), "ms": round(ms, 1)}
+    if args.json:
+        import json
+
+        print(json.dumps(result))
+    else:
+        print(f"best grasp: u {u:.1f} px, v {v:.1f} px (x {x_m:+.4f} m, y {y_m:+.4f} m from the image centre), "
+              f"yaw {yaw:.3f} rad, p(success) {p:.3f}  [{result['candidates']} candidates, {ms:.0f} ms]")
+    if args.out is not None:
+        from .viz import save_plan_picture
+
+        _check_writable(args.out)
+        save_plan_picture(args.out, np.asarray(depth), out["grasps"].numpy(),
+                          opening_px=planner.metadata["opening_m"] / size)
+        if not args.json:
+            print(f"wrote {args.out}")
+    return 0
+
+
+def _read_depth(path: Path, depth_scale: float):
+    import numpy as np
+
+    if not path.exists():
+        raise WarpickError(f"{path}: file not found")
+    try:
+        if path.suffix.lower() == ".npy":
+            depth = np.load(path)
+        elif path.suffix.lower() == ".png":
+            from PIL import Image
+
+            raw = np.array(Image.open(path))
+            if raw.dtype != np.uint16:
+                raise WarpickError(f"{path}: a depth PNG must be 16-bit (got {raw.dtype})")
+            depth = raw.astype(np.float32) * depth_scale
+            depth[raw == 0] = np.nan  # 0 = no return
+        else:
+            raise WarpickError(f"{path}: depth must be .npy (metres) or a 16-bit .png")
+    except WarpickError:
+        raise
+    except Exception as exc:
+        raise WarpickError(f"{path}: cannot read depth ({type(exc).__name__}: {exc})") from None
+    return np.ascontiguousarray(depth, dtype=np.float32) if depth.dtype != np.float32 else depth
+
+
 def _pick_pile(shards, wanted: str | None):
     for shard in shards:
         for pile_id, pile in shard.piles.items():
@@ -231,6 +304,29 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--png", type=Path, metavar="OUT.png", help="draw a pile's depth with its trials")
     ins.add_argument("--pile", help="which pile to draw (default: the first)")
     ins.set_defaults(run=_inspect)
+
+    exp = sub.add_parser("export", help="export a trained checkpoint as a TorchScript grasp planner",
+                         description="Write a self-contained TorchScript planner (with its metadata) from a "
+                         "warpick-train checkpoint.")
+    exp.add_argument("checkpoint", type=Path, help="warpick-train checkpoint (.ckpt)")
+    exp.add_argument("--out", type=Path, required=True, metavar="planner.pt")
+    exp.add_argument("--yaws", type=_positive_int, default=8)
+    exp.add_argument("--rows", type=_positive_int, default=6)
+    exp.add_argument("--cols", type=_positive_int, default=6)
+    exp.add_argument("--height-px", type=_positive_int, default=500)
+    exp.add_argument("--width-px", type=_positive_int, default=500)
+    exp.add_argument("--opening-m", type=float, default=0.05, help="gripper opening drawn [m] (0.05)")
+    exp.add_argument("--depth-min-m", type=float, default=0.3, help="smallest valid depth [m] (0.3)")
+    exp.add_argument("--depth-max-m", type=float, default=0.7, help="largest valid depth [m] (0.7)")
+    exp.set_defaults(run=_export)
+
+    pln = sub.add_parser("plan", help="plan a grasp on a depth image with an exported planner")
+    pln.add_argument("planner", type=Path, help="planner.pt from warpick export")
+    pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png")
+    pln.add_argument("--depth-scale", type=float, default=0.001, help="metres per PNG unit (0.001)")
+    pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the candidates and the best grasp")
+    pln.add_argument("--json", action="store_true", help="print the best grasp as JSON")
+    pln.set_defaults(run=_plan)
     return parser
 
 

@@ -53,44 +53,66 @@ def depth_crops(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, c
     image) is placed on the grasp point to the nearest pixel, within half a pixel; parts outside
     the image are NaN (then ``depth_clip``).
     """
-    crop = config.crop_px
-    h, w = depth_m.shape
-    offsets = torch.arange(crop)
-    rows = torch.round(v_px.double() - (crop - 1) / 2).long()[:, None] + offsets[None]  # [B, crop]
-    cols = torch.round(u_px.double() - (crop - 1) / 2).long()[:, None] + offsets[None]
-    crops = depth_m.float()[rows.clamp(0, h - 1)[:, :, None], cols.clamp(0, w - 1)[:, None, :]]
-    outside = ((rows < 0) | (rows >= h))[:, :, None] | ((cols < 0) | (cols >= w))[:, None, :]
-    crops = torch.where(outside, torch.full_like(crops, float("nan")), crops)
-    return normalise_depth(crops[:, None], config)
+    return crop_and_normalise(depth_m, u_px, v_px, config.crop_px, config.input_px, config.depth_scale_m,
+                              config.depth_clip)
 
 
 def normalise_depth(crops_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
     """Resize [B, 1, crop, crop] depth [m] to the input size and normalise (module docstring)."""
-    x = crops_m.float()
-    missing = torch.isnan(x)
-    surface = torch.where(missing, torch.full_like(x, float("inf")), x).amin(dim=(-2, -1), keepdim=True)
-    surface = torch.where(torch.isinf(surface), torch.zeros_like(surface), surface)
-    h = ((x - surface) / config.depth_scale_m).clamp(0.0, config.depth_clip)
-    h = torch.where(missing, torch.full_like(h, config.depth_clip), h)
-    if config.input_px != config.crop_px:
-        h = F.interpolate(h, size=(config.input_px, config.input_px), mode="area")
-    return h
+    return _normalise(crops_m, config.input_px, config.depth_scale_m, config.depth_clip)
 
 
 def gripper_images(yaw_rad: torch.Tensor, opening_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
     """Gripper channels [B, 1, input_px, input_px] for world yaws [rad] and openings [m] ([B])."""
-    n = config.input_px
-    px = config.input_pixel_size_m
+    return draw_grippers(yaw_rad, opening_m, config.input_px, config.input_pixel_size_m, config.finger_thickness_m,
+                         config.finger_width_m, config.line_px)
+
+
+# The scriptable kernels of the functions above (plain arguments, so the planner's TorchScript
+# artefact runs the very same code).
+
+
+@torch.jit.script
+def _normalise(crops_m: torch.Tensor, input_px: int, depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+    x = crops_m.float()
+    missing = torch.isnan(x)
+    surface = torch.where(missing, torch.full_like(x, float("inf")), x).amin(dim=(-2, -1), keepdim=True)
+    surface = torch.where(torch.isinf(surface), torch.zeros_like(surface), surface)
+    h = ((x - surface) / depth_scale_m).clamp(0.0, depth_clip)
+    h = torch.where(missing, torch.full_like(h, depth_clip), h)
+    if input_px != x.shape[-1]:
+        h = F.interpolate(h, size=[input_px, input_px], mode="area")
+    return h
+
+
+@torch.jit.script
+def crop_and_normalise(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, crop_px: int, input_px: int,
+                       depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+    h, w = depth_m.shape[0], depth_m.shape[1]
+    offsets = torch.arange(crop_px, device=depth_m.device)
+    rows = torch.round(v_px.double() - (crop_px - 1) / 2).long()[:, None] + offsets[None]  # [B, crop]
+    cols = torch.round(u_px.double() - (crop_px - 1) / 2).long()[:, None] + offsets[None]
+    crops = depth_m.float()[rows.clamp(0, h - 1)[:, :, None], cols.clamp(0, w - 1)[:, None, :]]
+    outside = ((rows < 0) | (rows >= h))[:, :, None] | ((cols < 0) | (cols >= w))[:, None, :]
+    crops = torch.where(outside, torch.full_like(crops, float("nan")), crops)
+    return _normalise(crops[:, None], input_px, depth_scale_m, depth_clip)
+
+
+@torch.jit.script
+def draw_grippers(yaw_rad: torch.Tensor, opening_m: torch.Tensor, input_px: int, input_pixel_size_m: float,
+                  finger_thickness_m: float, finger_width_m: float, line_px: float) -> torch.Tensor:
+    n = input_px
     centre = (n - 1) / 2.0
-    coords = torch.arange(n, dtype=torch.float32) - centre
-    vv, uu = torch.meshgrid(coords, coords, indexing="ij")
+    coords = torch.arange(n, dtype=torch.float32, device=yaw_rad.device) - centre
+    grid = torch.meshgrid([coords, coords], indexing="ij")
+    vv, uu = grid[0], grid[1]
     phi = -yaw_rad.float()[:, None, None]  # image angle: v points down
     along = uu[None] * torch.cos(phi) + vv[None] * torch.sin(phi)
     across = -uu[None] * torch.sin(phi) + vv[None] * torch.cos(phi)
-    half_open = (opening_m.float() / 2 / px)[:, None, None]
-    thick = config.finger_thickness_m / px
-    width = config.finger_width_m / px
-    segment = (along.abs() <= half_open) & (across.abs() <= config.line_px / 2)
+    half_open = (opening_m.float() / 2 / input_pixel_size_m)[:, None, None]
+    thick = finger_thickness_m / input_pixel_size_m
+    width = finger_width_m / input_pixel_size_m
+    segment = (along.abs() <= half_open) & (across.abs() <= line_px / 2)
     fingers = ((along.abs() - half_open - thick / 2).abs() <= thick / 2) & (across.abs() <= width / 2)
     return (segment | fingers).float()[:, None]
 

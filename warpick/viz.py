@@ -124,3 +124,24 @@ def save_confusion_picture(path: str | Path, ours: dict, paper: dict) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray, *, opening_px: float) -> Path:
+    """Depth with every candidate's segment coloured by p(success): above 0.9 yellow, the best red."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 6))
+    image = ax.imshow(depth_m, cmap="gray_r")
+    fig.colorbar(image, ax=ax, label="depth [m]")
+    cmap = plt.get_cmap("cool")
+    best = int(np.argmax(grasps[:, 3]))
+    for k in np.argsort(grasps[:, 3]):  # best drawn last
+        u, v, yaw, p = grasps[k]
+        du, dv = np.cos(-yaw) * opening_px / 2, np.sin(-yaw) * opening_px / 2  # image angle = -yaw
+        colour = "red" if k == best else ("yellow" if p > 0.9 else cmap(float(p)))
+        ax.plot([u - du, u + du], [v - dv, v + dv], color=colour, linewidth=3 if k == best else 1, alpha=0.9)
+    ax.set_title(f"{len(grasps)} candidates; best p = {grasps[best, 3]:.3f} (red), > 0.9 yellow", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -1,0 +1,124 @@
+"""The planner: batched scoring = naive per-candidate CNN, TorchScript = eager, refusals, standalone."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from warpick import WarpickError
+from warpick.cli import main
+from warpick.features import FeatureConfig, depth_crops, gripper_images
+from warpick.model import GraspCNN, NetConfig
+from warpick.planner import CandidateGrid, Planner, build_planner, export_planner
+
+NET = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddings=(0, 0, 1, 1),
+                channels=(4, 8, 8, 8), fc=16, dropout=0.0)
+FEATURES = FeatureConfig(crop_px=32, input_px=32, pixel_size_m=0.004)
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    """A checkpoint as warpick-train writes it (random weights)."""
+    torch.manual_seed(0)
+    net = GraspCNN(NET)
+    path = tmp_path / "model.ckpt"
+    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+                "warpick_features": FEATURES.to_dict(), "warpick_net": NET.to_dict()}, path)
+    return path
+
+
+def _depth(seed=0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    depth = np.full((64, 64), 0.5, np.float32)
+    for _ in range(6):
+        u, v = rng.integers(0, 54, 2)
+        depth[v : v + 10, u : u + 6] = rng.uniform(0.45, 0.49)
+    return torch.from_numpy(depth)
+
+
+def test_batched_scores_equal_naive_per_candidate(checkpoint):
+    planner, _ = build_planner(checkpoint, image_hw=(64, 64), opening_m=0.03)
+    depth = _depth()
+    out = planner(depth)
+    net = planner.net
+    for u, v, yaw, p in out["grasps"][::7]:
+        d = depth_crops(depth, u[None], v[None], FEATURES)
+        g = gripper_images(yaw[None], torch.tensor([0.03]), FEATURES)
+        naive = torch.softmax(net(d, g), dim=1)[0, 1]
+        assert abs(float(naive) - float(p)) <= 1e-5
+    assert out["scores"].shape == (8, 6, 6) and out["grasps"].shape == (288, 4)
+    best = out["grasps"][out["grasps"][:, 3].argmax()]
+    torch.testing.assert_close(out["best"], best)
+    np.testing.assert_allclose(sorted(set(out["grasps"][:, 2].tolist())), np.arange(8) * np.pi / 8, atol=1e-6)
+
+
+def test_torchscript_equals_eager_and_carries_metadata(checkpoint, tmp_path):
+    eager, _ = build_planner(checkpoint, image_hw=(64, 64), grid=CandidateGrid(4, 3, 5))
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64), grid=CandidateGrid(4, 3, 5))
+    planner = Planner.load(tmp_path / "p.pt")
+    depth = _depth(1)
+    torch.testing.assert_close(planner(depth)["scores"], eager(depth)["scores"], atol=1e-6, rtol=0)
+    meta = planner.metadata
+    assert meta["format"] == "warpick.planner" and meta["grid"] == asdict(CandidateGrid(4, 3, 5))
+    assert meta["image_hw_px"] == [64, 64] and meta["features"]["depth_scale_m"] == 0.05
+    assert len(meta["config_sha256"]) == 64
+
+
+def test_refuses_input_it_was_not_made_for(checkpoint, tmp_path):
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
+    planner = Planner.load(tmp_path / "p.pt")
+    with pytest.raises(WarpickError, match=r"depth must be \[64, 64\] \(rows, columns\), got \[32, 64\]"):
+        planner(_depth()[:32])
+    with pytest.raises(WarpickError, match="depth must be float32 metres"):
+        planner(_depth().double())
+    holes = _depth().clone()
+    holes[:20] = float("nan")
+    with pytest.raises(WarpickError, match=r"31 % of the depth pixels are NaN or outside the trained range 300-700 mm"):
+        planner(holes)
+    with pytest.raises(WarpickError, match="outside the trained range"):
+        planner(_depth() * 3.0)  # 1.5 m away: not what it was trained on
+    with pytest.raises(WarpickError, match="not a planner TorchScript file"):
+        Planner.load(checkpoint)
+
+
+def test_artefact_runs_where_warpick_cannot_be_imported(checkpoint, tmp_path):
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
+    np.save(tmp_path / "d.npy", _depth().numpy())
+    code = (
+        "import sys; sys.modules['warpick'] = None\n"  # any import of warpick now fails
+        "import json, numpy, torch\n"
+        "try:\n    import warpick\n    raise SystemExit('warpick importable')\nexcept ImportError:\n    pass\n"
+        f"extra = {{'warpick.json': ''}}\n"
+        f"m = torch.jit.load({str(tmp_path / 'p.pt')!r}, _extra_files=extra)\n"
+        f"out = m(torch.from_numpy(numpy.load({str(tmp_path / 'd.npy')!r})))\n"
+        "print(json.dumps({'best': out['best'].tolist(), 'grid': json.loads(extra['warpick.json'])['grid']}))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    doc = json.loads(result.stdout.strip().splitlines()[-1])
+    assert len(doc["best"]) == 4 and doc["grid"] == {"yaws": 8, "rows": 6, "cols": 6}
+
+
+def test_export_and_plan_commands(checkpoint, tmp_path, capsys):
+    out = tmp_path / "planner.pt"
+    assert main(["export", str(checkpoint), "--out", str(out), "--height-px", "64", "--width-px", "64"]) == 0
+    np.save(tmp_path / "d.npy", _depth().numpy())
+    assert main(["plan", str(out), str(tmp_path / "d.npy"), "--json", "--out", str(tmp_path / "plan.png")]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    result = json.loads(printed)
+    assert result["candidates"] == 288 and 0.0 <= result["p_success"] <= 1.0
+    assert (tmp_path / "plan.png").read_bytes()[:4] == b"\x89PNG"
+    from PIL import Image
+
+    Image.fromarray((_depth().numpy() * 1000).astype(np.uint16)).save(tmp_path / "d.png")
+    assert main(["plan", str(out), str(tmp_path / "d.png"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["u_px"] == pytest.approx(result["u_px"])
+    assert main(["plan", str(out), str(tmp_path / "missing.npy")]) == 2
+    assert "missing.npy: file not found" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "d.npy"), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "not a" in capsys.readouterr().err

@@ -1,0 +1,185 @@
+"""The grasp planner (the paper's Section IV-C): score a grid of candidates, return the best.
+
+Candidates: ``yaws`` yaws evenly in ``[0, π)`` × ``rows`` × ``cols`` positions at the centres of
+a grid of equal cells over the image (the paper: 8 × 6 × 6 = 288). Each candidate's depth crop
+and gripper image (:mod:`warpick.features`, the code training used) go through the CNN; the
+best p(success) is the grasp.
+
+:class:`PlannerModule` is an ``nn.Module`` that scripts to a self-contained TorchScript
+artefact: ``forward(depth [H, W] float32 metres) -> Dict[str, Tensor]`` with ``best``
+``[u_px, v_px, yaw_rad, p_success]``, ``scores`` ``[yaws, rows, cols]`` and ``grasps``
+``[yaws * rows * cols, 4]`` (u, v, yaw, p). It refuses input it was not made for. Its metadata
+(image size, pixel size, gripper, normalisation, grid, a config hash) is the ``warpick.json``
+extra file, readable from Python (``torch.jit.load(path, _extra_files=...)``) and C++.
+
+This slice scores candidates the direct way (one CNN pass per candidate, the crop computed
+once per position and the gripper image once per yaw). The exact fast path is future work.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Dict
+
+import torch
+from torch import nn
+
+from .errors import WarpickError
+from .features import FeatureConfig, crop_and_normalise, draw_grippers
+from .model import GraspCNN, NetConfig
+
+METADATA_FILE = "warpick.json"
+FORMAT = "warpick.planner"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CandidateGrid:
+    """Candidate grasps: ``yaws`` in [0, π) × ``rows`` × ``cols`` cell centres over the image."""
+
+    yaws: int = 8
+    rows: int = 6
+    cols: int = 6
+
+    def positions_px(self, height_px: int, width_px: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(u, v) [px] of the cell centres, each [rows, cols]."""
+        u = (torch.arange(self.cols, dtype=torch.float64) + 0.5) * width_px / self.cols - 0.5
+        v = (torch.arange(self.rows, dtype=torch.float64) + 0.5) * height_px / self.rows - 0.5
+        vv, uu = torch.meshgrid(v, u, indexing="ij")
+        return uu, vv
+
+    def yaws_rad(self) -> torch.Tensor:
+        return torch.arange(self.yaws, dtype=torch.float64) * math.pi / self.yaws
+
+
+class PlannerModule(nn.Module):
+    """Scores every candidate of a depth image; scriptable (see the module docstring).
+
+    Args:
+        net: the trained CNN. features: its input settings. grid: the candidates.
+        image_hw: the depth image size it accepts [px]. opening_m: the gripper opening drawn.
+        depth_range_m: valid depth values [m]; more than ``max_invalid_share`` of pixels outside
+            it (or NaN) is refused.
+    """
+
+    def __init__(self, net: GraspCNN, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
+                 opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05):
+        super().__init__()
+        self.net = net.eval()
+        self.height_px, self.width_px = int(image_hw[0]), int(image_hw[1])
+        self.crop_px, self.input_px = features.crop_px, features.input_px
+        self.depth_scale_m, self.depth_clip = features.depth_scale_m, features.depth_clip
+        self.input_pixel_size_m = features.input_pixel_size_m
+        self.finger_thickness_m, self.finger_width_m = features.finger_thickness_m, features.finger_width_m
+        self.line_px = features.line_px
+        self.opening_m = float(opening_m)
+        self.depth_min_m, self.depth_max_m = float(depth_range_m[0]), float(depth_range_m[1])
+        self.max_invalid_share = float(max_invalid_share)
+        self.yaws, self.rows, self.cols = grid.yaws, grid.rows, grid.cols
+        u, v = grid.positions_px(self.height_px, self.width_px)
+        self.register_buffer("u_px", u.float().reshape(-1))
+        self.register_buffer("v_px", v.float().reshape(-1))
+        self.register_buffer("yaw_rad", grid.yaws_rad().float())
+
+    def forward(self, depth: torch.Tensor) -> Dict[str, torch.Tensor]:
+        if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
+            raise ValueError("warpick planner: depth must be [" + str(self.height_px) + ", " + str(self.width_px)
+                             + "] (rows, columns), got " + str(list(depth.shape)))
+        if depth.dtype != torch.float32:
+            raise ValueError("warpick planner: depth must be float32 metres")
+        valid = (depth >= self.depth_min_m) & (depth <= self.depth_max_m)
+        invalid_share = 1.0 - float(valid.float().mean())
+        if invalid_share > self.max_invalid_share:
+            raise ValueError("warpick planner: " + str(int(invalid_share * 100.0 + 0.5)) + " % of the depth pixels are "
+                             + "NaN or outside the trained range " + str(int(self.depth_min_m * 1000.0 + 0.5)) + "-"
+                             + str(int(self.depth_max_m * 1000.0 + 0.5)) + " mm (at most "
+                             + str(int(self.max_invalid_share * 100.0 + 0.5)) + " % may be)")
+        depth = torch.where(valid, depth, torch.full_like(depth, float("nan")))
+        crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px, self.depth_scale_m,
+                                   self.depth_clip)  # [P, 1, N, N], once per position
+        grippers = draw_grippers(self.yaw_rad, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
+                                 self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
+                                 self.line_px)  # [Y, 1, N, N], once per yaw
+        positions = crops.shape[0]
+        d = crops.repeat(self.yaws, 1, 1, 1)
+        g = grippers.repeat_interleave(positions, dim=0)
+        with torch.no_grad():
+            p = torch.softmax(self.net(d, g), dim=1)[:, 1]
+        scores = p.reshape(self.yaws, self.rows, self.cols)
+        grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
+                              self.yaw_rad.repeat_interleave(positions), p], dim=1)
+        best = grasps[int(torch.argmax(p))]
+        return {"best": best, "scores": scores, "grasps": grasps}
+
+
+def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
+                  opening_m: float = 0.05, depth_range_m: tuple[float, float] = (0.3, 0.7)) -> tuple[PlannerModule, dict]:
+    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint."""
+    path = Path(checkpoint)
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise WarpickError(f"{path}: file not found") from None
+    except Exception as exc:
+        raise WarpickError(f"{path}: not a checkpoint torch can read ({type(exc).__name__})") from None
+    if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
+        raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
+    net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
+    features = FeatureConfig(**saved["warpick_features"])
+    net = GraspCNN(net_config)
+    state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
+    net.load_state_dict(state)
+    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m)
+    metadata = {
+        "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
+        "pixel_size_m": features.pixel_size_m, "camera": "orthographic, top-down (u along world x, v along world -y)",
+        "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
+        "depth_range_m": list(depth_range_m), "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",
+                                                         "scores": "[yaws, rows, cols]", "grasps": "[N, 4] u, v, yaw, p"},
+        "checkpoint": path.name,
+    }
+    metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
+    return planner, metadata
+
+
+def export_planner(checkpoint: str | Path, out: str | Path, **kwargs) -> dict:
+    """Script the planner of a checkpoint and save it as a TorchScript file with its metadata."""
+    planner, metadata = build_planner(checkpoint, **kwargs)
+    scripted = torch.jit.script(planner)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.jit.save(scripted, str(out), _extra_files={METADATA_FILE: json.dumps(metadata, indent=1, default=str)})
+    return metadata
+
+
+class Planner:
+    """A loaded planner artefact: ``Planner.load(path)(depth_m) -> dict``."""
+
+    def __init__(self, module, metadata: dict):
+        self.module, self.metadata = module, metadata
+
+    @classmethod
+    def load(cls, path: str | Path) -> Planner:
+        extra = {METADATA_FILE: ""}
+        try:
+            module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+        except (RuntimeError, ValueError, FileNotFoundError) as exc:
+            raise WarpickError(f"{path}: not a planner TorchScript file ({str(exc).splitlines()[0][:120]})") from None
+        if not extra[METADATA_FILE]:
+            raise WarpickError(f"{path}: no {METADATA_FILE} metadata; not a warpick planner")
+        return cls(module, json.loads(extra[METADATA_FILE]))
+
+    def __call__(self, depth_m) -> Dict[str, torch.Tensor]:
+        depth = torch.as_tensor(depth_m)
+        try:
+            return self.module(depth)
+        except torch.jit.Error as exc:  # TorchScript re-raises the module's ValueError like this
+            message = str(exc)
+            start = message.rfind("warpick planner: ")  # the raised message, after the source listing
+            raise WarpickError(message[start:].splitlines()[0] if start >= 0 else message.splitlines()[0]) from None
+        except ValueError as exc:
+            raise WarpickError(str(exc)) from None
