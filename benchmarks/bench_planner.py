@@ -1,13 +1,13 @@
-"""Planner timing on this CPU: the direct scoring of every candidate, both networks, two grids.
+"""Planner timing on this CPU: naive against shared scoring, both networks, two grids.
 
 Run:  .venv/bin/python benchmarks/bench_planner.py [--threads 2] [--repeats 2]
 
 Builds planners with random weights for the paper-size and CPU-small networks on a 500 x 500
 depth image and times ``forward`` for the paper's 288 candidates (8 yaws x 6 x 6) and a dense
-grid (16 yaws x 12 x 12). This slice has only the direct path (every candidate through the CNN,
-crops once per position, gripper images once per yaw): ``fast_ms`` and the ratio are null until
-the exact fast path exists. The issue's goal: <= 100 ms for 288 candidates, paper-size network.
-Prints, last, one JSON line.
+grid (16 yaws x 12 x 12): naive (every candidate's own crop and gripper image through the CNN)
+against the planner's shared scoring (branches once per position / yaw, conv 3 split), with the
+largest difference of their p(success). The issue's goal: <= 100 ms for 288 candidates with the
+paper-size network. Prints, last, one JSON line.
 """
 
 from __future__ import annotations
@@ -46,15 +46,37 @@ def main() -> None:
                         "warpick_features": features.to_dict(), "warpick_net": net_config.to_dict()}, path)
             for grid_name, grid in (("288", CandidateGrid()), ("dense_2304", CandidateGrid(16, 12, 12))):
                 planner, _ = build_planner(path, grid=grid)
-                planner(depth)  # warm-up
-                tick = time.perf_counter()
-                for _ in range(args.repeats):
-                    planner(depth)
-                ms = (time.perf_counter() - tick) / args.repeats * 1000
-                figures[f"{name}_{grid_name}_naive_ms"] = round(ms, 1)
-                figures[f"{name}_{grid_name}_fast_ms"] = None
-                figures[f"{name}_{grid_name}_ratio"] = None
+                fast_ms, out = _time(lambda: planner(depth), args.repeats)
+                naive_ms, naive_p = _time(lambda: _naive(planner, depth), args.repeats)
+                figures[f"{name}_{grid_name}_naive_ms"] = round(naive_ms, 1)
+                figures[f"{name}_{grid_name}_fast_ms"] = round(fast_ms, 1)
+                figures[f"{name}_{grid_name}_ratio"] = round(naive_ms / fast_ms, 2)
+                figures[f"{name}_{grid_name}_max_abs_dp"] = float((out["grasps"][:, 3] - naive_p).abs().max())
     print(json.dumps(figures))
+
+
+def _time(fn, repeats: int):
+    result = fn()  # warm-up
+    tick = time.perf_counter()
+    for _ in range(repeats):
+        result = fn()
+    return (time.perf_counter() - tick) / repeats * 1000, result
+
+
+def _naive(planner, depth):
+    """Every candidate's own crop and gripper image through the CNN, in one batch."""
+    import torch
+
+    from warpick.features import crop_and_normalise, draw_grippers
+
+    positions = planner.u_px.shape[0]
+    u, v = planner.u_px.repeat(planner.yaws), planner.v_px.repeat(planner.yaws)
+    yaw = planner.yaw_rad.repeat_interleave(positions)
+    d = crop_and_normalise(depth, u, v, planner.crop_px, planner.input_px, planner.depth_scale_m, planner.depth_clip)
+    g = draw_grippers(yaw, torch.full_like(yaw, planner.opening_m), planner.input_px, planner.input_pixel_size_m,
+                      planner.finger_thickness_m, planner.finger_width_m, planner.line_px)
+    with torch.no_grad():
+        return torch.softmax(planner.net(d, g), dim=1)[:, 1]
 
 
 if __name__ == "__main__":

@@ -195,3 +195,15 @@ def test_other_schema_version_is_refused_by_name(tmp_path, monkeypatch):
     monkeypatch.setattr(log, "SCHEMA_VERSION", log.SCHEMA_VERSION + 1)
     with pytest.raises(WarpickError, match=r"old.mcap: schema version 1, this warpick reads 2"):
         GraspDataModule([str(shard)]).setup("fit")
+
+
+@pytest.mark.parametrize("config", [TINY, CPU_SMALL], ids=["tiny", "cpu-small"])
+def test_grid_logits_equal_forward_on_every_pair(config):
+    torch.manual_seed(3)
+    net = GraspCNN(config).eval()
+    n = config.input_px
+    depth, gripper = torch.rand(5, 1, n, n), torch.rand(3, 1, n, n)
+    pairs = net(depth.repeat(3, 1, 1, 1), gripper.repeat_interleave(5, dim=0))  # yaw-major
+    torch.testing.assert_close(net.grid_logits(depth, gripper), pairs, atol=1e-5, rtol=1e-5)
+    scripted = torch.jit.script(net)
+    torch.testing.assert_close(scripted.grid_logits(depth, gripper), pairs, atol=1e-5, rtol=1e-5)

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -84,6 +85,27 @@ class GraspCNN(nn.Module):
     def forward(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
         merged = torch.cat([self.depth_branch(depth), self.gripper_branch(gripper)], dim=1)
         return self.head(self.trunk(merged))
+
+    @torch.jit.export
+    def grid_logits(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        """Logits of every (gripper image, depth crop) pair: [Y * P, 2], yaw-major.
+
+        The same numbers as ``forward`` on all Y × P pairs (up to float summation order), with
+        each branch run once per input rather than once per pair, and conv 3 split into its
+        depth and gripper halves (its input is their concatenation), so each half also runs
+        once per input; only pooling, conv 4 and the FC layers run per pair.
+        """
+        a = self.depth_branch(depth)  # [P, C, S, S]
+        b = self.gripper_branch(gripper)  # [Y, C, S, S]
+        block3 = self.trunk[0]
+        conv3 = block3[0]
+        c = a.shape[1]
+        weight = conv3.weight
+        za = F.conv2d(a, weight[:, :c], None, conv3.stride, conv3.padding)
+        zb = F.conv2d(b, weight[:, c:], conv3.bias, conv3.stride, conv3.padding)
+        z = (zb[:, None] + za[None]).flatten(0, 1)  # [Y * P, C3, S3, S3]
+        z = block3[2](block3[1](z))  # ReLU, then pooling
+        return self.head(self.trunk[1](z))
 
     def success_probability(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
         """p(success) [B] (the softmax's second entry)."""

@@ -12,8 +12,10 @@ artefact: ``forward(depth [H, W] float32 metres) -> Dict[str, Tensor]`` with ``b
 (image size, pixel size, gripper, normalisation, grid, a config hash) is the ``warpick.json``
 extra file, readable from Python (``torch.jit.load(path, _extra_files=...)``) and C++.
 
-This slice scores candidates the direct way (one CNN pass per candidate, the crop computed
-once per position and the gripper image once per yaw). The exact fast path is future work.
+Scoring shares what candidates share (:meth:`GraspCNN.grid_logits`): the depth branch runs
+once per position, the gripper branch once per yaw, conv 3 is split into its depth and gripper
+halves, and only pooling, conv 4 and the FC layers run per candidate. The result equals running
+every candidate through the CNN (tested to 1e-5).
 """
 
 from __future__ import annotations
@@ -105,10 +107,8 @@ class PlannerModule(nn.Module):
                                  self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
                                  self.line_px)  # [Y, 1, N, N], once per yaw
         positions = crops.shape[0]
-        d = crops.repeat(self.yaws, 1, 1, 1)
-        g = grippers.repeat_interleave(positions, dim=0)
         with torch.no_grad():
-            p = torch.softmax(self.net(d, g), dim=1)[:, 1]
+            p = torch.softmax(self.net.grid_logits(crops, grippers), dim=1)[:, 1]  # yaw-major, as grasps
         scores = p.reshape(self.yaws, self.rows, self.cols)
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
                               self.yaw_rad.repeat_interleave(positions), p], dim=1)
