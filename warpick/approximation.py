@@ -30,7 +30,7 @@ from .mesh import mesh_contains, mesh_sha256
 
 FORMAT = "warpick.approximation"
 FORMAT_VERSION = 1
-ALGORITHM_VERSION = 1  # bump when the decomposition or the figures change; invalidates the cache
+ALGORITHM_VERSION = 2  # bump when the decomposition or the figures change; invalidates the cache
 
 
 class Method(str, Enum):
@@ -323,15 +323,22 @@ def quality(
 
 def _sample_inside_mesh(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator, *, device=None) -> np.ndarray:
     lo, hi = mesh.bounds
-    fill = max(mesh.volume / float(np.prod(hi - lo)), 1e-3)
-    found = []
-    have = 0
+    return _rejection_sample(lo, hi, count, lambda p: mesh_contains(mesh, p, device=device), rng,
+                             fill=mesh.volume / float(np.prod(hi - lo)))
+
+
+def _rejection_sample(lo, hi, count: int, accept, rng: np.random.Generator, *, fill: float) -> np.ndarray:
+    """``count`` points uniform in the region ``accept`` (bool per point) marks within box [lo, hi].
+
+    ``fill`` is the region's expected share of the box: it sizes each batch.
+    """
+    found, have = [], 0
     while have < count:
-        batch = rng.uniform(lo, hi, size=(int((count - have) / fill * 1.2) + 64, 3))
-        keep = batch[mesh_contains(mesh, batch, device=device)]
+        batch = rng.uniform(lo, hi, size=(int((count - have) / max(fill, 1e-3) * 1.2) + 64, 3))
+        keep = batch[accept(batch)]
         found.append(keep)
         have += len(keep)
-    return np.vstack(found)[:count]
+    return np.vstack(found)[:count] if found else np.zeros((0, 3))
 
 
 def _shape_volumes(approx: Approximation) -> np.ndarray:
@@ -360,13 +367,8 @@ def _sample_proxy_union(approx: Approximation, count: int, rng: np.random.Genera
 def _sample_in_hull(vertices: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     normals, offsets = _hull_halfspaces(vertices)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    found, have = [], 0
-    while have < count:
-        batch = rng.uniform(lo, hi, size=(2 * (count - have) + 64, 3))
-        keep = batch[(batch @ normals.T + offsets <= 0).all(axis=1)]
-        found.append(keep)
-        have += len(keep)
-    return np.vstack(found)[:count] if found else np.zeros((0, 3))
+    fill = trimesh.convex.convex_hull(vertices).volume / float(np.prod(hi - lo))
+    return _rejection_sample(lo, hi, count, lambda p: (p @ normals.T + offsets <= 0).all(axis=1), rng, fill=fill)
 
 
 def _hull_halfspaces(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -150,9 +150,11 @@ def _plan(args: argparse.Namespace) -> int:
     out = planner(depth)
     ms = (time.perf_counter() - tick) * 1000
     u, v, yaw, p = (float(x) for x in out["best"])
+    from .camera import OrthoCamera
+
     size = planner.metadata["pixel_size_m"]
     h, w = planner.metadata["image_hw_px"]
-    x_m, y_m = (u - (w - 1) / 2) * size, -(v - (h - 1) / 2) * size  # orthographic, centred on the image
+    x_m, y_m, _ = (float(c) for c in OrthoCamera(w, h, size, position_m=(0.0, 0.0, 0.0)).pixel_to_world(u, v, 0.0))
     result = {"u_px": u, "v_px": v, "x_m": x_m, "y_m": y_m, "yaw_rad": yaw, "p_success": p,
               "candidates": int(out["grasps"].shape[0]), "ms": round(ms, 1)}
     if args.json:

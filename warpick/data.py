@@ -1,6 +1,6 @@
 """Training data from MCAP shards: a ``LightningDataModule`` of (depth crop, gripper image, label).
 
-- Reads one or many shards (paths or globs) with :func:`warpick.log.read_shard`; a truncated
+- Reads one or many shards (paths or globs) with :func:`warpick.log.read_shards`; a truncated
   shard is used up to its last chunk, with a warning.
 - Channels as in :mod:`warpick.features` (shared with the planner); label 1 = success.
 - Split 90 % / 10 % **by pile** (no pile in both), seeded; the validation split doubles as the
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -28,7 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from .errors import WarpickError
 from .features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
-from .log import expand_paths, read_shard
+from .log import expand_paths, read_shards
 
 DIHEDRAL = [(k, flip) for flip in (False, True) for k in range(4)]
 """The 8 image symmetries as (quarter turns, left-right flip); identity first."""
@@ -57,17 +56,14 @@ def load_trials(paths) -> TrialTable:
     """Read every trial with its pile's depth from the shards; errors name the file."""
     depths, keys, rows, pixel_size, gripper = [], [], [], None, None
     files = expand_paths(paths)
-    for path in files:
-        shard = read_shard(path)
+    for shard in read_shards(files):
+        path = shard.path
         config = json.loads(shard.metadata.get("config", "{}"))
         shard_gripper = config.get("gripper", {})
         if gripper is None:
             gripper = shard_gripper
         elif shard_gripper and shard_gripper != gripper:
             raise WarpickError(f"{path}: gripper {shard_gripper} differs from the other shards' {gripper}")
-        if shard.truncated:
-            warnings.warn(f"{path}: truncated (the writer did not finish); using its {len(shard.trials)} complete "
-                          "trials", stacklevel=2)
         index = {}
         for pile_id, pile in shard.piles.items():
             info = pile.get("info")

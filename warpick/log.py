@@ -142,11 +142,13 @@ class ShardWriter:
             "data": base64.b64encode(depth.tobytes()).decode(),
         }
         self._add(self._depth, image, time_ns)
-        self._add(self._info, {"schema_version": SCHEMA_VERSION, "pile_id": pile_id, "quaternion_order": "xyzw", **info},
-                  time_ns)
+        self._write_info(pile_id, info, time_ns)
 
     def write_pile_discarded(self, pile_id: str, info: dict, *, time_ns: int) -> None:
         """Log a pile that blew up: its info (with ``ok`` false and the ``reason``), no depth."""
+        self._write_info(pile_id, info, time_ns)
+
+    def _write_info(self, pile_id: str, info: dict, time_ns: int) -> None:
         self._add(self._info, {"schema_version": SCHEMA_VERSION, "pile_id": pile_id, "quaternion_order": "xyzw", **info},
                   time_ns)
 
@@ -262,16 +264,23 @@ class TrialSample:
     shard: Path
 
 
+def read_shards(paths: Iterable[str | Path]) -> Iterator[Shard]:
+    """Every shard of paths or globs; a truncated one is used up to its last chunk, with a warning."""
+    for path in expand_paths(paths):
+        shard = read_shard(path)
+        if shard.truncated:
+            warnings.warn(f"{path}: truncated (the writer did not finish); using its {len(shard.trials)} "
+                          "complete trials", stacklevel=3)
+        yield shard
+
+
 def iter_trials(paths: Iterable[str | Path]) -> Iterator[TrialSample]:
     """Every trial of the shards (paths or globs) with its pile's depth and info.
 
     A truncated shard is used up to its last whole chunk, with a warning naming it.
     """
-    for path in expand_paths(paths):
-        shard = read_shard(path)
-        if shard.truncated:
-            warnings.warn(f"{path}: truncated (the writer did not finish); using its {len(shard.trials)} "
-                          "complete trials", stacklevel=2)
+    for shard in read_shards(paths):
+        path = shard.path
         for trial in shard.trials:
             pile = shard.piles.get(trial["pile_id"])
             if pile is None or "depth" not in pile or pile.get("info") is None:
