@@ -22,40 +22,79 @@ NET = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), padding
 FEATURES = FeatureConfig(crop_px=32, input_px=32, pixel_size_m=0.004)
 
 
-@pytest.fixture
-def checkpoint(tmp_path):
+# Unpadded conv 1-3 and a stride-2 conv 1: the whole-image path (lattice 8 input pixels).
+LATTICE_NET = NetConfig(input_px=56, kernels=(2, 3, 3, 3), strides=(2, 1, 1, 1), paddings=(0, 0, 0, 1),
+                        channels=(4, 8, 8, 8), fc=16, dropout=0.0)
+LATTICE_FEATURES = FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002)
+
+
+def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=()):
     """A checkpoint as warpick-train writes it (random weights)."""
     torch.manual_seed(0)
-    net = GraspCNN(NET)
-    path = tmp_path / "model.ckpt"
+    net = GraspCNN(net_config)
+    saved_features = {k: v for k, v in features.to_dict().items() if k not in drop}
     torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
-                "warpick_features": FEATURES.to_dict(), "warpick_net": NET.to_dict()}, path)
+                "warpick_features": saved_features, "warpick_net": net_config.to_dict()}, path)
     return path
 
 
-def _depth(seed=0) -> torch.Tensor:
+@pytest.fixture
+def checkpoint(tmp_path):
+    return _save_checkpoint(tmp_path / "model.ckpt")
+
+
+def _depth(seed=0, size=64) -> torch.Tensor:
     rng = np.random.default_rng(seed)
-    depth = np.full((64, 64), 0.5, np.float32)
-    for _ in range(6):
-        u, v = rng.integers(0, 54, 2)
+    depth = np.full((size, size), 0.5, np.float32)
+    for _ in range(size // 10):
+        u, v = rng.integers(0, size - 10, 2)
         depth[v : v + 10, u : u + 6] = rng.uniform(0.45, 0.49)
     return torch.from_numpy(depth)
 
 
-def test_batched_scores_equal_naive_per_candidate(checkpoint):
-    planner, _ = build_planner(checkpoint, image_hw=(64, 64), opening_m=0.03)
-    depth = _depth()
+@pytest.mark.parametrize("net_config, features, scoring", [
+    (NET, FEATURES, "per_position"),  # padded conv 3: no lattice
+    (NET, FeatureConfig(crop_px=32, input_px=32, pixel_size_m=0.004, depth_reference="crop"), "per_position"),
+    (LATTICE_NET, LATTICE_FEATURES, "whole_image"),
+    (LATTICE_NET, FeatureConfig(crop_px=112, input_px=56, pixel_size_m=0.001), "whole_image"),  # area resizing
+    (LATTICE_NET, FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, depth_reference="crop"), "per_position"),
+])
+def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features, scoring):
+    planner, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", net_config, features), image_hw=(96, 96),
+                                  opening_m=0.03)
+    assert meta["scoring"] == scoring
+    depth = _depth(size=96)
+    depth[60:, :6] = float("nan")  # a few holes (2 %), which every crop must see as no return
     out = planner(depth)
     net = planner.net
-    for u, v, yaw, p in out["grasps"][::7]:
-        d = depth_crops(depth, u[None], v[None], FEATURES)
-        g = gripper_images(yaw[None], torch.tensor([0.03]), FEATURES)
+    for u, v, yaw, p in out["grasps"][::5]:
+        d = depth_crops(depth, u[None], v[None], features)
+        g = gripper_images(yaw[None], torch.tensor([0.03]), features)
         naive = torch.softmax(net(d, g), dim=1)[0, 1]
         assert abs(float(naive) - float(p)) <= 1e-5
     assert out["scores"].shape == (8, 6, 6) and out["grasps"].shape == (288, 4)
     best = out["grasps"][out["grasps"][:, 3].argmax()]
     torch.testing.assert_close(out["best"], best)
     np.testing.assert_allclose(sorted(set(out["grasps"][:, 2].tolist())), np.arange(8) * np.pi / 8, atol=1e-6)
+
+
+def test_snapped_positions_stay_near_the_cell_centres(tmp_path):
+    planner, _ = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES), image_hw=(96, 96))
+    assert planner.lattice_px == 8
+    exact_u, exact_v = CandidateGrid(snap=False).positions_px(96, 96)
+    assert (planner.u_px - exact_u.reshape(-1)).abs().max() <= 4 and (planner.v_px - exact_v.reshape(-1)).abs().max() <= 4
+    assert (planner.crop_top_px % 8 == 0).all() and (planner.crop_left_px % 8 == 0).all()
+    unsnapped, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES),
+                                    image_hw=(96, 96), grid=CandidateGrid(snap=False))
+    assert meta["scoring"] == "per_position"
+    torch.testing.assert_close(unsnapped.u_px, exact_u.reshape(-1).float())
+
+
+def test_checkpoints_from_before_depth_reference_normalise_per_crop(tmp_path):
+    planner, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", drop=("depth_reference",)), image_hw=(64, 64))
+    assert meta["features"]["depth_reference"] == "crop" and not planner.image_reference
+    with pytest.raises(WarpickError, match="depth_reference must be one of image, crop, got 'floor'"):
+        FeatureConfig(depth_reference="floor")
 
 
 def test_torchscript_equals_eager_and_carries_metadata(checkpoint, tmp_path):
@@ -101,7 +140,7 @@ def test_artefact_runs_where_warpick_cannot_be_imported(checkpoint, tmp_path):
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     doc = json.loads(result.stdout.strip().splitlines()[-1])
-    assert len(doc["best"]) == 4 and doc["grid"] == {"yaws": 8, "rows": 6, "cols": 6}
+    assert len(doc["best"]) == 4 and doc["grid"] == {"yaws": 8, "rows": 6, "cols": 6, "snap": True}
 
 
 def test_export_and_plan_commands(checkpoint, tmp_path, capsys):

@@ -14,7 +14,7 @@ from warpick.camera import DepthRenderer, OrthoCamera
 from warpick.data import DIHEDRAL, GraspDataModule, balance, load_trials, split_by_pile
 from warpick.features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
 from warpick.log import ShardWriter
-from warpick.model import CPU_SMALL, PAPER, GraspCNN, NetConfig
+from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
 from warpick.train import GraspModule, confusion_table, main
 
 from conftest import ROOT
@@ -48,8 +48,11 @@ def test_layer_structure_follows_table_i():
     shapes = [(m.in_channels, m.out_channels, m.kernel_size) for m in convs.values()]
     assert shapes == [(1, 32, (16, 16)), (32, 64, (8, 8)), (1, 32, (16, 16)), (32, 64, (8, 8)),
                       (128, 64, (5, 5)), (64, 64, (3, 3))]  # 1A, 2A, 1B, 2B, 3 (after the merge), 4
-    pools = [m for m in net.modules() if isinstance(m, torch.nn.MaxPool2d)]
-    assert len(pools) == 6 and all(p.kernel_size == 2 for p in pools)
+    pools = [m for m in net.modules() if isinstance(m, MaxPool2)]
+    assert len(pools) == 6
+    for shape in ((3, 4, 9, 9), (2, 1, 10, 7)):  # odd sides floor, as nn.MaxPool2d(2)
+        x = torch.randn(*shape)
+        torch.testing.assert_close(pools[0].eval()(x), torch.nn.MaxPool2d(2)(x), atol=0, rtol=0)
     fcs = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
     assert [(f.in_features, f.out_features) for f in fcs] == [(4 * 4 * 64, 1024), (1024, 1024), (1024, 2)]
     assert [m.p for m in net.modules() if isinstance(m, torch.nn.Dropout)] == [0.5, 0.5]
@@ -171,12 +174,13 @@ def test_cli_fit_one_step(tmp_path):
     assert module.features.crop_px == 250
 
 
-def test_depth_crop_matches_numpy_slicing():
-    from warpick.features import normalise_depth
-
+@pytest.mark.parametrize("reference", ["image", "crop"])
+def test_depth_crop_matches_numpy_slicing(reference):
     rng = np.random.default_rng(2)
     image = rng.uniform(0.4, 0.5, (40, 50)).astype(np.float32)
-    cfg = FeatureConfig(crop_px=16, input_px=16, pixel_size_m=0.001)
+    image[3, 7] = 0.35  # the image's highest point, far from most crops
+    image[30:33, 20:24] = np.nan
+    cfg = FeatureConfig(crop_px=16, input_px=16, pixel_size_m=0.001, depth_scale_m=0.04, depth_reference=reference)
     u = np.array([25.2, 0.0, 49.0, -3.0, 10.6])
     v = np.array([20.0, 0.4, 39.0, 5.0, 44.0])
     ours = depth_crops(torch.from_numpy(image), torch.from_numpy(u), torch.from_numpy(v), cfg)
@@ -184,8 +188,9 @@ def test_depth_crop_matches_numpy_slicing():
     for k in range(len(u)):
         top, left = int(round(v[k] - 7.5)), int(round(u[k] - 7.5))
         ref = padded[top + 16 : top + 32, left + 16 : left + 32]
-        expected = normalise_depth(torch.from_numpy(ref)[None, None], cfg)[0]
-        torch.testing.assert_close(ours[k], expected)
+        surface = np.nanmin(image) if reference == "image" else np.nanmin(ref)
+        expected = np.nan_to_num(np.clip((ref - surface) / 0.04, 0.0, 2.0), nan=2.0)
+        np.testing.assert_allclose(ours[k, 0].numpy(), expected, atol=1e-5)
 
 
 def test_other_schema_version_is_refused_by_name(tmp_path, monkeypatch):

@@ -147,6 +147,8 @@ class GraspDataModule(L.LightningDataModule):
         augment: how many of the 8 flips × quarter turns each training sample appears in (1-8).
         crop_px: depth crop side in source pixels; input_px: side the network sees.
         depth_scale_m: depth normalisation scale [m].
+        depth_reference: ``image`` (height 0 at the image's highest point; the planner's fast path)
+            or ``crop`` (at the crop's).
         num_workers: DataLoader worker processes.
     """
 
@@ -161,6 +163,7 @@ class GraspDataModule(L.LightningDataModule):
         crop_px: int = 250,
         input_px: int = 250,
         depth_scale_m: float = 0.05,
+        depth_reference: Literal["image", "crop"] = "image",
         num_workers: int = 0,
     ):
         super().__init__()
@@ -180,7 +183,7 @@ class GraspDataModule(L.LightningDataModule):
         self.table = load_trials(h.paths)
         fingers = {k: self.table.gripper[k] for k in ("finger_thickness_m", "finger_width_m") if k in self.table.gripper}
         self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
-                                      depth_scale_m=h.depth_scale_m, **fingers)
+                                      depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference, **fingers)
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
         if h.balance == "subsample":
             train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)

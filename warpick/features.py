@@ -1,9 +1,13 @@
 """The CNN's two input channels, in one place for training and the planner (vectorised torch).
 
 - **Depth channel**: a ``crop_px`` square of the depth image centred on the grasp point (to the
-  nearest pixel; NaN outside the image), resized to ``input_px`` (area averaging), then normalised relative to the
-  crop's surface: ``h = (d - min(d)) / depth_scale_m``, clipped to ``[0, depth_clip]``, NaN (no
-  return) as ``depth_clip``. 0 is the crop's highest point; larger is deeper.
+  nearest pixel; NaN outside the image), normalised as ``h = (d - d_ref) / depth_scale_m``,
+  clipped to ``[0, depth_clip]``, NaN (no return) as ``depth_clip``, then resized to
+  ``input_px`` (area averaging). ``d_ref`` is the highest point (smallest depth) of the whole
+  image (``depth_reference="image"``, the default) or of the crop (``"crop"``); larger is deeper.
+  With the image's reference the normalisation is the same for every crop, so the planner can run
+  the depth branch once over the whole image; with the crop's, each crop is invariant to its
+  height in the pile.
 - **Gripper channel**: an ``input_px`` square image of the gripper seen from above at the
   grasp's yaw: the segment between the fingers (``line_px`` wide) with the two finger
   rectangles at its ends, 1 inside and 0 outside.
@@ -19,6 +23,10 @@ from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
+
+from .errors import WarpickError
+
+DEPTH_REFERENCES = ("image", "crop")
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,17 @@ class FeatureConfig:
     finger_thickness_m: float = 0.008
     finger_width_m: float = 0.02
     line_px: float = 2.0
+    depth_reference: str = "image"
+    """``image`` or ``crop``: whose highest point is height 0 (module docstring)."""
+
+    def __post_init__(self):
+        if self.depth_reference not in DEPTH_REFERENCES:
+            raise WarpickError(f"depth_reference must be one of {', '.join(DEPTH_REFERENCES)}, got {self.depth_reference!r}")
+
+    @classmethod
+    def from_dict(cls, saved: dict) -> FeatureConfig:
+        """From :meth:`to_dict`; settings saved before ``depth_reference`` existed used ``crop``."""
+        return cls(**{"depth_reference": "crop", **saved})
 
     @property
     def input_pixel_size_m(self) -> float:
@@ -47,18 +66,19 @@ class FeatureConfig:
 
 
 def depth_crops(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
-    """Normalised depth channels [B, 1, input_px, input_px] around pixels (u, v) of one image [H, W].
+    """Normalised depth channels [B, 1, input_px, input_px] around pixels (u, v) of one image [H, W] [m].
 
     The crop's centre (``(crop_px - 1) / 2``, between pixels for an even size, as in the gripper
     image) is placed on the grasp point to the nearest pixel, within half a pixel; parts outside
     the image are NaN (then ``depth_clip``).
     """
     return crop_and_normalise(depth_m, u_px, v_px, config.crop_px, config.input_px, config.depth_scale_m,
-                              config.depth_clip)
+                              config.depth_clip, config.depth_reference == "image")
 
 
 def normalise_depth(crops_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
-    """Resize [B, 1, crop, crop] depth [m] to the input size and normalise (module docstring)."""
+    """Normalise [B, 1, crop, crop] depth [m] relative to each crop's highest point and resize to
+    the input size (module docstring; ``depth_reference="crop"``)."""
     return _normalise(crops_m, config.input_px, config.depth_scale_m, config.depth_clip)
 
 
@@ -73,29 +93,60 @@ def gripper_images(yaw_rad: torch.Tensor, opening_m: torch.Tensor, config: Featu
 
 
 @torch.jit.script
-def _normalise(crops_m: torch.Tensor, input_px: int, depth_scale_m: float, depth_clip: float) -> torch.Tensor:
-    x = crops_m.float()
-    missing = torch.isnan(x)
-    surface = torch.where(missing, torch.full_like(x, float("inf")), x).amin(dim=(-2, -1), keepdim=True)
-    surface = torch.where(torch.isinf(surface), torch.zeros_like(surface), surface)
+def surface_m(depth_m: torch.Tensor) -> torch.Tensor:
+    """The smallest depth [m] over the last two dims, ignoring NaN (0 if all are NaN); keeps dims."""
+    x = depth_m.float()
+    surface = torch.where(torch.isnan(x), torch.full_like(x, float("inf")), x).amin(dim=(-2, -1), keepdim=True)
+    return torch.where(torch.isinf(surface), torch.zeros_like(surface), surface)
+
+
+@torch.jit.script
+def heights_below(depth_m: torch.Tensor, surface: torch.Tensor, depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+    """``(d - surface) / depth_scale_m`` clipped to ``[0, depth_clip]``, NaN as ``depth_clip``."""
+    x = depth_m.float()
     h = ((x - surface) / depth_scale_m).clamp(0.0, depth_clip)
-    h = torch.where(missing, torch.full_like(h, depth_clip), h)
-    if input_px != x.shape[-1]:
+    return torch.where(torch.isnan(x), torch.full_like(h, depth_clip), h)
+
+
+@torch.jit.script
+def heights(depth_m: torch.Tensor, depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+    """Depth [m] (NaN: no return) as heights below its highest point over its last two dims."""
+    return heights_below(depth_m, surface_m(depth_m), depth_scale_m, depth_clip)
+
+
+@torch.jit.script
+def _resize(h: torch.Tensor, input_px: int) -> torch.Tensor:
+    if input_px != h.shape[-1]:
         h = F.interpolate(h, size=[input_px, input_px], mode="area")
     return h
 
 
 @torch.jit.script
+def _normalise(crops_m: torch.Tensor, input_px: int, depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+    return _resize(heights(crops_m, depth_scale_m, depth_clip), input_px)
+
+
+@torch.jit.script
+def crop_corners_px(u_px: torch.Tensor, v_px: torch.Tensor, crop_px: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(row, column) [px] of the top-left pixel of the crops centred on (u, v)."""
+    rows = torch.round(v_px.double() - (crop_px - 1) / 2).long()
+    cols = torch.round(u_px.double() - (crop_px - 1) / 2).long()
+    return rows, cols
+
+
+@torch.jit.script
 def crop_and_normalise(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, crop_px: int, input_px: int,
-                       depth_scale_m: float, depth_clip: float) -> torch.Tensor:
+                       depth_scale_m: float, depth_clip: float, image_reference: bool = True) -> torch.Tensor:
     h, w = depth_m.shape[0], depth_m.shape[1]
     offsets = torch.arange(crop_px, device=depth_m.device)
-    rows = torch.round(v_px.double() - (crop_px - 1) / 2).long()[:, None] + offsets[None]  # [B, crop]
-    cols = torch.round(u_px.double() - (crop_px - 1) / 2).long()[:, None] + offsets[None]
-    crops = depth_m.float()[rows.clamp(0, h - 1)[:, :, None], cols.clamp(0, w - 1)[:, None, :]]
+    top, left = crop_corners_px(u_px, v_px, crop_px)
+    rows = top[:, None] + offsets[None]  # [B, crop]
+    cols = left[:, None] + offsets[None]
     outside = ((rows < 0) | (rows >= h))[:, :, None] | ((cols < 0) | (cols >= w))[:, None, :]
-    crops = torch.where(outside, torch.full_like(crops, float("nan")), crops)
-    return _normalise(crops[:, None], input_px, depth_scale_m, depth_clip)
+    crops = depth_m.float()[rows.clamp(0, h - 1)[:, :, None], cols.clamp(0, w - 1)[:, None, :]]
+    crops = torch.where(outside, torch.full_like(crops, float("nan")), crops)[:, None]  # outside: no return
+    surface = surface_m(depth_m) if image_reference else surface_m(crops)
+    return _resize(heights_below(crops, surface, depth_scale_m, depth_clip), input_px)
 
 
 @torch.jit.script

@@ -50,8 +50,26 @@ def conv_output_px(size_px: int, kernel: int, stride: int, padding: int) -> int:
     return ((size_px + 2 * padding - kernel) // stride + 1) // 2
 
 
+class MaxPool2(nn.Module):
+    """2×2 max pooling with stride 2, flooring odd sides: ``nn.MaxPool2d(2)``'s numbers.
+
+    In evaluation it is two strided maxima, which on the CPU is several times faster than
+    ``max_pool2d`` on contiguous NCHW maps (8 ms against 1 ms for a 32 × 326 × 326 map here);
+    in training ``max_pool2d``, whose backward pass is the faster one (625 against 422
+    samples/s for the CPU-small network).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            return F.max_pool2d(x, 2)
+        h, w = x.shape[-2] // 2 * 2, x.shape[-1] // 2 * 2
+        rows = torch.maximum(x[..., 0:h:2, :w], x[..., 1:h:2, :w])
+        return torch.maximum(rows[..., 0::2], rows[..., 1::2])
+
+
 def _conv(c_in: int, c_out: int, k: int, s: int, p: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(c_in, c_out, k, stride=s, padding=p), nn.ReLU(), nn.MaxPool2d(2))
+    # Pooling before the ReLU gives the same numbers (both are monotone) on a quarter of the values.
+    return nn.Sequential(nn.Conv2d(c_in, c_out, k, stride=s, padding=p), MaxPool2(), nn.ReLU())
 
 
 class GraspCNN(nn.Module):
@@ -74,6 +92,15 @@ class GraspCNN(nn.Module):
             nn.Linear(config.fc, 2),
         )
 
+    def branch_lattice_px(self) -> int:
+        """Input pixels between neighbouring outputs of conv 3 run on a branch's maps (strides of
+        conv 1–3 times the two poolings), or 0 if conv 1–3 are padded: crops whose corners lie on
+        this lattice are slices of the branch and conv 3 run once over a larger image."""
+        cfg = self.config
+        if any(p != 0 for p in cfg.paddings[:3]):
+            return 0
+        return cfg.strides[0] * 2 * cfg.strides[1] * 2 * cfg.strides[2]
+
     def layer_sizes(self) -> list[int]:
         """Side of each conv layer's pooled output for this config's input."""
         cfg, n, out = self.config, self.config.input_px, []
@@ -95,16 +122,30 @@ class GraspCNN(nn.Module):
         depth and gripper halves (its input is their concatenation), so each half also runs
         once per input; only pooling, conv 4 and the FC layers run per pair.
         """
-        a = self.depth_branch(depth)  # [P, C, S, S]
-        b = self.gripper_branch(gripper)  # [Y, C, S, S]
+        za = self.conv3_depth(self.depth_branch(depth))
+        zb = self.conv3_gripper(self.gripper_branch(gripper))
+        return self.pair_logits(za, zb)
+
+    @torch.jit.export
+    def conv3_depth(self, a: torch.Tensor) -> torch.Tensor:
+        """Conv 3's depth half on depth-branch maps (no bias): conv 3's input is the
+        concatenation of the two branches, so its output is the sum of its two halves."""
+        conv3 = self.trunk[0][0]
+        return F.conv2d(a, conv3.weight[:, :a.shape[1]], None, conv3.stride, conv3.padding)
+
+    @torch.jit.export
+    def conv3_gripper(self, b: torch.Tensor) -> torch.Tensor:
+        """Conv 3's gripper half (with the bias) on gripper-branch maps."""
+        conv3 = self.trunk[0][0]
+        return F.conv2d(b, conv3.weight[:, conv3.weight.shape[1] - b.shape[1]:], conv3.bias, conv3.stride,
+                        conv3.padding)
+
+    @torch.jit.export
+    def pair_logits(self, za: torch.Tensor, zb: torch.Tensor) -> torch.Tensor:
+        """Logits [Y * P, 2] (yaw-major) of every pair of conv-3 halves ``za`` [P] and ``zb`` [Y]."""
         block3 = self.trunk[0]
-        conv3 = block3[0]
-        c = a.shape[1]
-        weight = conv3.weight
-        za = F.conv2d(a, weight[:, :c], None, conv3.stride, conv3.padding)
-        zb = F.conv2d(b, weight[:, c:], conv3.bias, conv3.stride, conv3.padding)
         z = (zb[:, None] + za[None]).flatten(0, 1)  # [Y * P, C3, S3, S3]
-        z = block3[2](block3[1](z))  # ReLU, then pooling
+        z = block3[2](block3[1](z))  # pooling, then ReLU
         return self.head(self.trunk[1](z))
 
     def success_probability(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:

@@ -12,10 +12,17 @@ artefact: ``forward(depth [H, W] float32 metres) -> Dict[str, Tensor]`` with ``b
 (image size, pixel size, gripper, normalisation, grid, a config hash) is the ``warpick.json``
 extra file, readable from Python (``torch.jit.load(path, _extra_files=...)``) and C++.
 
-Scoring shares what candidates share (:meth:`GraspCNN.grid_logits`): the depth branch runs
-once per position, the gripper branch once per yaw, conv 3 is split into its depth and gripper
-halves, and only pooling, conv 4 and the FC layers run per candidate. The result equals running
-every candidate through the CNN (tested to 1e-5).
+Scoring shares what candidates share. Conv 3 is split into its depth and gripper halves (its
+input is the two branches' concatenation). The gripper channel depends on the yaw only, so its
+branch and conv-3 half are computed once, when the planner is built. The depth half runs
+
+- **once over the whole image** when the depth is normalised relative to the image
+  (``depth_reference="image"``, the default) and the positions are snapped to the network's
+  lattice (:class:`CandidateGrid` ``snap``): every crop is then a slice of one canvas;
+- otherwise once per position.
+
+Only pooling, conv 4 and the FC layers run per candidate. The result equals running every
+candidate through the CNN (tested to 1e-5).
 """
 
 from __future__ import annotations
@@ -28,10 +35,11 @@ from pathlib import Path
 from typing import Dict
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .errors import WarpickError
-from .features import FeatureConfig, crop_and_normalise, draw_grippers
+from .features import FeatureConfig, crop_and_normalise, crop_corners_px, draw_grippers, heights
 from .model import GraspCNN, NetConfig
 
 METADATA_FILE = "warpick.json"
@@ -41,16 +49,32 @@ FORMAT_VERSION = 1
 
 @dataclass(frozen=True)
 class CandidateGrid:
-    """Candidate grasps: ``yaws`` in [0, π) × ``rows`` × ``cols`` cell centres over the image."""
+    """Candidate grasps: ``yaws`` in [0, π) × ``rows`` × ``cols`` cell centres over the image.
+
+    ``snap``: move each position (by at most half of the network's lattice, 4 px = 2 mm for the
+    paper's network) so that its crop's corner lies on the lattice, which lets the planner run
+    the depth branch once over the whole image (only with ``depth_reference="image"``).
+    """
 
     yaws: int = 8
     rows: int = 6
     cols: int = 6
+    snap: bool = True
 
-    def positions_px(self, height_px: int, width_px: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(u, v) [px] of the cell centres, each [rows, cols]."""
+    def __post_init__(self):
+        if min(self.yaws, self.rows, self.cols) < 1:
+            raise WarpickError(f"the candidate grid needs at least one yaw, row and column, got {self}")
+
+    def positions_px(self, height_px: int, width_px: int, *, crop_px: int = 1,
+                     lattice_px: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """(u, v) [px] of the cell centres, each [rows, cols]; with ``lattice_px > 1`` each moved to
+        the nearest point whose ``crop_px`` crop has its top-left corner on a multiple of it."""
         u = (torch.arange(self.cols, dtype=torch.float64) + 0.5) * width_px / self.cols - 0.5
         v = (torch.arange(self.rows, dtype=torch.float64) + 0.5) * height_px / self.rows - 0.5
+        if lattice_px > 1:
+            half = (crop_px - 1) / 2
+            u = torch.round((u - half) / lattice_px) * lattice_px + half
+            v = torch.round((v - half) / lattice_px) * lattice_px + half
         vv, uu = torch.meshgrid(v, u, indexing="ij")
         return uu, vv
 
@@ -75,6 +99,7 @@ class PlannerModule(nn.Module):
         self.height_px, self.width_px = int(image_hw[0]), int(image_hw[1])
         self.crop_px, self.input_px = features.crop_px, features.input_px
         self.depth_scale_m, self.depth_clip = features.depth_scale_m, features.depth_clip
+        self.image_reference = features.depth_reference == "image"
         self.input_pixel_size_m = features.input_pixel_size_m
         self.finger_thickness_m, self.finger_width_m = features.finger_thickness_m, features.finger_width_m
         self.line_px = features.line_px
@@ -82,10 +107,25 @@ class PlannerModule(nn.Module):
         self.depth_min_m, self.depth_max_m = float(depth_range_m[0]), float(depth_range_m[1])
         self.max_invalid_share = float(max_invalid_share)
         self.yaws, self.rows, self.cols = grid.yaws, grid.rows, grid.cols
-        u, v = grid.positions_px(self.height_px, self.width_px)
+        # The whole-image path: crops on the lattice are slices of one run over the image.
+        self.resize = features.crop_px // features.input_px
+        lattice = net.branch_lattice_px() * self.resize
+        self.whole_image = (self.image_reference and grid.snap and lattice > 0
+                            and features.crop_px % features.input_px == 0)
+        self.lattice_px = lattice if self.whole_image else 1
+        u, v = grid.positions_px(self.height_px, self.width_px, crop_px=self.crop_px, lattice_px=self.lattice_px)
         self.register_buffer("u_px", u.float().reshape(-1))
         self.register_buffer("v_px", v.float().reshape(-1))
         self.register_buffer("yaw_rad", grid.yaws_rad().float())
+        top, left = crop_corners_px(self.u_px, self.v_px, self.crop_px)
+        self.register_buffer("crop_top_px", top)
+        self.register_buffer("crop_left_px", left)
+        # The gripper channel depends on the yaw only: its branch and conv-3 half are computed here.
+        grippers = draw_grippers(self.yaw_rad, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
+                                 self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
+                                 self.line_px)  # [Y, 1, N, N]
+        with torch.no_grad():
+            self.register_buffer("gripper_conv3", net.conv3_gripper(net.gripper_branch(grippers)))
 
     def forward(self, depth: torch.Tensor) -> Dict[str, torch.Tensor]:
         if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
@@ -101,19 +141,42 @@ class PlannerModule(nn.Module):
                              + str(int(self.depth_max_m * 1000.0 + 0.5)) + " mm (at most "
                              + str(int(self.max_invalid_share * 100.0 + 0.5)) + " % may be)")
         depth = torch.where(valid, depth, torch.full_like(depth, float("nan")))
-        crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px, self.depth_scale_m,
-                                   self.depth_clip)  # [P, 1, N, N], once per position
-        grippers = draw_grippers(self.yaw_rad, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
-                                 self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
-                                 self.line_px)  # [Y, 1, N, N], once per yaw
-        positions = crops.shape[0]
         with torch.no_grad():
-            p = torch.softmax(self.net.grid_logits(crops, grippers), dim=1)[:, 1]  # yaw-major, as grasps
+            if self.whole_image:
+                za = self.depth_conv3_whole_image(depth)
+            else:
+                crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px,
+                                           self.depth_scale_m, self.depth_clip, self.image_reference)
+                za = self.net.conv3_depth(self.net.depth_branch(crops))  # [P, C, S, S], once per position
+            p = torch.softmax(self.net.pair_logits(za, self.gripper_conv3), dim=1)[:, 1]  # yaw-major, as grasps
+        positions = self.u_px.shape[0]
         scores = p.reshape(self.yaws, self.rows, self.cols)
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
                               self.yaw_rad.repeat_interleave(positions), p], dim=1)
         best = grasps[int(torch.argmax(p))]
         return {"best": best, "scores": scores, "grasps": grasps}
+
+    def depth_conv3_whole_image(self, depth: torch.Tensor) -> torch.Tensor:
+        """Conv 3's depth half [P, C, S, S] of every position's crop, from one run of the depth
+        branch over a canvas holding all crops (the normalised image, ``depth_clip`` around it)."""
+        top0, left0 = int(self.crop_top_px.min()), int(self.crop_left_px.min())
+        canvas_h = int(self.crop_top_px.max()) - top0 + self.crop_px
+        canvas_w = int(self.crop_left_px.max()) - left0 + self.crop_px
+        image = heights(depth, self.depth_scale_m, self.depth_clip)
+        canvas = torch.full([canvas_h, canvas_w], self.depth_clip, dtype=image.dtype, device=image.device)
+        r0, c0 = max(0, -top0), max(0, -left0)  # the image's part inside the canvas, in canvas pixels
+        r1, c1 = min(canvas_h, self.height_px - top0), min(canvas_w, self.width_px - left0)
+        if r1 > r0 and c1 > c0:
+            canvas[r0:r1, c0:c1] = image[r0 + top0:r1 + top0, c0 + left0:c1 + left0]
+        x = canvas[None, None]
+        if self.resize > 1:  # area resizing of every crop, as one average pooling of the canvas
+            x = F.avg_pool2d(x, self.resize)
+        za = self.net.conv3_depth(self.net.depth_branch(x))[0]  # [C, Hz, Wz]
+        side = self.gripper_conv3.shape[-1]
+        offsets = torch.arange(side, device=za.device)
+        rows = torch.div(self.crop_top_px - top0, self.lattice_px, rounding_mode="floor")[:, None] + offsets[None]
+        cols = torch.div(self.crop_left_px - left0, self.lattice_px, rounding_mode="floor")[:, None] + offsets[None]
+        return za[:, rows[:, :, None], cols[:, None, :]].permute(1, 0, 2, 3)
 
 
 def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
@@ -129,7 +192,7 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
     if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
         raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
     net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
-    features = FeatureConfig(**saved["warpick_features"])
+    features = FeatureConfig.from_dict(saved["warpick_features"])
     net = GraspCNN(net_config)
     state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
     net.load_state_dict(state)
@@ -138,7 +201,9 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
         "pixel_size_m": features.pixel_size_m, "camera": "orthographic, top-down (u along world x, v along world -y)",
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
-        "depth_range_m": list(depth_range_m), "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",
+        "depth_range_m": list(depth_range_m),
+        "scoring": "whole_image" if planner.whole_image else "per_position", "lattice_px": planner.lattice_px,
+        "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",
                                                          "scores": "[yaws, rows, cols]", "grasps": "[N, 4] u, v, yaw, p"},
         "checkpoint": path.name,
     }

@@ -151,7 +151,7 @@ class GraspModule(L.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if "warpick_features" in checkpoint:
-            self.features = FeatureConfig(**checkpoint["warpick_features"])
+            self.features = FeatureConfig.from_dict(checkpoint["warpick_features"])
 
 
 def confusion_table(cm: torch.Tensor) -> dict:
