@@ -23,7 +23,7 @@ TINY = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddin
                  channels=(4, 8, 8, 8), fc=16, dropout=0.0)
 
 
-def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0):
+def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0, prefix="p"):
     """A synthetic shard: random-box depth images, trials with alternating (or given) labels."""
     rng = np.random.default_rng(0)
     camera = OrthoCamera(size, size, 0.002).to_dict()
@@ -33,10 +33,10 @@ def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift
             for _ in range(5):
                 u, v = rng.integers(0, size - 20, 2)
                 depth[v : v + 20, u : u + 12] = rng.uniform(0.45, 0.49)
-            w.write_pile(f"p{p}", depth, {"camera": camera, "tray": {}, "parts": []}, time_ns=p)
+            w.write_pile(f"{prefix}{p}", depth, {"camera": camera, "tray": {}, "parts": []}, time_ns=p)
             for k in range(trials):
                 ok = bool((k + p) % 2) if labels is None else labels
-                w.write_trial({"pile_id": f"p{p}", "x_m": 0.0, "y_m": 0.0, "u_px": float(rng.uniform(20, size - 20)),
+                w.write_trial({"pile_id": f"{prefix}{p}", "x_m": 0.0, "y_m": 0.0, "u_px": float(rng.uniform(20, size - 20)),
                                "v_px": float(rng.uniform(20, size - 20)), "yaw_rad": float(rng.uniform(0, math.pi)),
                                "opening_m": 0.04, "success": ok, "kind": "success" if ok else "miss"}, time_ns=p)
     return path
@@ -134,6 +134,21 @@ def test_datamodule_batches(tmp_path):
     assert 0.0 <= depth.min() and depth.max() <= dm.features.depth_clip
     assert len(dm.train_dataloader().dataset) == 8 * len(dm.train_indices)
     assert dm.pile_keys(dm.train_indices).isdisjoint(dm.pile_keys(dm.val_indices))
+
+
+def test_held_out_test_set_of_fresh_piles(tmp_path):
+    train = write_shard(tmp_path / "train.mcap")
+    test = write_shard(tmp_path / "test.mcap", piles=4, prefix="t")  # 20 successes, 20 failures
+    dm = GraspDataModule([str(train)], test_paths=[str(test)], test_per_class=10, crop_px=64, input_px=32)
+    dm.setup("fit")
+    labels = dm.test_table.label[dm.test_indices]
+    assert (labels == 1).sum() == (labels == 0).sum() == 10
+    assert {dm.test_table.pile_keys[dm.test_table.pile[i]].split(":")[0] for i in dm.test_indices} == {str(test)}
+    assert len(dm.test_dataloader().dataset) == 20
+    with pytest.raises(WarpickError, match="20 successes and 20 failures; 21 of each were asked for"):
+        GraspDataModule([str(train)], test_paths=[str(test)], test_per_class=21).setup("fit")
+    with pytest.raises(WarpickError, match="6 test piles are also training piles .* another --seed"):
+        GraspDataModule([str(train)], test_paths=[str(train)]).setup("fit")
 
 
 def test_bad_training_input(tmp_path):

@@ -175,6 +175,66 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .evaluate import POLICIES, ClosedLoopConfig, PlannerPolicy, closed_loop
+    from .mesh import load_part
+
+    parts = [load_part(p, units=args.units) for p in args.parts]
+    if args.counts is not None and len(args.counts) != len(parts):
+        raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    for path in (args.out, args.png, args.save_depth):
+        if path is not None:
+            _check_writable(path)
+    policies = []
+    for name in args.baselines:
+        if name not in POLICIES:
+            raise WarpickError(f"unknown baseline {name!r}; use any of {', '.join(POLICIES)}")
+        policies.append(POLICIES[name]())
+    for spec in args.planner or []:
+        name, _, path = spec.rpartition("=")
+        policies.append(PlannerPolicy(path, name=name or None))
+    if not policies:
+        raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
+    config = ClosedLoopConfig(piles=args.trays, part_count=args.part_count, max_attempts=args.attempts,
+                              proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None)
+    report = closed_loop(parts, policies, config, progress=not args.quiet)
+    metrics = report.metrics
+    print(f"{'policy':18s} {'first-attempt':>13s} {'succ/attempt':>12s} {'clearance':>9s} {'attempts':>8s} {'s/decision':>10s}")
+    for name, m in metrics["policies"].items():
+        print(f"{name:18s} {m['first_attempt_success']:13.3f} {m['successes_per_attempt']:12.3f} "
+              f"{m['clearance']:9.3f} {m['attempts']:8d} {m['policy_s_per_attempt']:10.3f}")
+    if args.out is not None:
+        _write_text_atomic(args.out, json.dumps(metrics, indent=1) + "\n")
+        print(f"wrote {args.out}")
+    if args.png is not None:
+        from .viz import save_bars_picture
+
+        save_bars_picture(args.png, {n: {k: m[k] for k in ("first_attempt_success", "successes_per_attempt", "clearance")}
+                                     for n, m in metrics["policies"].items()},
+                          title=f"{args.trays} trays x {args.part_count} parts ({args.proxy})", ylabel="share")
+        print(f"wrote {args.png}")
+    if args.save_depth is not None:
+        first = next((d for d in report.first_depths if d is not None), None)
+        if first is None:
+            raise WarpickError("no tray settled; no depth image to save")
+        np.save(args.save_depth, first.astype(np.float32))
+        print(f"wrote {args.save_depth} (tray 0 before its first pick)")
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from .experiments import run, write_report
+
+    written = run(args.names, out=args.out, size=args.size, progress=not args.quiet)
+    for path in written:
+        print(f"wrote {path}")
+    if args.report is not None:
+        print(f"wrote {write_report(args.out, args.report)}")
+    return 0
+
+
 def _read_depth(path: Path, depth_scale: float):
     import numpy as np
 
@@ -329,6 +389,40 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the candidates and the best grasp")
     pln.add_argument("--json", action="store_true", help="print the best grasp as JSON")
     pln.set_defaults(run=_plan)
+
+    evl = sub.add_parser(
+        "evaluate", help="closed-loop picking: policies empty simulated trays, metrics per policy",
+        description="Every policy faces the same seeded trays (by default simulated with the reference geometry) "
+        "and picks until a tray is empty or its attempts are spent. Prints first-attempt success, successes per "
+        "attempt and clearance per policy.")
+    evl.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
+    evl.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per tray")
+    evl.add_argument("--part-count", type=_positive_int, default=8, help="parts per tray without --counts (8)")
+    evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
+    evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
+    evl.add_argument("--planner", action="append", metavar="[NAME=]planner.pt", help="an exported CNN planner (repeat)")
+    evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
+                     help="baseline policies (random top_most graspability)")
+    evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",
+                     help="collision geometry of the evaluation (reference)")
+    evl.add_argument("--seed", type=_non_negative_int, default=1000, help="tray seed (1000; unlike training's)")
+    evl.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
+    evl.add_argument("--out", type=Path, metavar="FILE.json", help="write the metrics and every attempt")
+    evl.add_argument("--png", type=Path, metavar="FILE.png", help="bar chart of the metrics")
+    evl.add_argument("--save-depth", type=Path, metavar="FILE.npy", help="the first tray's depth before any pick")
+    evl.add_argument("--quiet", action="store_true", help="no progress bar")
+    evl.set_defaults(run=_evaluate)
+
+    xp = sub.add_parser(
+        "experiment", help="run the paper's experiments and the closed-loop evaluation (JSON + PNG each)",
+        description="boxes (time vs. boxes), table2 (confusion matrix), approximation (Section VI-C), "
+        "closed-loop (against baselines), or all. Data sets and models are reused between runs.")
+    xp.add_argument("names", nargs="+", metavar="NAME", help="boxes table2 approximation closed-loop | all")
+    xp.add_argument("--size", choices=["quick", "full"], default="full", help="full (docs/results.md) or quick")
+    xp.add_argument("--out", type=Path, default=Path("out/experiments"), help="output folder (out/experiments)")
+    xp.add_argument("--report", type=Path, metavar="results.md", help="then write the report (docs/results.md)")
+    xp.add_argument("--quiet", action="store_true", help="no progress bars")
+    xp.set_defaults(run=_experiment)
     return parser
 
 

@@ -108,11 +108,18 @@ def split_by_pile(table: TrialTable, val_fraction: float, seed: int) -> tuple[np
 
 def balance(indices: np.ndarray, labels: np.ndarray, seed: int) -> np.ndarray:
     """Subsample the larger class to the size of the smaller (the paper: failures to successes)."""
+    successes = int((labels[indices] == 1).sum())
+    return per_class(indices, labels, min(successes, len(indices) - successes), seed)
+
+
+def per_class(indices: np.ndarray, labels: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """``count`` successes and ``count`` failures drawn from ``indices``."""
     rng = np.random.default_rng(seed)
     pos, neg = indices[labels[indices] == 1], indices[labels[indices] == 0]
-    n = min(len(pos), len(neg))
-    keep = np.concatenate([rng.permutation(pos)[:n], rng.permutation(neg)[:n]])
-    return np.sort(keep)
+    if min(len(pos), len(neg)) < count:
+        raise WarpickError(f"the test shards have {len(pos)} successes and {len(neg)} failures; "
+                           f"{count} of each were asked for (test_per_class)")
+    return np.sort(np.concatenate([rng.permutation(pos)[:count], rng.permutation(neg)[:count]]))
 
 
 class GraspDataset(Dataset):
@@ -150,6 +157,10 @@ class GraspDataModule(L.LightningDataModule):
         depth_reference: ``image`` (height 0 at the image's highest point; the planner's fast path)
             or ``crop`` (at the crop's).
         num_workers: DataLoader worker processes.
+        test_paths: shards of fresh piles for ``test`` (balanced as ``balance`` says); without
+            them ``test`` uses the validation piles.
+        test_per_class: with ``test_paths``, test on this many successes and as many failures
+            (the paper: 600 + 600); an error if the shards have fewer.
     """
 
     def __init__(
@@ -165,6 +176,8 @@ class GraspDataModule(L.LightningDataModule):
         depth_scale_m: float = 0.05,
         depth_reference: Literal["image", "crop"] = "image",
         num_workers: int = 0,
+        test_paths: list[str] | None = None,
+        test_per_class: int | None = None,
     ):
         super().__init__()
         if not paths:
@@ -193,9 +206,21 @@ class GraspDataModule(L.LightningDataModule):
         if len(train) == 0:
             raise WarpickError("no training samples after the split and class balance; give more piles")
         self.train_indices, self.val_indices = train, val
+        self.test_table, self.test_indices = self.table, val
+        if h.test_paths:
+            self.test_table = load_trials(h.test_paths)
+            everything = np.arange(len(self.test_table.label))
+            self.test_indices = balance(everything, self.test_table.label, h.seed + 2) if h.balance == "subsample" else everything
+            if h.test_per_class:
+                self.test_indices = per_class(everything, self.test_table.label, h.test_per_class, h.seed + 2)
+            ids = lambda table: {key.rsplit(":", 1)[1] for key in table.pile_keys}  # noqa: E731 (run seed-index)
+            held_in = ids(self.table) & ids(self.test_table)
+            if held_in:
+                raise WarpickError(f"{len(held_in)} test piles are also training piles (e.g. pile {sorted(held_in)[0]}); "
+                                   "simulate the test set with another --seed")
 
-    def _loader(self, indices, *, augment: int, shuffle: bool) -> DataLoader:
-        dataset = GraspDataset(self.table, indices, self.features, augment=augment)
+    def _loader(self, indices, *, augment: int, shuffle: bool, table: TrialTable | None = None) -> DataLoader:
+        dataset = GraspDataset(self.table if table is None else table, indices, self.features, augment=augment)
         return DataLoader(dataset, batch_size=self.hparams.batch_size, shuffle=shuffle,
                           num_workers=self.hparams.num_workers, generator=torch.Generator().manual_seed(self.hparams.seed))
 
@@ -206,7 +231,7 @@ class GraspDataModule(L.LightningDataModule):
         return self._loader(self.val_indices, augment=1, shuffle=False)
 
     def test_dataloader(self) -> DataLoader:
-        return self.val_dataloader()
+        return self._loader(self.test_indices, augment=1, shuffle=False, table=self.test_table)
 
     def pile_keys(self, indices: np.ndarray) -> set[str]:
         """The piles (shard:pile id) behind trial indices."""

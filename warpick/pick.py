@@ -22,7 +22,7 @@ lifted), ``unstable`` (NaN, an explosion, a part thrown out of the tray, deep pe
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Iterator, Sequence
 
 import numpy as np
@@ -106,6 +106,10 @@ class TrialResult:
     """Gap between the fingers when both touched (or when closing ended) [m]."""
     sim_s: float
     wall_s: float
+    final_poses: np.ndarray | None = field(default=None, repr=False)
+    """Every part's pose when the trial ended [N, 7] ([m], xyzw; parts the trial left out at their pile pose)."""
+    lifted: np.ndarray | None = field(default=None, repr=False)
+    """Which parts were lifted at the end [N] bool."""
 
 
 def heights_from_depth(depth_m: np.ndarray, camera) -> np.ndarray:
@@ -409,9 +413,14 @@ class TrialRunner:
             kind = "miss"
         z_start, z_target, h_centre = t["plan"]
         z_stop = float(state["z_stop"][w])
+        final = pile.poses.copy()
+        final[kept] = q[bodies]
+        lifted_all = np.zeros(len(kept), dtype=bool)
+        lifted_all[np.flatnonzero(kept)] = lifted
         return TrialResult(
             world=w, grasp=t["grasp"], opening_m=float(t["opening"]), z_start_m=float(z_start),
             z_target_m=float(z_target), z_stop_m=z_stop, descent_depth_m=float(h_centre - z_stop),
             success=kind == "success", lifted_count=count, kind=kind, blocked=blocked,
-            grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"],
+            grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
+            lifted=lifted_all,
         )

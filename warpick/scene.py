@@ -423,18 +423,22 @@ class Scene:
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
 
-    def settle(self, seeds: Sequence[int], *, pile: PileConfig = PileConfig(), poses=None) -> list[Pile]:
+    def settle(self, seeds: Sequence[int], *, pile: PileConfig = PileConfig(), poses=None,
+               parked: np.ndarray | None = None) -> list[Pile]:
         """Drop one pile per world (seeded random poses, or ``poses`` [W, N, 7]) and settle it.
 
         A pile that blows up (NaN, a part outside the tray, an explosion, deep penetration) or
         never settles is returned with ``ok=False`` and its ``reason``; the others go on.
+        ``parked`` ([W, N] bool) leaves those parts out (picked parts, say): they wait at
+        :func:`park_positions` and no check looks at them.
         """
         if len(seeds) != self.world_count:
             raise WarpickError(f"{len(seeds)} seeds given for {self.world_count} worlds")
         start = time.perf_counter()
         if poses is None:
             poses = np.stack([self.drop_poses(int(s), pile) for s in seeds])
-        self.set_part_poses(poses)
+        self.set_part_poses(poses, parked=parked)
+        present = np.ones((self.world_count, len(self.part_types)), dtype=bool) if parked is None else ~np.asarray(parked)
         self.reset_separations(worlds=True)
         names = [self.parts[t].name for t in self.part_types]
         piles = [Pile(w, int(seeds[w]), names, self.part_types.copy(), np.zeros((len(names), 7))) for w in range(self.world_count)]
@@ -453,8 +457,8 @@ class Scene:
             self.reset_separations(fingers=False, worlds=True)
             t_s = step * dt
             for w in np.flatnonzero(active):
-                reason = self._blow_up_reason(q[w], qd[w], pile)
-                speed = float(np.linalg.norm(qd[w, :, :3], axis=1).max())
+                reason = self._blow_up_reason(q[w], qd[w], pile, present[w])
+                speed = float(np.linalg.norm(qd[w][present[w], :3], axis=1).max(initial=0.0))
                 piles[w].max_speed_m_s = speed
                 piles[w].min_separation_m = float(sep[w])
                 if reason:
@@ -491,16 +495,21 @@ class Scene:
         qd = self.state.body_qd.numpy()[self.part_bodies]
         return q, qd
 
-    def _blow_up_reason(self, q: np.ndarray, qd: np.ndarray, pile: PileConfig) -> str:
+    def _blow_up_reason(self, q: np.ndarray, qd: np.ndarray, pile: PileConfig, present: np.ndarray) -> str:
+        index = np.flatnonzero(present)  # parked parts are not looked at
+        q, qd = q[index], qd[index]
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             return "NaN in the simulation state"
+        if len(q) == 0:
+            return ""
         speed = np.linalg.norm(qd[:, :3], axis=1)
         if speed.max() > pile.explode_speed_m_s:
-            return f"exploded (part {int(speed.argmax())} at {speed.max():.1f} m/s)"
+            return f"exploded (part {int(index[speed.argmax()])} at {speed.max():.1f} m/s)"
         out = ~self.tray.inside_xy(q[:, :3], margin_m=0.005) | (q[:, 2] < -self.tray.floor_thickness_m)
         if out.any():
-            k = int(np.flatnonzero(out)[0])
-            return f"part {k} ({self.parts[self.part_types[k]].name}) left the tray at {np.round(q[k, :3], 3).tolist()} m"
+            j = int(np.flatnonzero(out)[0])
+            k = int(index[j])
+            return f"part {k} ({self.parts[self.part_types[k]].name}) left the tray at {np.round(q[j, :3], 3).tolist()} m"
         return ""
 
     @staticmethod

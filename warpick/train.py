@@ -1,7 +1,8 @@
 """Training the grasp CNN with PyTorch Lightning; the ``warpick-train`` LightningCLI.
 
-``warpick-train fit --config configs/paper.yaml --data.paths '[runs/*.mcap]'``, then
-``warpick-train test --config ... --ckpt_path best``. Cross-entropy over (failure, success),
+``warpick-train fit --config configs/paper.yaml --data.paths '[runs/*.mcap]'
+--data.test_paths '[heldout/*.mcap]'`` trains, then tests the best checkpoint on the held-out
+shards (Table II); ``warpick-train test --config ... --ckpt_path FILE`` tests a checkpoint. Cross-entropy over (failure, success),
 Adam or SGD with an optional cosine or step schedule. Metrics at p(success) > 0.5: accuracy,
 precision, recall, F1, confusion matrix, calibration error. The feature settings (crop,
 normalisation, pixel size, gripper geometry) travel in the checkpoint under ``warpick_features``.
@@ -178,6 +179,11 @@ def format_table_ii(ours: dict, paper: dict = PAPER_TABLE_II) -> str:
 
 def main(args: list[str] | None = None) -> None:
     """``warpick-train``: LightningCLI over :class:`GraspModule` and :class:`GraspDataModule`."""
+    run_cli(args)
+
+
+def run_cli(args: list[str] | None = None):
+    """Run ``warpick-train`` with ``args`` (a subcommand and its options); returns the LightningCLI."""
     from lightning.pytorch.cli import LightningCLI
 
     from .data import GraspDataModule
@@ -186,7 +192,12 @@ def main(args: list[str] | None = None) -> None:
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("data.input_px", "model.input_px")
 
-    CLI(GraspModule, GraspDataModule, args=args, save_config_kwargs={"overwrite": True})
+        def after_fit(self):
+            # With a held-out test set, report Table II on it with the best checkpoint right away.
+            if self.datamodule.hparams.test_paths and not self.trainer.interrupted:
+                self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best")
+
+    return CLI(GraspModule, GraspDataModule, args=args, save_config_kwargs={"overwrite": True})
 
 
 if __name__ == "__main__":

@@ -145,3 +145,72 @@ def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray,
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def save_bars_picture(path: str | Path, groups: dict[str, dict[str, float]], *, title: str = "",
+                      ylabel: str = "") -> Path:
+    """Grouped bars: one group per key of ``groups`` (a policy, say), one bar per metric."""
+    plt = _pyplot()
+    names = list(groups)
+    metrics = list(next(iter(groups.values()))) if groups else []
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.8))
+    width = 0.8 / max(len(metrics), 1)
+    for j, metric in enumerate(metrics):
+        values = [float(groups[n][metric]) for n in names]
+        x = np.arange(len(names)) + (j - (len(metrics) - 1) / 2) * width
+        bars = ax.bar(x, values, width, label=metric.replace("_", " "))
+        for b, value in zip(bars, values):
+            ax.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{value:.2f}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(np.arange(len(names)), names, fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def save_tradeoff_picture(path: str | Path, groups: dict[str, list[dict]], *, xlabel: str, title: str = "") -> Path:
+    """Wall time per trial and success rate against a model-accuracy axis (the paper's trade-off
+    figure): one line per group, points ``{"label", "x", "seconds", "success"}``."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    other = ax.twinx()
+    for k, (group, points) in enumerate(groups.items()):
+        x = [p["x"] for p in points]
+        colour = plt.get_cmap("tab10")(k)
+        ax.plot(x, [p["seconds"] for p in points], "o-", color=colour, label=f"{group}: time")
+        other.plot(x, [p["success"] for p in points], "s:", color=colour, alpha=0.6, label=f"{group}: success")
+        for p in points:
+            ax.annotate(p["label"], (p["x"], p["seconds"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("wall time per trial [s] (solid)")
+    other.set_ylabel("success rate (dotted)")
+    other.set_ylim(0, 1)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def save_curve_picture(path: str | Path, curves: dict[str, tuple[list[float], list[float]]], *, xlabel: str,
+                       ylabel: str, title: str = "", threshold: float | None = None) -> Path:
+    """One line per curve name: (x, y)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for name, (x, y) in curves.items():
+        ax.plot(x, y, "o-", label=name)
+    if threshold is not None:
+        ax.axhline(threshold, color="grey", linestyle=":", linewidth=1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> Path:
+    plt = _pyplot()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,143 @@
+"""Closed-loop picking, the baselines, and the experiments' geometric check, against references."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+import warpick
+from warpick import WarpickError
+from warpick.camera import OrthoCamera
+from warpick.cli import main
+from warpick.evaluate import ClosedLoopConfig, GraspabilityPolicy, TopMostPolicy, View, closed_loop
+from warpick.experiments import unrealistic_grips
+from warpick.log import ShardWriter
+from warpick.pick import heights_from_depth
+from warpick.scene import Tray
+
+
+def _parts(*names):
+    found = {p.name: p for p in warpick.bundled_parts()}
+    return [found[n] for n in names]
+
+
+def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, capsys):
+    """A tray of 2 parts, 3 attempts, the top-most policy: the CLI path, with its files."""
+    out, depth = tmp_path / "loop.json", tmp_path / "first.npy"
+    assert main(["evaluate", "--parts", *[str(p.source) for p in _parts("hex_prism", "l_bracket")], "--part-count", "2",
+                 "--trays", "1", "--attempts", "3", "--baselines", "top_most", "--proxy", "boxes", "--seed", "3",
+                 "--out", str(out), "--save-depth", str(depth), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "top_most" in printed and "first-attempt" in printed
+    doc = json.loads(out.read_text())
+    m = doc["policies"]["top_most"]
+    (tray,) = m["trays"]
+    assert 1 <= len(tray["kinds"]) <= 3 and m["attempts"] == len(tray["kinds"])
+    assert tray["picked"] == tray["kinds"].count("success") == m["successes"]
+    assert m["clearance"] == pytest.approx(tray["picked"] / 2, abs=1e-3)
+    assert tray["removed"] >= tray["picked"]
+    if tray["ended"] == "empty":
+        assert tray["removed"] == 2
+    else:
+        assert tray["ended"] == "budget" and len(tray["kinds"]) == 3
+    first = np.load(depth)
+    assert first.shape == (500, 500) and np.isfinite(first).all()
+
+
+def test_policies_face_the_same_trays_and_names_must_differ():
+    config = ClosedLoopConfig(piles=1, part_count=1, max_attempts=1, proxy="boxes", seed=5)
+    parts = _parts("hex_prism")
+    report = closed_loop(parts, [TopMostPolicy()], config, progress=False)
+    again = closed_loop(parts, [TopMostPolicy()], config, progress=False)
+    np.testing.assert_array_equal(report.first_depths[0], again.first_depths[0])
+    timings = ("wall_s", "policy_s_per_attempt")
+    untimed = lambda r: {k: v for k, v in r.metrics["policies"]["top_most"].items() if k not in timings}  # noqa: E731
+    assert untimed(report) == untimed(again)  # same seeds, same trays, same picks on the CPU
+    with pytest.raises(WarpickError, match="policy names must differ"):
+        closed_loop(parts, [TopMostPolicy(), TopMostPolicy()], config, progress=False)
+
+
+def _brute_force_level(policy: GraspabilityPolicy, hz: np.ndarray, level: float, yaw_index: int, row: int,
+                       col: int, wall_m: float) -> float:
+    """The index at one cell by explicit geometry: every cell's centre tested against the
+    closing rectangle and the finger rectangles at this yaw."""
+    cell = policy.cell_m
+    rows, cols = hz.shape
+    vv, uu = np.mgrid[-rows:2 * rows, -cols:2 * cols]
+    heights = np.full(vv.shape, wall_m)  # outside the image: the walls
+    heights[rows:2 * rows, cols:2 * cols] = hz
+    du, dv = (uu - col) * cell, (vv - row) * cell
+    phi = -yaw_index * math.pi / policy.yaws
+    along, across = du * math.cos(phi) + dv * math.sin(phi), -du * math.sin(phi) + dv * math.cos(phi)
+    in_width = np.abs(across) <= policy.finger_width_m / 2
+    closing = (np.abs(along) <= policy.opening_m / 2) & in_width
+    reach = policy.opening_m / 2 + policy.finger_thickness_m
+    fingers = (np.abs(along) > policy.opening_m / 2 - cell / 2) & (np.abs(along) <= reach + cell / 2) & in_width
+    contact = (heights[closing] >= level).mean()
+    collision = (heights[fingers] > level - policy.grasp_depth_m).any()
+    centre = level <= hz[row, col] < level + policy.level_step_m
+    return float(contact * (not collision) * centre)
+
+
+def test_graspability_convolution_equals_explicit_geometry():
+    rng = np.random.default_rng(0)
+    hz = np.zeros((40, 40), np.float32)
+    for _ in range(5):  # a few blocks of 8-30 mm
+        r, c = rng.integers(0, 34, 2)
+        hz[r : r + rng.integers(4, 12), c : c + rng.integers(4, 12)] = rng.uniform(0.008, 0.03)
+    policy = GraspabilityPolicy(opening_m=0.03)
+    contact_t, collision_t = policy.templates()
+    pad = contact_t.shape[-1] // 2
+    wall = 0.08
+    padded = F.pad(torch.from_numpy(hz)[None, None], (pad, pad, pad, pad), value=wall)
+    for level in (0.03, 0.02, 0.012):
+        maps = policy.level_map(padded, torch.from_numpy(hz), level, contact_t, collision_t).numpy()
+        for yaw_index, row, col in [(0, 20, 20), (3, 10, 30), (5, 30, 8), *zip(rng.integers(0, 8, 12),
+                                                                                rng.integers(0, 40, 12),
+                                                                                rng.integers(0, 40, 12))]:
+            expected = _brute_force_level(policy, hz, level, int(yaw_index), int(row), int(col), wall)
+            assert maps[yaw_index, row, col] == pytest.approx(expected, abs=1e-5)
+
+
+def test_graspability_picks_a_lone_block_across_its_narrow_side():
+    """A 20 x 60 mm block, 20 mm high, in the middle of an empty tray: grasp it across 20 mm."""
+    camera = OrthoCamera(250, 250, 0.001)
+    depth = np.full((250, 250), 0.5, np.float32)
+    depth[115:135, 95:155] = 0.48  # v (rows) 20 mm, u (columns) 60 mm: the long axis along world x
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray = Tray()
+
+    grasp = GraspabilityPolicy()(View(depth, camera, points, None, _Scene(), np.random.default_rng(0)))
+    assert abs(grasp.x_m) <= 0.025 and abs(grasp.y_m) <= 0.004
+    assert abs(math.sin(grasp.yaw_rad)) == pytest.approx(1.0, abs=0.1)  # closing along world y
+
+
+def _shard_with_one_success(path, part, pose, grip_opening_m):
+    """One isolated part and one successful trial closing along world x at its centre."""
+    with ShardWriter(path, metadata={"config": {}}) as writer:
+        info = {"camera": {"kind": "orthographic", "pixel_size_m": 0.0005}, "tray": {},
+                "parts": [{"name": part.name, "position_m": pose[:3], "quat_xyzw": pose[3:]}]}
+        writer.write_pile("p0", np.full((8, 8), 0.5, np.float32), info, time_ns=0)
+        writer.write_trial({"pile_id": "p0", "trial_index": 0, "x_m": pose[0], "y_m": pose[1], "u_px": 4.0,
+                            "v_px": 4.0, "yaw_rad": 0.0, "opening_m": 0.05, "grip_opening_m": grip_opening_m,
+                            "z_stop_m": 0.0, "success": True, "kind": "success"}, time_ns=0)
+
+
+@pytest.mark.parametrize("extra_m, unrealistic", [(0.0, False), (0.001, False), (0.006, True)])
+def test_unrealistic_grip_is_a_grip_wider_than_the_exact_part(tmp_path, extra_m, unrealistic):
+    (cylinder,) = _parts("elliptic_cylinder")
+    # Lying on its side (turned about x): the 40 mm axis (mesh z) along world y, so closing along
+    # x meets the 30 x 18 mm ellipse's 30 mm axis everywhere along the fingers.
+    pose = [0.01, -0.02, 0.02, math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)]
+    exact_width = 0.030
+    _shard_with_one_success(tmp_path / "s.mcap", cylinder, pose, exact_width + extra_m)
+    ((grip, depth),) = unrealistic_grips([tmp_path / "s.mcap"], {cylinder.name: cylinder})
+    assert grip["exact_width_m"] == pytest.approx(exact_width, abs=5e-4)
+    assert grip["unrealistic"] is unrealistic and depth.shape == (8, 8)

@@ -1,0 +1,481 @@
+"""The paper's experiments and the closed-loop evaluation: ``warpick experiment NAME``.
+
+- ``boxes``: calculation time against the number of boxes per part (the paper's trade-off
+  figure): the same pick workload with 1, 2, 5, 10 and 20 boxes per part, with convex hulls and
+  with the high-fidelity reference decomposition; wall time per trial and success rate.
+- ``table2``: the confusion matrix of a CNN trained from scratch here, on a balanced held-out
+  set of fresh piles, beside the paper's Table II, with the training wall time.
+- ``approximation`` (Section VI-C (a)): successful isolated-part picks in the box simulation
+  whose fingers closed on box volume the exact part lacks, and the CNN's score on them.
+- ``closed-loop``: policies empty trays simulated with the reference geometry (see
+  :mod:`warpick.evaluate`): random, top-most part, graspability index, the CNN trained on box
+  data and the CNN trained on reference-geometry data.
+
+Each writes ``NAME.json`` and ``NAME.png`` into the output folder. Data sets and models go to
+``OUT/work/`` with the settings that made them; a later run with the same settings reuses them,
+so ``warpick experiment all`` regenerates everything and ``--report`` writes ``docs/results.md``.
+Sizes: ``quick`` (minutes; a smoke run) and ``full`` (what docs/results.md reports).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import WarpickError
+
+PILE_PARTS = ("hex_prism", "elliptic_cylinder", "hex_nut", "l_bracket", "pipe_tee")
+"""Bundled parts of the experiments' piles (the paper's two shapes and three harder ones)."""
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How big each experiment is."""
+
+    part_count: int = 15
+    workers: int = 2
+    boxes_piles: int = 32
+    boxes_trials: int = 8
+    train_piles: int = 400
+    test_piles: int = 120
+    trials_per_pile: int = 16
+    test_per_class: int | None = 600
+    epochs: int = 15
+    reference_train_piles: int = 200
+    isolated_successes: int = 200
+    loop_trays: int = 8
+    loop_parts: int = 8
+    loop_attempts: int = 16
+
+
+SIZES = {
+    "full": Sizes(),
+    "quick": Sizes(part_count=6, boxes_piles=4, boxes_trials=4, train_piles=12, test_piles=6, trials_per_pile=8,
+                   test_per_class=None, epochs=2, reference_train_piles=8, isolated_successes=12, loop_trays=2,
+                   loop_parts=3, loop_attempts=3),
+}
+
+
+class Context:
+    """Where an experiment writes, at which sizes, and the shared steps (simulate, train, export)."""
+
+    def __init__(self, out: str | Path, sizes: Sizes, *, progress: bool = True, seed: int = 0):
+        self.out, self.sizes, self.progress, self.seed = Path(out), sizes, progress, seed
+        self.work = self.out / "work"
+        self.work.mkdir(parents=True, exist_ok=True)
+
+    def parts(self, names=PILE_PARTS):
+        from .mesh import bundled_parts
+
+        found = {p.name: p for p in bundled_parts()}
+        return [found[n] for n in names]
+
+    def say(self, text: str) -> None:
+        if self.progress:
+            print(f"[experiment] {text}", flush=True)
+
+    def dataset(self, name: str, parts, config) -> list[Path]:
+        """Simulated shards of ``config`` (a SimulateConfig), reused when an earlier run made them."""
+        from .simulate import shard_paths, simulate
+
+        key = _key({"parts": [p.sha256 for p in parts], "config": config.to_dict()})
+        folder = self.work / f"{name}-{key}"
+        paths = shard_paths(folder / "trials.mcap", config.workers)
+        done = folder / "done.json"
+        if done.exists():
+            self.say(f"{name}: reusing {folder}")
+            return paths
+        self.say(f"{name}: simulating {config.piles} piles x {config.trials_per_pile} trials ({config.proxy})")
+        report = simulate(parts, folder / "trials.mcap", config, overwrite=True, progress=self.progress)
+        if report.interrupted:
+            raise KeyboardInterrupt
+        done.write_text(json.dumps({"trials": report.trials, "successes": report.successes, "wall_s": report.wall_s,
+                                    "timings_s": report.timings_s}))
+        return paths
+
+    def dataset_report(self, paths: list[Path]) -> dict:
+        return json.loads((paths[0].parent / "done.json").read_text())
+
+    def train(self, name: str, train_paths, test_paths, *, epochs: int, test_per_class: int | None) -> dict:
+        """Train the CPU-small CNN (``warpick-train fit``), test it on ``test_paths``; reused when done."""
+        from .model import CPU_SMALL
+
+        net = CPU_SMALL
+        config = {
+            "seed_everything": self.seed,
+            "trainer": {"max_epochs": epochs, "accelerator": "cpu", "devices": 1, "logger": False,
+                        "enable_progress_bar": self.progress, "log_every_n_steps": 10,
+                        "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                                       "init_args": {"monitor": "val/f1", "mode": "max", "save_top_k": 1,
+                                                     "filename": "best"}}]},
+            "model": {"kernels": list(net.kernels), "strides": list(net.strides), "paddings": list(net.paddings),
+                      "channels": list(net.channels), "fc": net.fc, "dropout": net.dropout, "lr": 1e-3,
+                      "optimizer": "adam", "scheduler": "cosine"},
+            "data": {"paths": [str(p) for p in train_paths], "test_paths": [str(p) for p in test_paths],
+                     "test_per_class": test_per_class, "batch_size": 64, "val_fraction": 0.1, "balance": "subsample",
+                     "augment": 4, "crop_px": 250, "input_px": net.input_px, "seed": self.seed},
+        }
+        folder = self.work / f"{name}-{_key(config)}"
+        done = folder / "done.json"
+        if done.exists():
+            self.say(f"{name}: reusing the model in {folder}")
+            return json.loads(done.read_text())
+        folder.mkdir(parents=True, exist_ok=True)
+        config["trainer"]["default_root_dir"] = str(folder)
+        (folder / "config.yaml").write_text(json.dumps(config, indent=1))  # JSON is YAML
+        self.say(f"{name}: training the CPU-small CNN for {epochs} epochs")
+        from .train import run_cli
+
+        tick = time.perf_counter()
+        cli = run_cli(["fit", "--config", str(folder / "config.yaml")])
+        wall_s = time.perf_counter() - tick
+        if cli.trainer.interrupted:
+            raise KeyboardInterrupt
+        best = cli.trainer.checkpoint_callback.best_model_path
+        table = json.loads((folder / "table_ii.json").read_text())["ours"]
+        dm = cli.datamodule
+        result = {"checkpoint": best, "train_wall_s": round(wall_s, 1), "table": table, "epochs": epochs,
+                  "train_trials": int(len(dm.train_indices)), "val_trials": int(len(dm.val_indices)),
+                  "test_trials": int(len(dm.test_indices)), "augment": 4}
+        done.write_text(json.dumps(result, indent=1))
+        return result
+
+    def planner(self, trained: dict) -> Path:
+        from .planner import export_planner
+
+        path = Path(trained["checkpoint"]).with_suffix(".planner.pt")
+        if not path.exists():
+            export_planner(trained["checkpoint"], path)
+        return path
+
+    def simulate_config(self, **changes):
+        from .simulate import SimulateConfig
+
+        s = self.sizes
+        base = SimulateConfig(piles=s.train_piles, trials_per_pile=s.trials_per_pile, seed=self.seed + 1,
+                              workers=s.workers, part_count=s.part_count)
+        return replace(base, **changes)
+
+    def write(self, name: str, result: dict) -> Path:
+        result = {"experiment": name, "sizes": asdict(self.sizes), "machine": _machine(), **result}
+        path = self.out / f"{name}.json"
+        path.write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
+        self.say(f"wrote {path} and {path.with_suffix('.png')}")
+        return path
+
+
+# --- 1. calculation time against the number of boxes ----------------------------------------
+
+
+def boxes(ctx: Context) -> dict:
+    """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part, hulls and the reference."""
+    from .approximation import approximate
+    from .scene import REFERENCE_MAX_PARTS, REFERENCE_THRESHOLD
+    from .viz import save_tradeoff_picture
+
+    parts, s = ctx.parts(), ctx.sizes
+    _warm_up(ctx, parts)
+    rows = []
+    variants = [("boxes", n) for n in (1, 2, 5, 10, 20)] + [("hulls", 10), ("reference", REFERENCE_MAX_PARTS)]
+    for proxy, n in variants:
+        config = ctx.simulate_config(piles=s.boxes_piles, trials_per_pile=s.boxes_trials, proxy=proxy, max_boxes=n,
+                                     seed=ctx.seed + 10, workers=1)
+        paths = ctx.dataset(f"boxes-{proxy}{n}", parts, config)
+        done = ctx.dataset_report(paths)
+        if proxy == "reference":
+            shapes = [approximate(p.mesh, max_boxes=n, method="hulls", threshold=REFERENCE_THRESHOLD).shape_count
+                      for p in parts]
+        else:
+            shapes = [approximate(p.mesh, max_boxes=n, method=proxy).shape_count for p in parts]
+        label = f"{proxy} <= {n}" if proxy == "boxes" else proxy
+        rows.append({"proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
+                     "mean_shapes": round(float(np.mean(shapes)), 2), "trials": done["trials"],
+                     "success_rate": round(done["successes"] / max(done["trials"], 1), 3),
+                     "pick_s_per_trial": round(done["timings_s"]["pick"] / max(done["trials"], 1), 4),
+                     "settle_s_per_pile": round(done["timings_s"]["settle"] / s.boxes_piles, 3)})
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["proxy"], []).append({"label": r["label"], "x": r["mean_shapes"],
+                                                  "seconds": r["pick_s_per_trial"], "success": r["success_rate"]})
+    save_tradeoff_picture(ctx.out / "boxes.png", groups, xlabel="collision shapes per part (mean over the pile's part types)",
+                          title=f"{s.boxes_piles} piles x {s.boxes_trials} trials, {s.part_count} parts, one core")
+    return {"rows": rows, "parts": list(PILE_PARTS)}
+
+
+def _warm_up(ctx: Context, parts) -> None:
+    """One tiny untimed run, so loading Warp's kernels counts against no variant."""
+    import tempfile
+
+    from .simulate import simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        simulate(parts, Path(tmp) / "warm.mcap", ctx.simulate_config(piles=1, trials_per_pile=1, workers=1),
+                 progress=False)
+
+
+# --- 2. Table II --------------------------------------------------------------------------------
+
+
+def _table2_models(ctx: Context) -> tuple[dict, dict, list[Path]]:
+    parts, s = ctx.parts(), ctx.sizes
+    train = ctx.dataset("train-boxes", parts, ctx.simulate_config())
+    test = ctx.dataset("test-boxes", parts, ctx.simulate_config(piles=s.test_piles, seed=ctx.seed + 2))
+    trained = ctx.train("cnn-boxes", train, test, epochs=s.epochs, test_per_class=s.test_per_class)
+    return trained, {"train": ctx.dataset_report(train), "test": ctx.dataset_report(test)}, test
+
+
+def table2(ctx: Context) -> dict:
+    from .train import PAPER_TABLE_II, format_table_ii
+    from .viz import save_confusion_picture
+
+    trained, data, _ = _table2_models(ctx)
+    save_confusion_picture(ctx.out / "table2.png", trained["table"], PAPER_TABLE_II)
+    print(format_table_ii(trained["table"]))
+    return {"ours": trained["table"], "paper": PAPER_TABLE_II, "train_wall_s": trained["train_wall_s"],
+            "model": "cpu-small", "epochs": trained["epochs"], "train_trials": trained["train_trials"],
+            "test_trials": trained["test_trials"], "simulation": data, "checkpoint": trained["checkpoint"]}
+
+
+# --- 3. the approximation analysis (a) ----------------------------------------------------------
+
+
+def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
+                      samples: int = 20000) -> list[tuple[dict, np.ndarray]]:
+    """Successful trials whose fingers stopped wider than the exact part is along the closing line.
+
+    For each success, the exact mesh (at the settled pose) is sampled, and its width along the
+    closing axis is measured over the points inside the finger's width and below the surface
+    by the descent depth; a grip opening more than ``tolerance_m`` wider than that means the
+    fingers closed on box volume the part lacks. Returns (grip record, the pile's depth [m]).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .log import read_shards
+
+    out = []
+    for shard in read_shards(shards):
+        for t in shard.trials:
+            if not t["success"]:
+                continue
+            info = shard.piles[t["pile_id"]]["info"]
+            (part,) = info["parts"]  # isolated: one part per tray
+            mesh = parts_by_name[part["name"]].mesh
+            points = mesh.sample(samples, seed=int(t["trial_index"]))
+            world = Rotation.from_quat(part["quat_xyzw"]).apply(points) + part["position_m"]
+            c, s_ = np.cos(t["yaw_rad"]), np.sin(t["yaw_rad"])
+            d = world[:, :2] - [t["x_m"], t["y_m"]]
+            along, across = d[:, 0] * c + d[:, 1] * s_, -d[:, 0] * s_ + d[:, 1] * c
+            gripped = (np.abs(across) <= 0.01) & (world[:, 2] >= t["z_stop_m"])
+            width = float(np.ptp(along[gripped])) if gripped.sum() > 1 else 0.0
+            record = {k: t[k] for k in ("pile_id", "trial_index", "u_px", "v_px", "yaw_rad", "opening_m",
+                                        "grip_opening_m")}
+            record.update(part=part["name"], exact_width_m=width, unrealistic=t["grip_opening_m"] - width > tolerance_m)
+            out.append((record, shard.piles[t["pile_id"]]["depth"]))
+    return out
+
+
+def approximation(ctx: Context) -> dict:
+    """Isolated hex prisms and elliptic cylinders in the box simulation: unrealistic successes."""
+    import torch
+
+    from .features import depth_crops, gripper_images
+    from .train import GraspModule
+    from .viz import save_bars_picture
+
+    s = ctx.sizes
+    trained, _, _ = _table2_models(ctx)
+    module = GraspModule.load_from_checkpoint(trained["checkpoint"], map_location="cpu").eval()
+    results = {}
+    for name in ("hex_prism", "elliptic_cylinder"):
+        part = ctx.parts([name])
+        piles = max(4, int(np.ceil(s.isolated_successes / 4)))  # ~50 % success, 8 trials per tray
+        config = ctx.simulate_config(piles=piles, trials_per_pile=8, part_count=1, seed=ctx.seed + 3)
+        shards = ctx.dataset(f"isolated-{name}", part, config)
+        grips = []
+        with torch.no_grad():
+            for g, depth in unrealistic_grips(shards, {name: part[0]})[: s.isolated_successes]:
+                crop = depth_crops(torch.from_numpy(depth), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]),
+                                   module.features)
+                grip = gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features)
+                g["cnn_p_success"] = round(float(module.net.success_probability(crop, grip)[0]), 4)
+                grips.append(g)
+        bad = [g for g in grips if g["unrealistic"]]
+        good = [g for g in grips if not g["unrealistic"]]
+        results[name] = {
+            "successes": len(grips), "unrealistic": len(bad),
+            "unrealistic_scored_below_0_5": sum(g["cnn_p_success"] < 0.5 for g in bad),
+            "mean_p_unrealistic": round(float(np.mean([g["cnn_p_success"] for g in bad])), 3) if bad else None,
+            "mean_p_realistic": round(float(np.mean([g["cnn_p_success"] for g in good])), 3) if good else None,
+            "grips": grips,
+        }
+    save_bars_picture(ctx.out / "approximation.png",
+                      {n: {"mean p, realistic": r["mean_p_realistic"] or 0.0,
+                           "mean p, unrealistic": r["mean_p_unrealistic"] or 0.0} for n, r in results.items()},
+                      title="CNN p(success) on successful box-simulation picks", ylabel="p(success)")
+    return {"paper": {"successes": 200, "unrealistic": 15, "note": "most scored low by the CNN"}, "parts": results}
+
+
+# --- 4. closed-loop picking ---------------------------------------------------------------------
+
+
+def closed_loop_experiment(ctx: Context) -> dict:
+    from .evaluate import ClosedLoopConfig, GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy, closed_loop
+    from .viz import save_bars_picture
+
+    s = ctx.sizes
+    parts = ctx.parts()
+    boxes_model, _, _ = _table2_models(ctx)
+    reference_train = ctx.dataset("train-reference", parts,
+                                  ctx.simulate_config(piles=s.reference_train_piles, proxy="reference"))
+    reference_test = ctx.dataset("test-reference", parts, ctx.simulate_config(
+        piles=max(2, s.test_piles // 4), proxy="reference", seed=ctx.seed + 2))
+    reference_model = ctx.train("cnn-reference", reference_train, reference_test, epochs=s.epochs,
+                                test_per_class=None)
+    policies = [RandomPolicy(), TopMostPolicy(), GraspabilityPolicy(),
+                PlannerPolicy(ctx.planner(boxes_model), name="cnn_boxes"),
+                PlannerPolicy(ctx.planner(reference_model), name="cnn_reference")]
+    config = ClosedLoopConfig(piles=s.loop_trays, part_count=s.loop_parts, max_attempts=s.loop_attempts,
+                              proxy="reference", seed=ctx.seed + 4)
+    ctx.say(f"closed loop: {len(policies)} policies x {s.loop_trays} trays of {s.loop_parts} parts")
+    report = closed_loop(parts, policies, config, progress=ctx.progress)
+    metrics = report.metrics
+    save_bars_picture(ctx.out / "closed-loop.png",
+                      {n: {k: m[k] for k in ("first_attempt_success", "successes_per_attempt", "clearance")}
+                       for n, m in metrics["policies"].items()},
+                      title=f"{s.loop_trays} trays x {s.loop_parts} parts, reference geometry, "
+                            f"<= {s.loop_attempts} attempts", ylabel="share")
+    metrics["models"] = {"cnn_boxes": {k: boxes_model[k] for k in ("table", "train_wall_s", "train_trials")},
+                         "cnn_reference": {k: reference_model[k] for k in ("table", "train_wall_s", "train_trials")}}
+    return metrics
+
+
+EXPERIMENTS: dict[str, Callable[[Context], dict]] = {
+    "boxes": boxes, "table2": table2, "approximation": approximation, "closed-loop": closed_loop_experiment,
+}
+
+
+def run(names, *, out: str | Path = "out/experiments", size: str = "full", progress: bool = True) -> list[Path]:
+    """Run experiments by name (``all``: every one, in order); returns the JSON files written."""
+    if size not in SIZES:
+        raise WarpickError(f"unknown size {size!r}; use one of {', '.join(SIZES)}")
+    names = list(EXPERIMENTS) if "all" in names else list(names)
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise WarpickError(f"unknown experiment {unknown[0]!r}; use one of {', '.join(EXPERIMENTS)} or all")
+    ctx = Context(out, SIZES[size], progress=progress)
+    written = []
+    for name in names:
+        tick = time.perf_counter()
+        result = EXPERIMENTS[name](ctx)
+        result["wall_s"] = round(time.perf_counter() - tick, 1)
+        result["size"] = size
+        written.append(ctx.write(name, result))
+    return written
+
+
+# --- the report -------------------------------------------------------------------------------
+
+
+def write_report(out: str | Path, path: str | Path = "docs/results.md") -> Path:
+    """``docs/results.md`` from the experiments' JSON in ``out``; their pictures are copied beside it."""
+    import shutil
+
+    out, path = Path(out), Path(path)
+    pictures = path.parent / "results"
+    pictures.mkdir(parents=True, exist_ok=True)
+    found = {name: json.loads((out / f"{name}.json").read_text()) for name in EXPERIMENTS if (out / f"{name}.json").exists()}
+    if not found:
+        raise WarpickError(f"no experiment results in {out}; run warpick experiment all first")
+    for name in found:
+        shutil.copyfile(out / f"{name}.png", pictures / f"{name}.png")
+    lines = ["# Results", "",
+             "Regenerate with `make results` (`warpick experiment all --report docs/results.md`); every number",
+             "below comes from the JSON files that command writes to `out/experiments/`.", ""]
+    any_doc = next(iter(found.values()))
+    machine = any_doc["machine"]
+    lines += [f"Machine: {machine['cores']} CPU cores ({machine['cpu']}), Python {machine['python']}, no GPU.", ""]
+    for name, doc in found.items():
+        lines += _SECTIONS[name](doc) + ["", f"![{name}](results/{name}.png)", "",
+                                         f"*Size `{doc['size']}`, {doc['wall_s'] / 60:.1f} min wall "
+                                         f"(`warpick experiment {name} --size {doc['size']}`; data sets and models "
+                                         "reused when an earlier run made them).*", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _boxes_section(doc: dict) -> list[str]:
+    s = doc["sizes"]
+    lines = ["## 1. Calculation time against the number of boxes (the paper's trade-off figure)", "",
+             f"The same workload for every proxy: {s['boxes_piles']} piles of {s['part_count']} parts "
+             f"({', '.join(doc['parts'])}), {s['boxes_trials']} trials each, one core, same seeds.", "",
+             "| collision shapes | mean shapes / part | trials | success rate | pick wall s / trial | settle s / pile |",
+             "|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        lines.append(f"| {r['label']} | {r['mean_shapes']} | {r['trials']} | {r['success_rate']:.3f} | "
+                     f"{r['pick_s_per_trial']:.3f} | {r['settle_s_per_pile']:.2f} |")
+    return lines
+
+
+def _table2_section(doc: dict) -> list[str]:
+    o, p = doc["ours"], doc["paper"]
+    return ["## 2. Table II: the CNN on a balanced held-out set", "",
+            f"CPU-small network, trained from scratch here in **{doc['train_wall_s'] / 60:.1f} min** "
+            f"({doc['epochs']} epochs, {doc['train_trials']} balanced training trials x 4 symmetries); tested on "
+            f"{doc['test_trials']} trials of fresh piles (another seed).", "",
+            "| | ours | paper |", "|---|---|---|",
+            *[f"| {k} | {o[k]} | {p[k]} |" for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")]]
+
+
+def _approximation_section(doc: dict) -> list[str]:
+    lines = ["## 3. Approximation analysis (Section VI-C (a))", "",
+             "Isolated parts collided as boxes; a success is *unrealistic* when the fingers stopped more than 2 mm",
+             "wider than the exact part is along the closing line. Paper: 15 of 200 successes unrealistic, most",
+             "scored low by the CNN.", "",
+             "| part | successes | unrealistic | of those scored < 0.5 | mean p (unrealistic) | mean p (realistic) |",
+             "|---|---|---|---|---|---|"]
+    for name, r in doc["parts"].items():
+        lines.append(f"| {name} | {r['successes']} | {r['unrealistic']} | {r['unrealistic_scored_below_0_5']} | "
+                     f"{r['mean_p_unrealistic']} | {r['mean_p_realistic']} |")
+    return lines
+
+
+def _closed_loop_section(doc: dict) -> list[str]:
+    c = doc["config"]
+    lines = ["## 4. Closed-loop picking in the reference-geometry simulation (beyond the paper)", "",
+             f"{c['piles']} trays of {c['part_count']} parts simulated with the fine convex decomposition (not the",
+             f"boxes); each policy picks until the tray is empty or {c['max_attempts']} attempts are spent.", "",
+             "| policy | first-attempt success | successes / attempt | clearance | attempts | s / decision |",
+             "|---|---|---|---|---|---|"]
+    for name, m in doc["policies"].items():
+        lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f} | "
+                     f"{m['clearance']:.3f} | {m['attempts']} | {m['policy_s_per_attempt']:.3f} |")
+    return lines
+
+
+_SECTIONS = {"boxes": _boxes_section, "table2": _table2_section, "approximation": _approximation_section,
+             "closed-loop": _closed_loop_section}
+
+
+def _key(doc) -> str:
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def _machine() -> dict:
+    import os
+
+    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "python": platform.python_version()}
+
+
+def _json_default(value):
+    if isinstance(value, (np.integer, np.floating, np.bool_)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
