@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo test parts clean
+.PHONY: demo results test parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,12 +19,38 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 DEMO_PARTS := data/parts/hex_prism.obj data/parts/hex_nut.obj data/parts/l_bracket.obj data/parts/pipe_tee.obj
+WARPICK    := $(VENV)/bin/warpick
+DEMO       := out/demo
 
+# The main job, end to end on the bundled parts (about 12 minutes on 2 cores): decompose, simulate a
+# small data set and a held-out one, train the CPU-small CNN, export the planner, then let it pick
+# fresh trays it never saw (against the baselines) and plan on one of them.
 demo: $(VENV)/.installed
-	$(VENV)/bin/warpick decompose data/parts/*.obj --out out/demo/decomposition.json --preview out/demo/preview.png
-	$(VENV)/bin/warpick simulate --parts $(DEMO_PARTS) --part-count 12 --piles 4 --trials-per-pile 8 \
-		--out out/demo/trials.mcap --overwrite
-	$(VENV)/bin/warpick inspect out/demo/trials.mcap --png out/demo/pile.png
+	$(WARPICK) decompose data/parts/*.obj --out $(DEMO)/decomposition.json --preview $(DEMO)/preview.png
+	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 48 --trials-per-pile 16 --workers 2 \
+		--seed 1 --out $(DEMO)/train.mcap --overwrite
+	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 8 --trials-per-pile 16 --workers 2 \
+		--seed 2 --out $(DEMO)/test.mcap --overwrite
+	$(WARPICK) inspect $(DEMO)/train-w*.mcap --png $(DEMO)/pile.png
+	rm -rf $(DEMO)/train
+	$(VENV)/bin/warpick-train fit --config configs/demo.yaml --data.paths '[$(DEMO)/train-w*.mcap]' \
+		--data.test_paths '[$(DEMO)/test-w*.mcap]'
+	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner.pt
+	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 8 --planner cnn=$(DEMO)/planner.pt \
+		--out $(DEMO)/closed_loop.json --png $(DEMO)/closed_loop.png --save-depth $(DEMO)/fresh_tray.npy
+	$(WARPICK) plan $(DEMO)/planner.pt $(DEMO)/fresh_tray.npy --out $(DEMO)/plan.png
+	@echo
+	@echo "warpick demo: everything is in $(DEMO)/"
+	@echo "  decomposition.json, preview.png  the parts and their boxes"
+	@echo "  train-w*.mcap, test-w*.mcap      simulated trials (open them in Foxglove); pile.png one pile"
+	@echo "  train/best.ckpt                   the trained CNN; train/csv/version_0/table_ii.png its held-out confusion matrix"
+	@echo "  planner.pt                       the TorchScript planner (runs without warpick)"
+	@echo "  closed_loop.json, closed_loop.png  picking fresh trays: the CNN against the baselines"
+	@echo "  fresh_tray.npy, plan.png         a tray it never saw, and its 288 scored candidates"
+
+# The experiments of docs/results.md (about an hour on 2 cores); reuses data and models in out/experiments.
+results: $(VENV)/.installed
+	$(WARPICK) experiment all --out out/experiments --report docs/results.md
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q

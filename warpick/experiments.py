@@ -53,13 +53,15 @@ class Sizes:
     loop_trays: int = 8
     loop_parts: int = 8
     loop_attempts: int = 16
+    single_trays: int = 40
+    single_epochs: int = 8
 
 
 SIZES = {
     "full": Sizes(),
     "quick": Sizes(part_count=6, boxes_piles=4, boxes_trials=4, train_piles=12, test_piles=6, trials_per_pile=8,
                    test_per_class=None, epochs=2, reference_train_piles=8, isolated_successes=12, loop_trays=2,
-                   loop_parts=3, loop_attempts=3),
+                   loop_parts=3, loop_attempts=3, single_trays=4, single_epochs=1),
 }
 
 
@@ -322,6 +324,84 @@ def approximation(ctx: Context) -> dict:
     return {"paper": {"successes": 200, "unrealistic": 15, "note": "most scored low by the CNN"}, "parts": results}
 
 
+# --- 3 (b). the share of approximated objects -------------------------------------------------
+
+
+SHARES = tuple(range(0, 101, 10))
+"""Shares [%] of box-approximated trays in the training data (the paper's x axis)."""
+
+
+def mix_shards(box_shards, exact_shards, share: float, out: Path, seed: int) -> Path:
+    """One shard holding, for each tray index, the box-simulated tray (a seeded ``share`` of the
+    indices) or the exact-simulated one; both runs dropped the same trays."""
+    from .log import ShardWriter, read_shards
+
+    box = [sh for sh in read_shards(box_shards)]
+    exact = [sh for sh in read_shards(exact_shards)]
+    ids = sorted({pid for sh in exact for pid in sh.piles})
+    rng = np.random.default_rng(seed)
+    boxed = set(rng.permutation(ids)[: int(round(share * len(ids)))].tolist())
+    metadata = {k: v for k, v in exact[0].metadata.items() if k != "schema_version"}
+    metadata["mixed"] = json.dumps({"box_share": share, "boxed_trays": len(boxed), "trays": len(ids)})
+    with ShardWriter(out, metadata=metadata) as writer:
+        for source, keep in ((box, lambda pid: pid in boxed), (exact, lambda pid: pid not in boxed)):
+            for sh in source:
+                for pid, pile in sh.piles.items():
+                    if keep(pid) and pile.get("info") is not None and "depth" in pile:
+                        writer.write_pile(pid, pile["depth"], pile["info"], time_ns=0)
+                for t in sh.trials:
+                    if keep(t["pile_id"]) and t["pile_id"] in sh.piles and "depth" in sh.piles[t["pile_id"]]:
+                        writer.write_trial(t, time_ns=0)
+    return out
+
+
+def approximation_share(ctx: Context) -> dict:
+    """A single part on the tray; the CNN trained with a share of box-approximated trays scores
+    grasps that succeeded only on the box's phantom volume (the paper: right below ~30 %)."""
+    import torch
+
+    from .features import depth_crops, gripper_images
+    from .train import GraspModule
+    from .viz import save_curve_picture
+
+    s = ctx.sizes
+    curves, results = {}, {}
+    for name in ("hex_prism", "elliptic_cylinder"):
+        part = ctx.parts([name])
+        single = dict(trials_per_pile=8, part_count=1, max_boxes=1)
+        box = ctx.dataset(f"single-box-{name}", part, ctx.simulate_config(piles=s.single_trays, seed=ctx.seed + 5, **single))
+        exact = ctx.dataset(f"single-exact-{name}", part, ctx.simulate_config(
+            piles=s.single_trays, seed=ctx.seed + 5, proxy="reference", **single))
+        probe_shards = ctx.dataset(f"single-box-probe-{name}", part, ctx.simulate_config(
+            piles=s.single_trays, seed=ctx.seed + 6, **single))
+        exact_test = ctx.dataset(f"single-exact-test-{name}", part, ctx.simulate_config(
+            piles=max(4, s.single_trays // 4), seed=ctx.seed + 6, proxy="reference", **single))
+        probes = [(g, d) for g, d in unrealistic_grips(probe_shards, {name: part[0]}) if g["unrealistic"]]
+        rows = []
+        for share in SHARES:
+            mixed = ctx.work / f"mixed-{name}-{share:03d}-{_key([str(box), str(exact)])}.mcap"
+            if not mixed.exists():
+                mix_shards(box, exact, share / 100, mixed.with_suffix(".part"), ctx.seed).rename(mixed)
+            trained = ctx.train(f"cnn-single-{name}-{share:03d}", [mixed], exact_test, epochs=s.single_epochs,
+                                test_per_class=None)
+            module = GraspModule.load_from_checkpoint(trained["checkpoint"], map_location="cpu").eval()
+            with torch.no_grad():
+                p = [float(module.net.success_probability(
+                    depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
+                    gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
+                     for g, d in probes]
+            rows.append({"share_percent": share, "probes": len(p), "mean_p": round(float(np.mean(p)), 3) if p else None,
+                         "correct": round(float(np.mean(np.array(p) < 0.5)), 3) if p else None,
+                         "exact_test": trained["table"]})
+        results[name] = {"rows": rows, "probes": len(probes)}
+        curves[name] = ([r["share_percent"] for r in rows], [r["mean_p"] or 0.0 for r in rows])
+    save_curve_picture(ctx.out / "approximation-share.png", curves, xlabel="box-approximated trays in training [%]",
+                       ylabel="mean p(success) on phantom-volume grasps", threshold=0.5,
+                       title="below 0.5 = correct (the real part would not be held)")
+    return {"paper": "prediction correct (score < 0.5) while the approximated share is below about 30 %",
+            "parts": results}
+
+
 # --- 4. closed-loop picking ---------------------------------------------------------------------
 
 
@@ -357,7 +437,8 @@ def closed_loop_experiment(ctx: Context) -> dict:
 
 
 EXPERIMENTS: dict[str, Callable[[Context], dict]] = {
-    "boxes": boxes, "table2": table2, "approximation": approximation, "closed-loop": closed_loop_experiment,
+    "boxes": boxes, "table2": table2, "approximation": approximation, "approximation-share": approximation_share,
+    "closed-loop": closed_loop_experiment,
 }
 
 
@@ -459,8 +540,28 @@ def _closed_loop_section(doc: dict) -> list[str]:
     return lines
 
 
+def _share_section(doc: dict) -> list[str]:
+    lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
+             "One part on the tray. Training trays are simulated with the part collided as one box (a seeded share",
+             "of them) or with its exact shape (the reference decomposition); every depth image shows the exact",
+             "shape. The probes are grasps that succeeded in the box simulation only because the fingers closed on",
+             "the box's phantom volume (fresh trays); a correct model scores them below 0.5. Paper: correct while",
+             "the approximated share is below about 30 %.", "",
+             "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct" for n in doc["parts"]) + " |",
+             "|---|" + "---|" * len(doc["parts"])]
+    names = list(doc["parts"])
+    for i, row in enumerate(doc["parts"][names[0]]["rows"]):
+        cells = []
+        for n in names:
+            r = doc["parts"][n]["rows"][i]
+            cells.append(f"{r['mean_p']} / {r['correct']}")
+        lines.append(f"| {row['share_percent']} % | " + " | ".join(cells) + " |")
+    lines += ["", "Probes per part: " + ", ".join(f"{n} {doc['parts'][n]['probes']}" for n in names) + "."]
+    return lines
+
+
 _SECTIONS = {"boxes": _boxes_section, "table2": _table2_section, "approximation": _approximation_section,
-             "closed-loop": _closed_loop_section}
+             "approximation-share": _share_section, "closed-loop": _closed_loop_section}
 
 
 def _key(doc) -> str:
