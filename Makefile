@@ -28,7 +28,7 @@ DEMO       := out/demo
 demo: $(VENV)/.installed
 	$(WARPICK) decompose data/parts/*.obj --out $(DEMO)/decomposition.json --preview $(DEMO)/preview.png
 	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 48 --trials-per-pile 16 --workers 2 \
-		--seed 1 --out $(DEMO)/train.mcap --overwrite
+		--random-share 0.2 --seed 1 --out $(DEMO)/train.mcap --overwrite
 	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 8 --trials-per-pile 16 --workers 2 \
 		--seed 2 --out $(DEMO)/test.mcap --overwrite
 	$(WARPICK) inspect $(DEMO)/train-w*.mcap --png $(DEMO)/pile.png
@@ -36,7 +36,8 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/warpick-train fit --config configs/demo.yaml --data.paths '[$(DEMO)/train-w*.mcap]' \
 		--data.test_paths '[$(DEMO)/test-w*.mcap]'
 	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner.pt
-	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 8 --planner cnn=$(DEMO)/planner.pt \
+	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner_dense.pt --rows 24 --cols 24
+	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 8 --planner cnn=$(DEMO)/planner_dense.pt \
 		--out $(DEMO)/closed_loop.json --png $(DEMO)/closed_loop.png --save-depth $(DEMO)/fresh_tray.npy
 	$(WARPICK) plan $(DEMO)/planner.pt $(DEMO)/fresh_tray.npy --out $(DEMO)/plan.png
 	@echo
@@ -44,7 +45,7 @@ demo: $(VENV)/.installed
 	@echo "  decomposition.json, preview.png  the parts and their boxes"
 	@echo "  train-w*.mcap, test-w*.mcap      simulated trials (open them in Foxglove); pile.png one pile"
 	@echo "  train/best.ckpt                   the trained CNN; train/csv/version_0/table_ii.png its held-out confusion matrix"
-	@echo "  planner.pt                       the TorchScript planner (runs without warpick)"
+	@echo "  planner.pt, planner_dense.pt     TorchScript planners, 8x6x6 and 8x24x24 candidates (run without warpick)"
 	@echo "  closed_loop.json, closed_loop.png  picking fresh trays: the CNN against the baselines"
 	@echo "  fresh_tray.npy, plan.png         a tray it never saw, and its 288 scored candidates"
 

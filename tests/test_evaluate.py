@@ -141,3 +141,13 @@ def test_unrealistic_grip_is_a_grip_wider_than_the_exact_part(tmp_path, extra_m,
     ((grip, depth),) = unrealistic_grips([tmp_path / "s.mcap"], {cylinder.name: cylinder})
     assert grip["exact_width_m"] == pytest.approx(exact_width, abs=5e-4)
     assert grip["unrealistic"] is unrealistic and depth.shape == (8, 8)
+
+
+def test_bad_evaluation_input_is_named(tmp_path, capsys):
+    part = str(_parts("hex_prism")[0].source)
+    assert main(["evaluate", "--parts", part, "--baselines", "oracle", "--quiet"]) == 2
+    assert "unknown baseline 'oracle'; use any of random, top_most, graspability" in capsys.readouterr().err
+    assert main(["evaluate", "--parts", part, "--baselines", "--planner", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt: not a planner TorchScript file" in capsys.readouterr().err
+    assert main(["experiment", "tabel2", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'tabel2'; use one of boxes, table2" in capsys.readouterr().err

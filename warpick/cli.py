@@ -61,13 +61,10 @@ def _decompose(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .mesh import load_part
     from .scene import Proxy
     from .simulate import SimulateConfig, shard_paths, simulate
 
-    parts = [load_part(p, units=args.units) for p in args.parts]
-    if args.counts is not None and len(args.counts) != len(parts):
-        raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    parts = _load_parts(args)
     for path in shard_paths(args.out, args.workers):
         _check_writable(path)
     config = SimulateConfig(
@@ -179,11 +176,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .evaluate import POLICIES, ClosedLoopConfig, PlannerPolicy, closed_loop
-    from .mesh import load_part
 
-    parts = [load_part(p, units=args.units) for p in args.parts]
-    if args.counts is not None and len(args.counts) != len(parts):
-        raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    parts = _load_parts(args)
     for path in (args.out, args.png, args.save_depth):
         if path is not None:
             _check_writable(path)
@@ -233,6 +227,23 @@ def _experiment(args: argparse.Namespace) -> int:
     if args.report is not None:
         print(f"wrote {write_report(args.out, args.report)}")
     return 0
+
+
+def _load_parts(args: argparse.Namespace):
+    from .mesh import load_part
+
+    parts = [load_part(p, units=args.units) for p in args.parts]
+    if args.counts is not None and len(args.counts) != len(parts):
+        raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    return parts
+
+
+def _add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int) -> None:
+    parser.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
+    parser.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per pile")
+    parser.add_argument("--part-count", type=_positive_int, default=part_count,
+                        help=f"parts per pile without --counts ({part_count})")
+    parser.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
 
 
 def _read_depth(path: Path, depth_scale: float):
@@ -341,9 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Drop piles of parts in a tray, render exact-mesh depth, run parallel-jaw pick trials and "
         "log every trial to MCAP (one shard per worker).",
     )
-    sim.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
-    sim.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per pile")
-    sim.add_argument("--part-count", type=_positive_int, default=12, help="parts per pile without --counts (12)")
+    _add_pile_arguments(sim, part_count=12)
     sim.add_argument("--piles", type=_positive_int, required=True, metavar="N", help="piles to simulate")
     sim.add_argument("--trials-per-pile", type=_positive_int, default=16, metavar="K", help="trials per pile (16)")
     sim.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="output shard (-wK per worker)")
@@ -355,7 +364,6 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
-    sim.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
@@ -395,9 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Every policy faces the same seeded trays (by default simulated with the reference geometry) "
         "and picks until a tray is empty or its attempts are spent. Prints first-attempt success, successes per "
         "attempt and clearance per policy.")
-    evl.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
-    evl.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per tray")
-    evl.add_argument("--part-count", type=_positive_int, default=8, help="parts per tray without --counts (8)")
+    _add_pile_arguments(evl, part_count=8)
     evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
     evl.add_argument("--planner", action="append", metavar="[NAME=]planner.pt", help="an exported CNN planner (repeat)")
@@ -406,7 +412,6 @@ def build_parser() -> argparse.ArgumentParser:
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",
                      help="collision geometry of the evaluation (reference)")
     evl.add_argument("--seed", type=_non_negative_int, default=1000, help="tray seed (1000; unlike training's)")
-    evl.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
     evl.add_argument("--out", type=Path, metavar="FILE.json", help="write the metrics and every attempt")
     evl.add_argument("--png", type=Path, metavar="FILE.png", help="bar chart of the metrics")
     evl.add_argument("--save-depth", type=Path, metavar="FILE.npy", help="the first tray's depth before any pick")
@@ -415,9 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     xp = sub.add_parser(
         "experiment", help="run the paper's experiments and the closed-loop evaluation (JSON + PNG each)",
-        description="boxes (time vs. boxes), table2 (confusion matrix), approximation (Section VI-C), "
-        "closed-loop (against baselines), or all. Data sets and models are reused between runs.")
-    xp.add_argument("names", nargs="+", metavar="NAME", help="boxes table2 approximation closed-loop | all")
+        description="boxes (time vs. boxes), table2 (confusion matrix), approximation and approximation-share "
+        "(Section VI-C), closed-loop (against baselines), or all. Data sets and models are reused between runs.")
+    xp.add_argument("names", nargs="+", metavar="NAME",
+                    help="boxes table2 approximation approximation-share closed-loop | all")
     xp.add_argument("--size", choices=["quick", "full"], default="full", help="full (docs/results.md) or quick")
     xp.add_argument("--out", type=Path, default=Path("out/experiments"), help="output folder (out/experiments)")
     xp.add_argument("--report", type=Path, metavar="results.md", help="then write the report (docs/results.md)")

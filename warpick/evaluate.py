@@ -17,6 +17,10 @@ Policies (``policy(view) -> Grasp``):
   (the finger footprints) of the gripper convolved with the depth map sliced at several heights.
 - :class:`PlannerPolicy`: an exported CNN planner (:mod:`warpick.planner`).
 
+The deterministic policies (graspability, planner) take their best candidate that is not a
+repeat of a grasp that already failed on the tray since its last successful pick
+(:func:`first_untried`): facing an unchanged tray they would otherwise repeat it forever.
+
 Metrics per policy: first-attempt success (share of trays whose first pick succeeds), successes
 per attempt, clearance (share of parts picked one at a time), attempts, and wall time.
 """
@@ -50,6 +54,24 @@ class View:
     """The simulator's pile (ground truth); only privileged policies may read it."""
     scene: object
     rng: np.random.Generator
+    failed: list = field(default_factory=list)
+    """Grasps that failed on this tray since its last successful pick: a deterministic policy
+    facing an unchanged tray would repeat them, so :func:`first_untried` skips them."""
+
+
+def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequence[Grasp], *,
+                  radius_m: float = 0.01, yaw_tolerance_rad: float = math.pi / 16) -> int:
+    """The first index in ``order`` whose candidate ([N, 3] x, y [m], yaw [rad]) is not within
+    ``radius_m`` and ``yaw_tolerance_rad`` (modulo π) of a failed grasp; ``order[0]`` if all are."""
+    if not failed:
+        return int(order[0])
+    f = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed])
+    c = candidates_xy_yaw[order]
+    near = np.hypot(c[:, None, 0] - f[None, :, 0], c[:, None, 1] - f[None, :, 1]) <= radius_m
+    dyaw = np.abs(np.remainder(c[:, None, 2] - f[None, :, 2] + math.pi / 2, math.pi) - math.pi / 2)
+    tried = (near & (dyaw <= yaw_tolerance_rad)).any(axis=1)
+    free = np.flatnonzero(~tried)
+    return int(order[free[0]]) if len(free) else int(order[0])
 
 
 Policy = Callable[[View], Grasp]
@@ -198,12 +220,15 @@ class GraspabilityPolicy:
 
     def __call__(self, view: View) -> Grasp:
         best, (uu, vv), _ = self.scores(view)
-        yaw_index, row, col = np.unravel_index(int(best.argmax()), tuple(best.shape))
         h, w = view.depth_m.shape
-        u = min(int(round(float(uu[row, col]))), w - 1)
-        v = min(int(round(float(vv[row, col]))), h - 1)
-        x, y = view.points_m[v, u, :2]
-        return Grasp(float(x), float(y), float(yaw_index * math.pi / self.yaws), self.opening_m)
+        flat = best.flatten().numpy()
+        order = np.argsort(-flat, kind="stable")[:4096]  # the best few; the rest never matter
+        yaw_index, row, col = np.unravel_index(order, tuple(best.shape))
+        u = np.minimum(np.round(uu.numpy()[row, col]).astype(int), w - 1)
+        v = np.minimum(np.round(vv.numpy()[row, col]).astype(int), h - 1)
+        candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], yaw_index * math.pi / self.yaws])
+        k = first_untried(candidates, np.arange(len(order)), view.failed)
+        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
 
 
 class PlannerPolicy:
@@ -227,11 +252,13 @@ class PlannerPolicy:
     def __call__(self, view: View) -> Grasp:
         import torch
 
-        best = self.planner(torch.from_numpy(np.ascontiguousarray(view.depth_m, dtype=np.float32)))["best"].tolist()
-        u, v, yaw = best[0], best[1], best[2]
+        grasps = self.planner(torch.from_numpy(np.ascontiguousarray(view.depth_m, dtype=np.float32)))["grasps"].numpy()
         h, w = view.depth_m.shape
-        x, y = view.points_m[min(max(int(round(v)), 0), h - 1), min(max(int(round(u)), 0), w - 1), :2]
-        return Grasp(float(x), float(y), float(yaw), self.opening_m)
+        u = np.clip(np.round(grasps[:, 0]).astype(int), 0, w - 1)
+        v = np.clip(np.round(grasps[:, 1]).astype(int), 0, h - 1)
+        candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], grasps[:, 2]])
+        k = first_untried(candidates, np.argsort(-grasps[:, 3], kind="stable"), view.failed)
+        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
 
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy}
@@ -309,6 +336,7 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
     runs = [TrayRun(int(s), len(scene.part_types)) for s in seeds]
     present = np.ones((n, len(scene.part_types)), dtype=bool)
     rng = np.random.default_rng([config.seed, 99])
+    failed: list[list[Grasp]] = [[] for _ in range(n)]
     thinking_s, asked = 0.0, 0
     for w, p in enumerate(piles):
         if not p.ok:
@@ -324,7 +352,7 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 first_depths[w] = depth
             points[w] = heights_from_depth(depth, camera)
             tick = time.perf_counter()
-            grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rng))
+            grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rng, failed[w]))
             thinking_s += time.perf_counter() - tick
             asked += 1
         results = runner.run(piles, grasps, points)
@@ -333,6 +361,7 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
             run.picked += int(r.success)
+            failed[w] = [] if r.success else failed[w] + [r.grasp]
             poses[w] = r.final_poses
             spilled = present[w] & ~scene.tray.inside_xy(r.final_poses[:, :3], margin_m=0.005) & ~r.lifted
             gone = present[w] & (r.lifted | spilled)

@@ -41,18 +41,18 @@ class Sizes:
 
     part_count: int = 15
     workers: int = 2
-    boxes_piles: int = 32
+    boxes_piles: int = 24
     boxes_trials: int = 8
-    train_piles: int = 400
+    train_piles: int = 300
     test_piles: int = 120
     trials_per_pile: int = 16
     test_per_class: int | None = 600
     epochs: int = 15
-    reference_train_piles: int = 200
+    reference_train_piles: int = 100
     isolated_successes: int = 200
-    loop_trays: int = 8
+    loop_trays: int = 6
     loop_parts: int = 8
-    loop_attempts: int = 16
+    loop_attempts: int = 12
     single_trays: int = 40
     single_epochs: int = 8
 
@@ -63,6 +63,16 @@ SIZES = {
                    test_per_class=None, epochs=2, reference_train_piles=8, isolated_successes=12, loop_trays=2,
                    loop_parts=3, loop_attempts=3, single_trays=4, single_epochs=1),
 }
+
+
+TRAIN_RANDOM_SHARE = 0.2
+"""Share of uniformly random grasps in the training data, beside the paper's top-most-part grasps:
+the planner scores positions all over the image, so the CNN must have seen grasps off the parts.
+Test sets are the paper's grasps only (``random_share=0``), so Table II compares like with like."""
+
+LOOP_GRID = (8, 24, 24)
+"""The closed loop's candidate grid (yaws, rows, columns): 5 mm between positions, as the
+training grasps' scatter, where the paper's 6 x 6 grid leaves 4 cm."""
 
 
 class Context:
@@ -149,20 +159,23 @@ class Context:
         done.write_text(json.dumps(result, indent=1))
         return result
 
-    def planner(self, trained: dict) -> Path:
-        from .planner import export_planner
+    def planner(self, trained: dict, grid=None) -> Path:
+        """The checkpoint's exported planner (the paper's grid, or ``grid``)."""
+        from .planner import CandidateGrid, export_planner
 
-        path = Path(trained["checkpoint"]).with_suffix(".planner.pt")
+        grid = grid or CandidateGrid()
+        path = Path(trained["checkpoint"]).with_suffix(f".planner-{grid.yaws}x{grid.rows}x{grid.cols}.pt")
         if not path.exists():
-            export_planner(trained["checkpoint"], path)
+            export_planner(trained["checkpoint"], path, grid=grid)
         return path
 
     def simulate_config(self, **changes):
+        """Training data by default: the paper's grasps plus ``TRAIN_RANDOM_SHARE`` uniformly random ones."""
         from .simulate import SimulateConfig
 
         s = self.sizes
         base = SimulateConfig(piles=s.train_piles, trials_per_pile=s.trials_per_pile, seed=self.seed + 1,
-                              workers=s.workers, part_count=s.part_count)
+                              workers=s.workers, part_count=s.part_count, random_share=TRAIN_RANDOM_SHARE)
         return replace(base, **changes)
 
     def write(self, name: str, result: dict) -> Path:
@@ -188,7 +201,7 @@ def boxes(ctx: Context) -> dict:
     variants = [("boxes", n) for n in (1, 2, 5, 10, 20)] + [("hulls", 10), ("reference", REFERENCE_MAX_PARTS)]
     for proxy, n in variants:
         config = ctx.simulate_config(piles=s.boxes_piles, trials_per_pile=s.boxes_trials, proxy=proxy, max_boxes=n,
-                                     seed=ctx.seed + 10, workers=1)
+                                     random_share=0.0, seed=ctx.seed + 10, workers=1)
         paths = ctx.dataset(f"boxes-{proxy}{n}", parts, config)
         done = ctx.dataset_report(paths)
         if proxy == "reference":
@@ -228,7 +241,7 @@ def _warm_up(ctx: Context, parts) -> None:
 def _table2_models(ctx: Context) -> tuple[dict, dict, list[Path]]:
     parts, s = ctx.parts(), ctx.sizes
     train = ctx.dataset("train-boxes", parts, ctx.simulate_config())
-    test = ctx.dataset("test-boxes", parts, ctx.simulate_config(piles=s.test_piles, seed=ctx.seed + 2))
+    test = ctx.dataset("test-boxes", parts, ctx.simulate_config(piles=s.test_piles, seed=ctx.seed + 2, random_share=0.0))
     trained = ctx.train("cnn-boxes", train, test, epochs=s.epochs, test_per_class=s.test_per_class)
     return trained, {"train": ctx.dataset_report(train), "test": ctx.dataset_report(test)}, test
 
@@ -298,7 +311,7 @@ def approximation(ctx: Context) -> dict:
     for name in ("hex_prism", "elliptic_cylinder"):
         part = ctx.parts([name])
         piles = max(4, int(np.ceil(s.isolated_successes / 4)))  # ~50 % success, 8 trials per tray
-        config = ctx.simulate_config(piles=piles, trials_per_pile=8, part_count=1, seed=ctx.seed + 3)
+        config = ctx.simulate_config(piles=piles, trials_per_pile=8, part_count=1, seed=ctx.seed + 3, random_share=0.0)
         shards = ctx.dataset(f"isolated-{name}", part, config)
         grips = []
         with torch.no_grad():
@@ -368,7 +381,7 @@ def approximation_share(ctx: Context) -> dict:
     curves, results = {}, {}
     for name in ("hex_prism", "elliptic_cylinder"):
         part = ctx.parts([name])
-        single = dict(trials_per_pile=8, part_count=1, max_boxes=1)
+        single = dict(trials_per_pile=8, part_count=1, max_boxes=1, random_share=0.0)
         box = ctx.dataset(f"single-box-{name}", part, ctx.simulate_config(piles=s.single_trays, seed=ctx.seed + 5, **single))
         exact = ctx.dataset(f"single-exact-{name}", part, ctx.simulate_config(
             piles=s.single_trays, seed=ctx.seed + 5, proxy="reference", **single))
@@ -407,6 +420,7 @@ def approximation_share(ctx: Context) -> dict:
 
 def closed_loop_experiment(ctx: Context) -> dict:
     from .evaluate import ClosedLoopConfig, GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy, closed_loop
+    from .planner import CandidateGrid
     from .viz import save_bars_picture
 
     s = ctx.sizes
@@ -415,12 +429,13 @@ def closed_loop_experiment(ctx: Context) -> dict:
     reference_train = ctx.dataset("train-reference", parts,
                                   ctx.simulate_config(piles=s.reference_train_piles, proxy="reference"))
     reference_test = ctx.dataset("test-reference", parts, ctx.simulate_config(
-        piles=max(2, s.test_piles // 4), proxy="reference", seed=ctx.seed + 2))
+        piles=max(2, s.test_piles // 4), proxy="reference", seed=ctx.seed + 2, random_share=0.0))
     reference_model = ctx.train("cnn-reference", reference_train, reference_test, epochs=s.epochs,
                                 test_per_class=None)
+    grid = CandidateGrid(*LOOP_GRID)
     policies = [RandomPolicy(), TopMostPolicy(), GraspabilityPolicy(),
-                PlannerPolicy(ctx.planner(boxes_model), name="cnn_boxes"),
-                PlannerPolicy(ctx.planner(reference_model), name="cnn_reference")]
+                PlannerPolicy(ctx.planner(boxes_model, grid), name="cnn_boxes"),
+                PlannerPolicy(ctx.planner(reference_model, grid), name="cnn_reference")]
     config = ClosedLoopConfig(piles=s.loop_trays, part_count=s.loop_parts, max_attempts=s.loop_attempts,
                               proxy="reference", seed=ctx.seed + 4)
     ctx.say(f"closed loop: {len(policies)} policies x {s.loop_trays} trays of {s.loop_parts} parts")

@@ -119,8 +119,10 @@ class GraspModule(L.LightningModule):
     def on_test_epoch_end(self):
         self.log_dict(self.test_metrics.compute())
         self.test_metrics.reset()
-        cm = self.test_confusion.compute().cpu()
+        cm = self.test_confusion.compute().cpu()  # summed over every process under DDP
         self.test_confusion.reset()
+        if not self.trainer.is_global_zero:
+            return
         table = confusion_table(cm)
         print(format_table_ii(table))
         out = Path(self.trainer.log_dir or self.trainer.default_root_dir)

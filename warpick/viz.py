@@ -118,12 +118,7 @@ def save_confusion_picture(path: str | Path, ours: dict, paper: dict) -> Path:
         ax.set_xticks([0, 1], ["actual success", "actual failure"])
         ax.set_yticks([0, 1], ["predicted\nsuccess", "predicted\nfailure"])
         ax.set_title(f"{name}: P {t['precision']:.3f}  R {t['recall']:.3f}  F {t['F']:.3f}", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray, *, opening_px: float) -> Path:
