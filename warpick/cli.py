@@ -65,14 +65,26 @@ def _simulate(args: argparse.Namespace) -> int:
     from .simulate import SimulateConfig, shard_paths, simulate
 
     parts = _load_parts(args)
-    for path in shard_paths(args.out, args.workers):
-        _check_writable(path)
+    if args.ray is None:
+        for path in shard_paths(args.out, args.workers):
+            _check_writable(path)
     config = SimulateConfig(
         piles=args.piles, trials_per_pile=args.trials_per_pile, seed=args.seed, worlds=args.worlds,
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, image_px=args.image_px,
         random_share=args.random_share,
     )
+    if args.ray is not None:
+        from .cluster import simulate_on_ray
+
+        if args.out.suffix == ".mcap":
+            raise WarpickError(f"--out {args.out}: with --ray, --out is a folder every node can reach (shards "
+                               "and manifest.json go inside)")
+        manifest, report = simulate_on_ray(parts, args.out, config, shards=args.shards,
+                                           address=args.ray or None, progress=not args.quiet)
+        print(f"wrote {manifest.path}: {len(manifest.shards)} shards, {manifest.trials} trials, "
+              f"{manifest.successes} successes")
+        return 0
     report = simulate(parts, args.out, config, overwrite=args.overwrite, progress=not args.quiet)
     rate = report.successes / report.trials if report.trials else 0.0
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
@@ -365,6 +377,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
+    sim.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                     help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "
+                     "a folder; a re-run resumes (needs warpick[ray])")
+    sim.add_argument("--shards", type=_positive_int, help="with --ray: how many shards (tasks)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
 
