@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--trials-per-pile", type=int, default=20)
     parser.add_argument("--worlds", type=int, default=32)
     parser.add_argument("--parts-per-pile", type=int, default=15)
+    parser.add_argument("--device", default=None, help="Warp device (cuda:0 on a GPU; default: Warp's default)")
     args = parser.parse_args()
 
     import numpy as np
@@ -49,11 +50,11 @@ def main() -> None:
     # Warm-up: compile every kernel once, outside the timings.
     with tempfile.TemporaryDirectory() as tmp:
         simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=args.worlds,
-                 part_count=args.parts_per_pile), progress=False)
-        report = simulate(parts, Path(tmp) / "bench.mcap", config, progress=False)
+                 part_count=args.parts_per_pile), progress=False, device=args.device)
+        report = simulate(parts, Path(tmp) / "bench.mcap", config, progress=False, device=args.device)
 
     # Reference pile: one world, 15 parts, stepped 1 simulated second after the drop.
-    scene = Scene(parts, part_count=15, worlds=1)
+    scene = Scene(parts, part_count=15, worlds=1, device=args.device)
     scene.set_part_poses(scene.drop_poses(0)[None])
     for _ in range(10):
         scene.step()

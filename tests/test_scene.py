@@ -110,3 +110,12 @@ def test_full_contact_buffer_is_an_error(parts):
     scene = Scene([parts["hex_nut"]], part_count=3, worlds=1, solver=SolverConfig(contacts_per_body=1))
     with pytest.raises(WarpickError, match=r"contact buffer is full .* raise SolverConfig.contacts_per_body"):
         scene.settle([0])
+
+
+def test_unavailable_device_is_named():
+    import warpick
+    from warpick import WarpickError
+
+    part = warpick.bundled_parts()[0]
+    with pytest.raises(WarpickError, match=r"Warp device 'cuda:7' is not available here \(available: .*cpu"):
+        Scene([part], part_count=1, device="cuda:7")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -227,3 +228,23 @@ def test_grid_logits_equal_forward_on_every_pair(config):
     torch.testing.assert_close(net.grid_logits(depth, gripper), pairs, atol=1e-5, rtol=1e-5)
     scripted = torch.jit.script(net)
     torch.testing.assert_close(scripted.grid_logits(depth, gripper), pairs, atol=1e-5, rtol=1e-5)
+
+
+def test_ddp_on_two_cpu_processes(tmp_path):
+    """warpick-train with trainer.strategy=ddp, devices=2 (gloo): both processes train, rank 0 writes."""
+    import subprocess
+    import sys
+
+    train = write_shard(tmp_path / "train.mcap", piles=8)
+    test = write_shard(tmp_path / "test.mcap", piles=2, prefix="t")
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "warpick.train", "fit", "--config", str(ROOT / "configs" / "cpu-small.yaml"),
+           f"--data.paths=[{train}]", f"--data.test_paths=[{test}]", "--data.batch_size=4", "--data.augment=1",
+           "--trainer.strategy=ddp", "--trainer.devices=2", "--trainer.accelerator=cpu", "--trainer.max_epochs=1",
+           "--trainer.logger=false", f"--trainer.default_root_dir={run}", "--trainer.enable_progress_bar=false"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in result.stderr + result.stdout
+    assert (run / "checkpoints" / "last.ckpt").exists()
+    table = json.loads((run / "table_ii.json").read_text())["ours"]
+    assert table["TP"] + table["FP"] + table["FN"] + table["TN"] == 20  # the whole test set, summed over ranks

@@ -57,6 +57,11 @@ _EXPORTS = {
     # planner
     "Planner": "planner",
     "CandidateGrid": "planner",
+    # generation runs and evaluation
+    "SimulateConfig": "simulate",
+    "simulate_on_ray": "cluster",
+    "ClosedLoopConfig": "evaluate",
+    "closed_loop": "evaluate",
 }
 
 __all__ = ["__version__", *_EXPORTS]

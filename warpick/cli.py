@@ -85,7 +85,7 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"wrote {manifest.path}: {len(manifest.shards)} shards, {manifest.trials} trials, "
               f"{manifest.successes} successes")
         return 0
-    report = simulate(parts, args.out, config, overwrite=args.overwrite, progress=not args.quiet)
+    report = simulate(parts, args.out, config, overwrite=args.overwrite, progress=not args.quiet, device=args.device)
     rate = report.successes / report.trials if report.trials else 0.0
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
           f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
@@ -381,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "
                      "a folder; a re-run resumes (needs warpick[ray])")
     sim.add_argument("--shards", type=_positive_int, help="with --ray: how many shards (tasks)")
+    sim.add_argument("--device", help="Warp device, e.g. cuda:0 (default: Warp's default device)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
 

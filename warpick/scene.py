@@ -238,7 +238,11 @@ class Scene:
         self.max_boxes = int(max_boxes)
         self.approximation_seed = int(approximation_seed)
         self.wp = wp = _warp.init()
-        self.device = wp.get_device(device)
+        try:
+            self.device = wp.get_device(device)
+        except (ValueError, RuntimeError):
+            available = ", ".join(d.alias for d in wp.get_devices())
+            raise WarpickError(f"Warp device {device!r} is not available here (available: {available})") from None
         self._shapes = [self._proxy_shapes(p) for p in self.parts]
         with wp.ScopedDevice(self.device):
             self._build()

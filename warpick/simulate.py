@@ -120,14 +120,14 @@ def simulate(
         if config.workers == 1:
             report.merge(_worker(list(parts), paths[0], piles[0].tolist(), config, bar, device))
         else:
-            report.merge(_run_workers(list(parts), paths, piles, config, bar))
+            report.merge(_run_workers(list(parts), paths, piles, config, bar, device))
     if bar is not None:
         bar.close()
     report.wall_s = time.perf_counter() - start
     return report
 
 
-def _run_workers(parts, paths, piles, config, bar) -> SimulateReport:
+def _run_workers(parts, paths, piles, config, bar, device=None) -> SimulateReport:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
@@ -135,7 +135,8 @@ def _run_workers(parts, paths, piles, config, bar) -> SimulateReport:
     queue = ctx.Manager().Queue()
     total = SimulateReport([])
     with ProcessPoolExecutor(max_workers=len(paths), mp_context=ctx) as pool:
-        futures = [pool.submit(_worker_entry, parts, p, idx.tolist(), config, queue) for p, idx in zip(paths, piles)]
+        futures = [pool.submit(_worker_entry, parts, p, idx.tolist(), config, queue, device)
+                   for p, idx in zip(paths, piles)]
         pending = set(futures)
         while pending:
             while not queue.empty():
@@ -149,9 +150,9 @@ def _run_workers(parts, paths, piles, config, bar) -> SimulateReport:
     return total
 
 
-def _worker_entry(parts, path, pile_indices, config, queue) -> SimulateReport:
+def _worker_entry(parts, path, pile_indices, config, queue, device=None) -> SimulateReport:
     with _terminate_as_interrupt():
-        return _worker(parts, path, pile_indices, config, queue, None)
+        return _worker(parts, path, pile_indices, config, queue, device)
 
 
 def _tick(bar, success: bool) -> None:

@@ -121,11 +121,11 @@ class GraspModule(L.LightningModule):
         self.test_metrics.reset()
         cm = self.test_confusion.compute().cpu()  # summed over every process under DDP
         self.test_confusion.reset()
+        out = Path(self.trainer.log_dir or self.trainer.default_root_dir)  # a broadcast: every rank asks
         if not self.trainer.is_global_zero:
             return
         table = confusion_table(cm)
         print(format_table_ii(table))
-        out = Path(self.trainer.log_dir or self.trainer.default_root_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II}, indent=1))
         from .viz import save_confusion_picture
