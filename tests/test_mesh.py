@@ -58,7 +58,8 @@ def test_missing_file(tmp_path):
 def test_bytes_that_are_not_a_mesh(tmp_path):
     stl = tmp_path / "noise.stl"
     stl.write_bytes(np.random.default_rng(0).bytes(300))
-    with pytest.raises(MeshError, match=r"noise\.stl: not a mesh trimesh can read"):
+    # With charset_normalizer installed (Ray brings it) trimesh reads the bytes as an empty ASCII STL.
+    with pytest.raises(MeshError, match=r"noise\.stl: (not a mesh trimesh can read|empty mesh \(no triangles)"):
         load_mesh(stl)
     txt = tmp_path / "notes.txt"
     txt.write_text("hello")

@@ -53,8 +53,12 @@ def test_idle_worlds_and_same_records(lone):
     first = runner.run(piles, grasps, points)
     again = runner.run(piles, grasps, points)
     assert first[1] is None and again[1] is None
-    drop_wall = lambda r: {k: v for k, v in dataclasses.asdict(r).items() if k != "wall_s"}  # noqa: E731
+    arrays = ("final_poses", "lifted")
+    drop_wall = lambda r: {k: v for k, v in dataclasses.asdict(r).items() if k not in ("wall_s", *arrays)}  # noqa: E731
     assert drop_wall(first[0]) == drop_wall(again[0])
+    for name in arrays:
+        np.testing.assert_array_equal(getattr(first[0], name), getattr(again[0], name))
+    assert first[0].final_poses.shape == (1, 7) and first[0].lifted.tolist() == [first[0].success]
 
 
 def test_finger_over_a_wall_is_blocked(lone):
