@@ -122,11 +122,19 @@ class SolverConfig:
     """Coulomb friction of parts and tray."""
     rigid_contact_relaxation: float = 0.8
     angular_damping: float = 0.0
-    contacts_per_body: int = 40
-    """Contact buffer capacity per body. XPBD loops over the whole buffer every iteration, so on
-    a CPU a tight buffer is most of its speed (Newton's estimate is ~15x what a pile uses; 15-part
-    piles of the bundled parts peak at 19 per body). A run
-    that fills it stops with an error naming this setting."""
+    contacts_per_body: int | None = None
+    """Contact buffer capacity per body; ``None``: 40 for box proxies, 120 for convex hulls
+    (``hulls``, ``reference``: up to 32 hulls per part make more contact points). XPBD loops over
+    the whole buffer every iteration, so on a CPU a tight buffer is most of its speed (Newton's
+    estimate is ~15x what a pile uses; 15-part piles of the bundled parts peak at 19 per body
+    with boxes and over 40 with the reference). A run that fills it stops with an error naming
+    this setting."""
+
+    def contacts_for(self, proxy: str) -> int:
+        """The contact buffer capacity per body for a proxy kind (``boxes``, ``hulls``, ``reference``)."""
+        if self.contacts_per_body is not None:
+            return int(self.contacts_per_body)
+        return 40 if proxy == "boxes" else 120
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -322,7 +330,8 @@ class Scene:
         )
         self.state, self._next = model.state(), model.state()
         self.control = model.control()
-        self.contact_capacity = int(s.contacts_per_body * model.body_count)
+        self.contacts_per_body = s.contacts_for(self.proxy.value)
+        self.contact_capacity = int(self.contacts_per_body * model.body_count)
         self.pipeline = newton.CollisionPipeline(model, rigid_contact_max=self.contact_capacity)
         self.contacts = self.pipeline.contacts()
 
@@ -490,7 +499,7 @@ class Scene:
         count = int(self.contacts.rigid_contact_count.numpy()[0])
         if count >= self.contact_capacity:
             raise WarpickError(
-                f"the contact buffer is full ({count} contacts, {self.solver_config.contacts_per_body} per body); "
+                f"the contact buffer is full ({count} contacts, {self.contacts_per_body} per body); "
                 "raise SolverConfig.contacts_per_body"
             )
 
