@@ -233,7 +233,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _experiment(args: argparse.Namespace) -> int:
     from .experiments import run, write_report
 
-    written = run(args.names, out=args.out, size=args.size, progress=not args.quiet)
+    if not args.names and args.report is None:
+        raise WarpickError("name an experiment (or all), or give --report to rewrite the report from earlier runs")
+    written = run(args.names, out=args.out, size=args.size, progress=not args.quiet) if args.names else []
     for path in written:
         print(f"wrote {path}")
     if args.report is not None:
@@ -439,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
         "experiment", help="run the paper's experiments and the closed-loop evaluation (JSON + PNG each)",
         description="boxes (time vs. boxes), table2 (confusion matrix), approximation and approximation-share "
         "(Section VI-C), closed-loop (against baselines), or all. Data sets and models are reused between runs.")
-    xp.add_argument("names", nargs="+", metavar="NAME",
+    xp.add_argument("names", nargs="*", metavar="NAME",
                     help="boxes table2 approximation approximation-share closed-loop | all")
     xp.add_argument("--size", choices=["quick", "full"], default="full", help="full (docs/results.md) or quick")
     xp.add_argument("--out", type=Path, default=Path("out/experiments"), help="output folder (out/experiments)")

@@ -521,10 +521,15 @@ def _boxes_section(doc: dict) -> list[str]:
 
 def _table2_section(doc: dict) -> list[str]:
     o, p = doc["ours"], doc["paper"]
+    sim = doc["simulation"]
     return ["## 2. Table II: the CNN on a balanced held-out set", "",
             f"CPU-small network, trained from scratch here in **{doc['train_wall_s'] / 60:.1f} min** "
-            f"({doc['epochs']} epochs, {doc['train_trials']} balanced training trials x 4 symmetries); tested on "
-            f"{doc['test_trials']} trials of fresh piles (another seed).", "",
+            f"({doc['epochs']} epochs, {doc['train_trials']} balanced training trials x 4 symmetries, from "
+            f"{sim['train']['trials']} simulated in {sim['train']['wall_s'] / 60:.1f} min: the paper's top-most-part "
+            f"grasps and {TRAIN_RANDOM_SHARE:.0%} uniformly random ones); tested on {doc['test_trials']} trials "
+            f"(successes and failures in equal numbers) of fresh piles simulated with another seed and the "
+            f"paper's grasps only ({sim['test']['trials']} simulated). Goal: the paper's F 0.745 after at most "
+            "an hour of training here.", "",
             "| | ours | paper |", "|---|---|---|",
             *[f"| {k} | {o[k]} | {p[k]} |" for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")]]
 
@@ -552,6 +557,17 @@ def _closed_loop_section(doc: dict) -> list[str]:
     for name, m in doc["policies"].items():
         lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f} | "
                      f"{m['clearance']:.3f} | {m['attempts']} | {m['policy_s_per_attempt']:.3f} |")
+    lines += ["", "Outcomes per policy: " + "; ".join(
+        f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
+              "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
+    for name, model in doc.get("models", {}).items():
+        t = model["table"]
+        lines.append(f"- `{name}`: {model['train_trials']} balanced training trials, trained in "
+                     f"{model['train_wall_s'] / 60:.1f} min; on its held-out set P {t['precision']}, R {t['recall']}, "
+                     f"F {t['F']}.")
+    lines += ["", "`random` picks a random candidate of the paper's 8 x 6 x 6 grid; `top_most` reads the simulator's",
+              "part poses (privileged); `graspability` is Domae et al. (2014) on the depth image. The deterministic",
+              "policies skip grasps that already failed on an unchanged tray."]
     return lines
 
 
