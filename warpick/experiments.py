@@ -289,10 +289,42 @@ def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
             along, across = d[:, 0] * c + d[:, 1] * s_, -d[:, 0] * s_ + d[:, 1] * c
             gripped = (np.abs(across) <= 0.01) & (world[:, 2] >= t["z_stop_m"])
             width = float(np.ptp(along[gripped])) if gripped.sum() > 1 else 0.0
-            record = {k: t[k] for k in ("pile_id", "trial_index", "u_px", "v_px", "yaw_rad", "opening_m",
+            record = {k: t[k] for k in ("pile_id", "trial_index", "x_m", "y_m", "u_px", "v_px", "yaw_rad", "opening_m",
                                         "grip_opening_m")}
-            record.update(part=part["name"], exact_width_m=width, unrealistic=t["grip_opening_m"] - width > tolerance_m)
+            record.update(part=part["name"], exact_width_m=width, unrealistic=t["grip_opening_m"] - width > tolerance_m,
+                          pose=[*part["position_m"], *part["quat_xyzw"]], camera=info["camera"])
             out.append((record, shard.piles[t["pile_id"]]["depth"]))
+    return out
+
+
+def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "reference", worlds: int = 32) -> list[bool]:
+    """Run each grip's grasp again on its tray with the part's ``proxy`` geometry (by default the
+    exact shape's fine decomposition), from the same pose and depth image: did it succeed?"""
+    from .camera import camera_from_dict
+    from .pick import Grasp, TrialRunner, heights_from_depth
+    from .scene import Pile, Scene
+
+    if not grips:
+        return []
+    n = min(worlds, len(grips))
+    scene = Scene([part], part_count=1, worlds=n, proxy=proxy)
+    runner = TrialRunner(scene)
+    out: list[bool] = []
+    for start in range(0, len(grips), n):
+        batch = grips[start : start + n]
+        piles, grasps, points = [], [], []
+        for w in range(n):
+            if w < len(batch):
+                g, depth = batch[w]
+                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.array([g["pose"]], dtype=float)))
+                grasps.append(Grasp(g["x_m"], g["y_m"], g["yaw_rad"], g["opening_m"]))
+                points.append(heights_from_depth(depth, camera_from_dict(g["camera"])))
+            else:  # an idle world
+                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.zeros((1, 7)), ok=False))
+                grasps.append(None)
+                points.append(np.zeros((1, 1, 3)))
+        results = runner.run(piles, grasps, points)
+        out += [bool(results[w].success) for w in range(len(batch))]
     return out
 
 
@@ -313,28 +345,35 @@ def approximation(ctx: Context) -> dict:
         piles = max(4, int(np.ceil(s.isolated_successes / 4)))  # ~50 % success, 8 trials per tray
         config = ctx.simulate_config(piles=piles, trials_per_pile=8, part_count=1, seed=ctx.seed + 3, random_share=0.0)
         shards = ctx.dataset(f"isolated-{name}", part, config)
+        found = unrealistic_grips(shards, {name: part[0]})[: s.isolated_successes]
+        exact = replay(part[0], found)
         grips = []
         with torch.no_grad():
-            for g, depth in unrealistic_grips(shards, {name: part[0]})[: s.isolated_successes]:
+            for (g, depth), exact_success in zip(found, exact):
                 crop = depth_crops(torch.from_numpy(depth), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]),
                                    module.features)
                 grip = gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features)
                 g["cnn_p_success"] = round(float(module.net.success_probability(crop, grip)[0]), 4)
+                g["exact_success"] = exact_success
+                g.pop("camera")
                 grips.append(g)
-        bad = [g for g in grips if g["unrealistic"]]
-        good = [g for g in grips if not g["unrealistic"]]
-        results[name] = {
-            "successes": len(grips), "unrealistic": len(bad),
-            "unrealistic_scored_below_0_5": sum(g["cnn_p_success"] < 0.5 for g in bad),
-            "mean_p_unrealistic": round(float(np.mean([g["cnn_p_success"] for g in bad])), 3) if bad else None,
-            "mean_p_realistic": round(float(np.mean([g["cnn_p_success"] for g in good])), 3) if good else None,
-            "grips": grips,
-        }
+        results[name] = {"successes": len(grips), "box_only": _scored(grips, lambda g: not g["exact_success"]),
+                         "phantom_grip": _scored(grips, lambda g: g["unrealistic"]), "grips": grips}
     save_bars_picture(ctx.out / "approximation.png",
-                      {n: {"mean p, realistic": r["mean_p_realistic"] or 0.0,
-                           "mean p, unrealistic": r["mean_p_unrealistic"] or 0.0} for n, r in results.items()},
-                      title="CNN p(success) on successful box-simulation picks", ylabel="p(success)")
+                      {n: {"box-only successes": r["box_only"]["mean_p"] or 0.0,
+                           "also with the exact shape": r["box_only"]["mean_p_others"] or 0.0,
+                           "phantom grips": r["phantom_grip"]["mean_p"] or 0.0} for n, r in results.items()},
+                      title="CNN p(success) on successful box-simulation picks of an isolated part", ylabel="p(success)")
     return {"paper": {"successes": 200, "unrealistic": 15, "note": "most scored low by the CNN"}, "parts": results}
+
+
+def _scored(grips: list[dict], chosen) -> dict:
+    """Count and CNN scores of the chosen grips (and the mean score of the others)."""
+    picked = [g["cnn_p_success"] for g in grips if chosen(g)]
+    others = [g["cnn_p_success"] for g in grips if not chosen(g)]
+    return {"count": len(picked), "scored_below_0_5": sum(p < 0.5 for p in picked),
+            "mean_p": round(float(np.mean(picked)), 3) if picked else None,
+            "mean_p_others": round(float(np.mean(others)), 3) if others else None}
 
 
 # --- 3 (b). the share of approximated objects -------------------------------------------------
@@ -389,7 +428,8 @@ def approximation_share(ctx: Context) -> dict:
             piles=s.single_trays, seed=ctx.seed + 6, **single))
         exact_test = ctx.dataset(f"single-exact-test-{name}", part, ctx.simulate_config(
             piles=max(4, s.single_trays // 4), seed=ctx.seed + 6, proxy="reference", **single))
-        probes = [(g, d) for g, d in unrealistic_grips(probe_shards, {name: part[0]}) if g["unrealistic"]]
+        candidates = unrealistic_grips(probe_shards, {name: part[0]})
+        probes = [c for c, exact_ok in zip(candidates, replay(part[0], candidates)) if not exact_ok]
         rows = []
         for share in SHARES:
             mixed = ctx.work / f"mixed-{name}-{share:03d}-{_key([str(box), str(exact)])}.mcap"
@@ -536,14 +576,17 @@ def _table2_section(doc: dict) -> list[str]:
 
 def _approximation_section(doc: dict) -> list[str]:
     lines = ["## 3. Approximation analysis (Section VI-C (a))", "",
-             "Isolated parts collided as boxes; a success is *unrealistic* when the fingers stopped more than 2 mm",
-             "wider than the exact part is along the closing line. Paper: 15 of 200 successes unrealistic, most",
-             "scored low by the CNN.", "",
-             "| part | successes | unrealistic | of those scored < 0.5 | mean p (unrealistic) | mean p (realistic) |",
-             "|---|---|---|---|---|---|"]
+             "Isolated parts collided as boxes, the paper's grasps. Every successful pick is run again from the same",
+             "pose with the part's exact shape (its fine convex decomposition): a *box-only* success fails there, an",
+             "approximation error. A *phantom grip* stopped more than 2 mm wider than the exact part is along the",
+             "closing line (the fingers met box volume the part lacks). The CNN is the Table II model. Paper: 15 of",
+             "200 successes unrealistic, most of them scored low by the CNN.", "",
+             "| part | successes | box-only | scored < 0.5 | mean p | mean p, the rest | phantom grips | scored < 0.5 | mean p |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, r in doc["parts"].items():
-        lines.append(f"| {name} | {r['successes']} | {r['unrealistic']} | {r['unrealistic_scored_below_0_5']} | "
-                     f"{r['mean_p_unrealistic']} | {r['mean_p_realistic']} |")
+        b, g = r["box_only"], r["phantom_grip"]
+        lines.append(f"| {name} | {r['successes']} | {b['count']} | {b['scored_below_0_5']} | {b['mean_p']} | "
+                     f"{b['mean_p_others']} | {g['count']} | {g['scored_below_0_5']} | {g['mean_p']} |")
     return lines
 
 
@@ -575,9 +618,9 @@ def _share_section(doc: dict) -> list[str]:
     lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
              "One part on the tray. Training trays are simulated with the part collided as one box (a seeded share",
              "of them) or with its exact shape (the reference decomposition); every depth image shows the exact",
-             "shape. The probes are grasps that succeeded in the box simulation only because the fingers closed on",
-             "the box's phantom volume (fresh trays); a correct model scores them below 0.5. Paper: correct while",
-             "the approximated share is below about 30 %.", "",
+             "shape. The probes are grasps on fresh trays that succeed in the box simulation and fail when run",
+             "again with the exact shape from the same pose; a correct model scores them below 0.5. Paper: correct",
+             "while the approximated share is below about 30 %.", "",
              "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct" for n in doc["parts"]) + " |",
              "|---|" + "---|" * len(doc["parts"])]
     names = list(doc["parts"])
