@@ -151,3 +151,22 @@ def test_bad_evaluation_input_is_named(tmp_path, capsys):
     assert "none.pt: not a planner TorchScript file" in capsys.readouterr().err
     assert main(["experiment", "tabel2", "--out", str(tmp_path)]) == 2
     assert "unknown experiment 'tabel2'; use one of boxes, table2" in capsys.readouterr().err
+
+
+def test_replay_with_the_exact_shape_repeats_a_grasp_from_the_same_pose():
+    from scipy.spatial.transform import Rotation
+
+    from warpick.experiments import replay
+    from warpick.scene import Scene
+
+    (prism,) = _parts("hex_prism")
+    scene = Scene([prism], part_count=1, worlds=1)
+    (pile,) = scene.settle([3])
+    camera = OrthoCamera()
+    depth = scene.depth_renderer(camera).render(pile.poses)
+    axis = Rotation.from_quat(pile.poses[0, 3:]).apply([0.0, 0.0, 1.0])  # the prism's long axis
+    across = float(np.arctan2(axis[1], axis[0]) + np.pi / 2)
+    x, y = (float(c) for c in pile.poses[0, :2])
+    record = {"pose": pile.poses[0].tolist(), "camera": camera.to_dict(), "yaw_rad": across, "opening_m": 0.04}
+    grips = [({**record, "x_m": x, "y_m": y}, depth), ({**record, "x_m": x + 0.06, "y_m": y}, depth)]
+    assert replay(prism, grips) == [True, False]  # centred across the prism holds it; 6 cm off misses
