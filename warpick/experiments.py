@@ -134,7 +134,8 @@ class Context:
                      "test_per_class": test_per_class, "batch_size": 64, "val_fraction": 0.1, "balance": "subsample",
                      "augment": 4, "crop_px": 250, "input_px": net.input_px, "seed": self.seed},
         }
-        folder = self.work / f"{name}-{_key(config)}"
+        # The key leaves out whether bars are shown (kept at True, as the first runs hashed it).
+        folder = self.work / f"{name}-{_key({**config, 'trainer': {**config['trainer'], 'enable_progress_bar': True}})}"
         done = folder / "done.json"
         if done.exists():
             self.say(f"{name}: reusing the model in {folder}")
@@ -536,12 +537,17 @@ def write_report(out: str | Path, path: str | Path = "docs/results.md") -> Path:
              "below comes from the JSON files that command writes to `out/experiments/`.", ""]
     any_doc = next(iter(found.values()))
     machine = any_doc["machine"]
-    lines += [f"Machine: {machine['cores']} CPU cores ({machine['cpu']}), Python {machine['python']}, no GPU.", ""]
+    lines += [f"Machine: {machine['cores']} CPU cores ({machine['cpu']}), Python {machine['python']}, no GPU.", "",
+              "Seeds (same seeds, same trials on the CPU): training piles 1, held-out piles 2, isolated parts 3,",
+              "closed-loop trays 4, single-part training trays 5 and their probes and tests 6, the boxes workload",
+              "10; network training `seed_everything` 0. Sizes of this run (`Sizes` in `warpick/experiments.py`): "
+              + ", ".join(f"{k} {v}" for k, v in any_doc["sizes"].items()) + ".", ""]
     for name, doc in found.items():
         lines += _SECTIONS[name](doc) + ["", f"![{name}](results/{name}.png)", "",
-                                         f"*Size `{doc['size']}`, {doc['wall_s'] / 60:.1f} min wall "
-                                         f"(`warpick experiment {name} --size {doc['size']}`; data sets and models "
-                                         "reused when an earlier run made them).*", ""]
+                                         f"*`warpick experiment {name} --size {doc['size']}`: this run took "
+                                         f"{doc['wall_s'] / 60:.1f} min wall, reusing whatever data sets and models "
+                                         "an earlier run had made (their own times are in `out/experiments/work/`).*",
+                                         ""]
     path.write_text("\n".join(lines))
     return path
 
@@ -621,14 +627,16 @@ def _share_section(doc: dict) -> list[str]:
              "shape. The probes are grasps on fresh trays that succeed in the box simulation and fail when run",
              "again with the exact shape from the same pose; a correct model scores them below 0.5. Paper: correct",
              "while the approximated share is below about 30 %.", "",
-             "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct" for n in doc["parts"]) + " |",
+             "Each cell: the probes' mean p(success) / the share of probes scored below 0.5 / the model's F on",
+             "fresh exact-shape trays (0.667 = it calls every grasp a success: it did not learn).", "",
+             "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct / F" for n in doc["parts"]) + " |",
              "|---|" + "---|" * len(doc["parts"])]
     names = list(doc["parts"])
     for i, row in enumerate(doc["parts"][names[0]]["rows"]):
         cells = []
         for n in names:
             r = doc["parts"][n]["rows"][i]
-            cells.append(f"{r['mean_p']} / {r['correct']}")
+            cells.append(f"{r['mean_p']} / {r['correct']} / {r['exact_test']['F']}")
         lines.append(f"| {row['share_percent']} % | " + " | ".join(cells) + " |")
     lines += ["", "Probes per part: " + ", ".join(f"{n} {doc['parts'][n]['probes']}" for n in names) + "."]
     return lines
