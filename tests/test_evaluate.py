@@ -170,3 +170,10 @@ def test_replay_with_the_exact_shape_repeats_a_grasp_from_the_same_pose():
     record = {"pose": pile.poses[0].tolist(), "camera": camera.to_dict(), "yaw_rad": across, "opening_m": 0.04}
     grips = [({**record, "x_m": x, "y_m": y}, depth), ({**record, "x_m": x + 0.06, "y_m": y}, depth)]
     assert replay(prism, grips) == [True, False]  # centred across the prism holds it; 6 cm off misses
+
+
+def test_report_needs_results(tmp_path, capsys):
+    assert main(["experiment", "--out", str(tmp_path), "--report", str(tmp_path / "results.md")]) == 2
+    assert "no experiment results in" in capsys.readouterr().err
+    assert main(["experiment", "--out", str(tmp_path)]) == 2
+    assert "name an experiment (or all), or give --report" in capsys.readouterr().err

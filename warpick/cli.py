@@ -231,7 +231,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    from .experiments import run, write_report
+    from .experiments import run
+    from .report import write_report
 
     if not args.names and args.report is None:
         raise WarpickError("name an experiment (or all), or give --report to rewrite the report from earlier runs")

@@ -1,0 +1,138 @@
+"""``docs/results.md`` from the experiments' JSON files (:mod:`warpick.experiments`).
+
+Every number in the report is read from ``OUT/NAME.json``; the pictures are copied beside it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .errors import WarpickError
+from .experiments import EXPERIMENTS, TRAIN_RANDOM_SHARE
+
+
+def write_report(out: str | Path, path: str | Path = "docs/results.md") -> Path:
+    """``docs/results.md`` from the experiments' JSON in ``out``; their pictures are copied beside it."""
+    import shutil
+
+    out, path = Path(out), Path(path)
+    pictures = path.parent / "results"
+    pictures.mkdir(parents=True, exist_ok=True)
+    found = {name: json.loads((out / f"{name}.json").read_text()) for name in EXPERIMENTS if (out / f"{name}.json").exists()}
+    if not found:
+        raise WarpickError(f"no experiment results in {out}; run warpick experiment all first")
+    for name in found:
+        shutil.copyfile(out / f"{name}.png", pictures / f"{name}.png")
+    lines = ["# Results", "",
+             "Regenerate with `make results` (`warpick experiment all --report docs/results.md`); every number",
+             "below comes from the JSON files that command writes to `out/experiments/`.", ""]
+    any_doc = next(iter(found.values()))
+    machine = any_doc["machine"]
+    lines += [f"Machine: {machine['cores']} CPU cores ({machine['cpu']}), Python {machine['python']}, no GPU.", "",
+              "Seeds (same seeds, same trials on the CPU): training piles 1, held-out piles 2, isolated parts 3,",
+              "closed-loop trays 4, single-part training trays 5 and their probes and tests 6, the boxes workload",
+              "10; network training `seed_everything` 0. Sizes of this run (`Sizes` in `warpick/experiments.py`): "
+              + ", ".join(f"{k} {v}" for k, v in any_doc["sizes"].items()) + ".", ""]
+    for name, doc in found.items():
+        lines += _SECTIONS[name](doc) + ["", f"![{name}](results/{name}.png)", "",
+                                         f"*`warpick experiment {name} --size {doc['size']}`: this run took "
+                                         f"{doc['wall_s'] / 60:.1f} min wall, reusing whatever data sets and models "
+                                         "an earlier run had made (their own times are in `out/experiments/work/`).*",
+                                         ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _boxes_section(doc: dict) -> list[str]:
+    s = doc["sizes"]
+    lines = ["## 1. Calculation time against the number of boxes (the paper's trade-off figure)", "",
+             f"The same workload for every proxy: {s['boxes_piles']} piles of {s['part_count']} parts "
+             f"({', '.join(doc['parts'])}), {s['boxes_trials']} trials each, one core, same seeds.", "",
+             "| collision shapes | mean shapes / part | trials | success rate | pick wall s / trial | settle s / pile |",
+             "|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        lines.append(f"| {r['label']} | {r['mean_shapes']} | {r['trials']} | {r['success_rate']:.3f} | "
+                     f"{r['pick_s_per_trial']:.3f} | {r['settle_s_per_pile']:.2f} |")
+    return lines
+
+
+def _table2_section(doc: dict) -> list[str]:
+    o, p = doc["ours"], doc["paper"]
+    sim = doc["simulation"]
+    return ["## 2. Table II: the CNN on a balanced held-out set", "",
+            f"CPU-small network, trained from scratch here in **{doc['train_wall_s'] / 60:.1f} min** "
+            f"({doc['epochs']} epochs, {doc['train_trials']} balanced training trials x 4 symmetries, from "
+            f"{sim['train']['trials']} simulated in {sim['train']['wall_s'] / 60:.1f} min: the paper's top-most-part "
+            f"grasps and {TRAIN_RANDOM_SHARE:.0%} uniformly random ones); tested on {doc['test_trials']} trials "
+            f"(successes and failures in equal numbers) of fresh piles simulated with another seed and the "
+            f"paper's grasps only ({sim['test']['trials']} simulated). Goal: the paper's F 0.745 after at most "
+            "an hour of training here.", "",
+            "| | ours | paper |", "|---|---|---|",
+            *[f"| {k} | {o[k]} | {p[k]} |" for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")]]
+
+
+def _approximation_section(doc: dict) -> list[str]:
+    lines = ["## 3. Approximation analysis (Section VI-C (a))", "",
+             "Isolated parts collided as boxes, the paper's grasps. Every successful pick is run again from the same",
+             "pose with the part's exact shape (its fine convex decomposition): a *box-only* success fails there, an",
+             "approximation error. A *phantom grip* stopped more than 2 mm wider than the exact part is along the",
+             "closing line (the fingers met box volume the part lacks). The CNN is the Table II model. Paper: 15 of",
+             "200 successes unrealistic, most of them scored low by the CNN.", "",
+             "| part | successes | box-only | scored < 0.5 | mean p | mean p, the rest | phantom grips | scored < 0.5 | mean p |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in doc["parts"].items():
+        b, g = r["box_only"], r["phantom_grip"]
+        lines.append(f"| {name} | {r['successes']} | {b['count']} | {b['scored_below_0_5']} | {b['mean_p']} | "
+                     f"{b['mean_p_others']} | {g['count']} | {g['scored_below_0_5']} | {g['mean_p']} |")
+    return lines
+
+
+def _closed_loop_section(doc: dict) -> list[str]:
+    c = doc["config"]
+    lines = ["## 4. Closed-loop picking in the reference-geometry simulation (beyond the paper)", "",
+             f"{c['piles']} trays of {c['part_count']} parts simulated with the fine convex decomposition (not the",
+             f"boxes); each policy picks until the tray is empty or {c['max_attempts']} attempts are spent.", "",
+             "| policy | first-attempt success | successes / attempt | clearance | attempts | s / decision |",
+             "|---|---|---|---|---|---|"]
+    for name, m in doc["policies"].items():
+        lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f} | "
+                     f"{m['clearance']:.3f} | {m['attempts']} | {m['policy_s_per_attempt']:.3f} |")
+    lines += ["", "Outcomes per policy: " + "; ".join(
+        f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
+              "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
+    for name, model in doc.get("models", {}).items():
+        t = model["table"]
+        lines.append(f"- `{name}`: {model['train_trials']} balanced training trials, trained in "
+                     f"{model['train_wall_s'] / 60:.1f} min; on its held-out set P {t['precision']}, R {t['recall']}, "
+                     f"F {t['F']}.")
+    lines += ["", "`random` picks a random candidate of the paper's 8 x 6 x 6 grid; `top_most` reads the simulator's",
+              "part poses (privileged); `graspability` is Domae et al. (2014) on the depth image. The deterministic",
+              "policies skip grasps that already failed on an unchanged tray."]
+    return lines
+
+
+def _share_section(doc: dict) -> list[str]:
+    lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
+             "One part on the tray. Training trays are simulated with the part collided as one box (a seeded share",
+             "of them) or with its exact shape (the reference decomposition); every depth image shows the exact",
+             "shape. The probes are grasps on fresh trays that succeed in the box simulation and fail when run",
+             "again with the exact shape from the same pose; a correct model scores them below 0.5. Paper: correct",
+             "while the approximated share is below about 30 %.", "",
+             "Each cell: the probes' mean p(success) / the share of probes scored below 0.5 / the model's F on",
+             "fresh exact-shape trays (0.667 = it calls every grasp a success: it did not learn).", "",
+             "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct / F" for n in doc["parts"]) + " |",
+             "|---|" + "---|" * len(doc["parts"])]
+    names = list(doc["parts"])
+    for i, row in enumerate(doc["parts"][names[0]]["rows"]):
+        cells = []
+        for n in names:
+            r = doc["parts"][n]["rows"][i]
+            cells.append(f"{r['mean_p']} / {r['correct']} / {r['exact_test']['F']}")
+        lines.append(f"| {row['share_percent']} % | " + " | ".join(cells) + " |")
+    lines += ["", "Probes per part: " + ", ".join(f"{n} {doc['parts'][n]['probes']}" for n in names) + "."]
+    return lines
+
+
+_SECTIONS = {"boxes": _boxes_section, "table2": _table2_section, "approximation": _approximation_section,
+             "approximation-share": _share_section, "closed-loop": _closed_loop_section}
