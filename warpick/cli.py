@@ -187,7 +187,7 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import POLICIES, ClosedLoopConfig, PlannerPolicy, closed_loop
+    from .evaluate import POLICIES, ClosedLoopConfig, PlannerPolicy, closed_loop, headline
 
     parts = _load_parts(args)
     for path in (args.out, args.png, args.save_depth):
@@ -217,8 +217,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.png is not None:
         from .viz import save_bars_picture
 
-        save_bars_picture(args.png, {n: {k: m[k] for k in ("first_attempt_success", "successes_per_attempt", "clearance")}
-                                     for n, m in metrics["policies"].items()},
+        save_bars_picture(args.png, headline(metrics),
                           title=f"{args.trays} trays x {args.part_count} parts ({args.proxy})", ylabel="share")
         print(f"wrote {args.png}")
     if args.save_depth is not None:

@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import WarpickError
 from .mesh import Part
-from .simulate import SimulateConfig, SimulateReport
+from .simulate import SimulateConfig, SimulateReport, _progress_bar
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "warpick.manifest"
@@ -156,7 +156,7 @@ def simulate_on_ray(
     pending = {task.remote(parts_ref, str(path), first, end, config, queue, k in fail_once): k
                for k, first, end, path in todo}
     total = sum(end - first for _, first, end, _ in todo) * config.trials_per_pile
-    bar = _bar(total, progress)
+    bar = _progress_bar(total, progress, desc="simulate (ray)")
     start = time.perf_counter()
     try:
         while pending:
@@ -225,11 +225,3 @@ def _drain(queue, bar) -> None:
         success = queue.get()
         if bar is not None:
             _tick(bar, success)
-
-
-def _bar(total: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="trial", desc="simulate (ray)", dynamic_ncols=True)

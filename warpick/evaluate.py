@@ -109,14 +109,16 @@ class RandomPolicy:
     name = "random"
 
     def __init__(self, *, yaws: int = 8, rows: int = 6, cols: int = 6, opening_m: float = 0.05):
-        self.yaws, self.rows, self.cols, self.opening_m = yaws, rows, cols, opening_m
+        from .planner import CandidateGrid
+
+        self.grid, self.opening_m = CandidateGrid(yaws, rows, cols, snap=False), opening_m
 
     def __call__(self, view: View) -> Grasp:
-        h, w = view.depth_m.shape
-        row, col, k = view.rng.integers(self.rows), view.rng.integers(self.cols), view.rng.integers(self.yaws)
-        u, v = (col + 0.5) * w / self.cols - 0.5, (row + 0.5) * h / self.rows - 0.5
-        x, y = view.points_m[int(round(v)), int(round(u)), :2]
-        return Grasp(float(x), float(y), float(k * math.pi / self.yaws), self.opening_m)
+        g = self.grid
+        uu, vv = g.positions_px(*view.depth_m.shape)
+        row, col, k = view.rng.integers(g.rows), view.rng.integers(g.cols), view.rng.integers(g.yaws)
+        x, y = view.points_m[int(round(float(vv[row, col]))), int(round(float(uu[row, col]))), :2]
+        return Grasp(float(x), float(y), float(g.yaws_rad()[k]), self.opening_m)
 
 
 class TopMostPolicy:
@@ -299,7 +301,7 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
     from .camera import OrthoCamera
     from .pick import TrialRunner
     from .scene import Scene
-    from .simulate import pile_seed
+    from .simulate import _progress_bar, pile_seed
 
     if config.piles < 1 or config.part_count < 1 or config.budget < 1:
         raise WarpickError("piles, part count and attempts must all be >= 1")
@@ -315,7 +317,7 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
     if len({p.name for p in policies}) != len(policies):
         raise WarpickError(f"policy names must differ: {[p.name for p in policies]}")
     report = {"config": config.to_dict(), "parts": [p.name for p in parts], "policies": {}}
-    bar = _bar(len(policies) * config.piles * config.budget, progress)
+    bar = _progress_bar(len(policies) * config.piles * config.budget, progress, desc="closed loop", unit="pick")
     first_depths: list[np.ndarray] = []
     for policy in policies:
         tick = time.perf_counter()
@@ -384,6 +386,15 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
     return runs, round(thinking_s / max(asked, 1), 4)
 
 
+HEADLINE = ("first_attempt_success", "successes_per_attempt", "clearance")
+"""The metrics the bar charts show."""
+
+
+def headline(metrics: dict) -> dict[str, dict[str, float]]:
+    """Policy -> its :data:`HEADLINE` metrics, from :func:`closed_loop`'s ``metrics``."""
+    return {name: {k: m[k] for k in HEADLINE} for name, m in metrics["policies"].items()}
+
+
 def _metrics(runs: Sequence[TrayRun]) -> dict:
     attempts = sum(len(r.kinds) for r in runs)
     first = [r.kinds[0] == "success" for r in runs if r.kinds]
@@ -401,11 +412,3 @@ def _metrics(runs: Sequence[TrayRun]) -> dict:
         "emptied_trays": sum(r.ended == "empty" for r in runs),
         "outcomes": dict(sorted(kinds.items())),
     }
-
-
-def _bar(total: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="pick", desc="closed loop", dynamic_ncols=True)

@@ -331,9 +331,6 @@ def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "referenc
 
 def approximation(ctx: Context) -> dict:
     """Isolated hex prisms and elliptic cylinders in the box simulation: unrealistic successes."""
-    import torch
-
-    from .features import depth_crops, gripper_images
     from .train import GraspModule
     from .viz import save_bars_picture
 
@@ -349,15 +346,10 @@ def approximation(ctx: Context) -> dict:
         found = unrealistic_grips(shards, {name: part[0]})[: s.isolated_successes]
         exact = replay(part[0], found)
         grips = []
-        with torch.no_grad():
-            for (g, depth), exact_success in zip(found, exact):
-                crop = depth_crops(torch.from_numpy(depth), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]),
-                                   module.features)
-                grip = gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features)
-                g["cnn_p_success"] = round(float(module.net.success_probability(crop, grip)[0]), 4)
-                g["exact_success"] = exact_success
-                g.pop("camera")
-                grips.append(g)
+        for (g, _), exact_success, p in zip(found, exact, cnn_scores(module, found)):
+            g.update(cnn_p_success=round(p, 4), exact_success=exact_success)
+            g.pop("camera")
+            grips.append(g)
         results[name] = {"successes": len(grips), "box_only": _scored(grips, lambda g: not g["exact_success"]),
                          "phantom_grip": _scored(grips, lambda g: g["unrealistic"]), "grips": grips}
     save_bars_picture(ctx.out / "approximation.png",
@@ -366,6 +358,19 @@ def approximation(ctx: Context) -> dict:
                            "phantom grips": r["phantom_grip"]["mean_p"] or 0.0} for n, r in results.items()},
                       title="CNN p(success) on successful box-simulation picks of an isolated part", ylabel="p(success)")
     return {"paper": {"successes": 200, "unrealistic": 15, "note": "most scored low by the CNN"}, "parts": results}
+
+
+def cnn_scores(module, grips: list[tuple[dict, np.ndarray]]) -> list[float]:
+    """p(success) of a trained :class:`~warpick.train.GraspModule` for each (grip record, pile depth [m])."""
+    import torch
+
+    from .features import depth_crops, gripper_images
+
+    with torch.no_grad():
+        return [float(module.net.success_probability(
+            depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
+            gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
+            for g, d in grips]
 
 
 def _scored(grips: list[dict], chosen) -> dict:
@@ -411,9 +416,6 @@ def mix_shards(box_shards, exact_shards, share: float, out: Path, seed: int) -> 
 def approximation_share(ctx: Context) -> dict:
     """A single part on the tray; the CNN trained with a share of box-approximated trays scores
     grasps that succeeded only on the box's phantom volume (the paper: right below ~30 %)."""
-    import torch
-
-    from .features import depth_crops, gripper_images
     from .train import GraspModule
     from .viz import save_curve_picture
 
@@ -439,11 +441,7 @@ def approximation_share(ctx: Context) -> dict:
             trained = ctx.train(f"cnn-single-{name}-{share:03d}", [mixed], exact_test, epochs=s.single_epochs,
                                 test_per_class=None)
             module = GraspModule.load_from_checkpoint(trained["checkpoint"], map_location="cpu").eval()
-            with torch.no_grad():
-                p = [float(module.net.success_probability(
-                    depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
-                    gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
-                     for g, d in probes]
+            p = cnn_scores(module, probes)
             rows.append({"share_percent": share, "probes": len(p), "mean_p": round(float(np.mean(p)), 3) if p else None,
                          "correct": round(float(np.mean(np.array(p) < 0.5)), 3) if p else None,
                          "exact_test": trained["table"]})
@@ -460,7 +458,8 @@ def approximation_share(ctx: Context) -> dict:
 
 
 def closed_loop_experiment(ctx: Context) -> dict:
-    from .evaluate import ClosedLoopConfig, GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy, closed_loop
+    from .evaluate import (ClosedLoopConfig, GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy,
+                           closed_loop, headline)
     from .planner import CandidateGrid
     from .viz import save_bars_picture
 
@@ -483,8 +482,7 @@ def closed_loop_experiment(ctx: Context) -> dict:
     report = closed_loop(parts, policies, config, progress=ctx.progress)
     metrics = report.metrics
     save_bars_picture(ctx.out / "closed-loop.png",
-                      {n: {k: m[k] for k in ("first_attempt_success", "successes_per_attempt", "clearance")}
-                       for n, m in metrics["policies"].items()},
+                      headline(metrics),
                       title=f"{s.loop_trays} trays x {s.loop_parts} parts, reference geometry, "
                             f"<= {s.loop_attempts} attempts", ylabel="share")
     metrics["models"] = {"cnn_boxes": {k: boxes_model[k] for k in ("table", "train_wall_s", "train_trials")},

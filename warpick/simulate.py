@@ -164,12 +164,13 @@ def _tick(bar, success: bool) -> None:
     bar.set_postfix_str(f"success {bar.n_success / bar.n:.0%}, {rate:.2f} trials/s", refresh=False)
 
 
-def _progress_bar(total: int, enabled: bool):
+def _progress_bar(total: int, enabled: bool, *, desc: str = "simulate", unit: str = "trial"):
+    """A tqdm bar of ``total`` units, or None when progress is off (also used by cluster and evaluate)."""
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="trial", desc="simulate", dynamic_ncols=True)
+    return tqdm(total=total, unit=unit, desc=desc, dynamic_ncols=True)
 
 
 class _Progress:
