@@ -34,11 +34,12 @@ def main() -> None:
     import warpick
     from warpick.camera import OrthoCamera
     from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
+    from warpick.piles import settle
     from warpick.scene import Scene
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
     scene = Scene([by_name[n] for n in PARTS], part_count=15, worlds=args.piles)
-    piles = scene.settle(list(range(100, 100 + args.piles)))
+    piles = settle(scene, list(range(100, 100 + args.piles)))
     camera = OrthoCamera()
     renderer = scene.depth_renderer(camera)
     points = [heights_from_depth(renderer.render(p.poses), camera) if p.ok else None for p in piles]

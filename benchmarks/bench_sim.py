@@ -40,6 +40,7 @@ def main() -> None:
 
     import warpick
     from warpick.camera import OrthoCamera
+    from warpick.piles import drop_poses
     from warpick.scene import Scene
     from warpick.simulate import SimulateConfig, simulate
 
@@ -55,7 +56,7 @@ def main() -> None:
 
     # Reference pile: one world, 15 parts, stepped 1 simulated second after the drop.
     scene = Scene(parts, part_count=15, worlds=1, device=args.device)
-    scene.set_part_poses(scene.drop_poses(0)[None])
+    scene.set_part_poses(drop_poses(scene, 0)[None])
     for _ in range(10):
         scene.step()
     steps = 500

@@ -41,9 +41,13 @@ def render_depth(
     # orthographic: (pixel size [m], unused, (W-1)/2, (H-1)/2); pinhole: (fx, fy, cx, cy) [px]
     intrinsics: wp.vec4,
     near: float,
+    write_ids: int,
     # Out:
     depth_out: wp.array2d(dtype=float),
+    ids_out: wp.array2d(dtype=wp.int32),
 ):
+    """Nearest hit depth per pixel (``write_ids`` 0, atomic min into ``depth_out``); then, launched
+    again with ``write_ids`` 1 over the finished depth, the instance whose hit is that depth."""
     t = wp.tid()
     inst = tri_instance[t]
     f = tri_face[t]
@@ -111,4 +115,7 @@ def render_depth(
                     if wp.abs(denom) > 1.0e-20:
                         z = n_dot_c0 / denom
                 if z > 0.0:
-                    wp.atomic_min(depth_out, v, u, z)
+                    if write_ids == 0:
+                        wp.atomic_min(depth_out, v, u, z)
+                    elif z == depth_out[v, u]:  # the same arithmetic as the first pass: exact
+                        ids_out[v, u] = inst

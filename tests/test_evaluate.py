@@ -18,7 +18,7 @@ from warpick.evaluate import ClosedLoopConfig, GraspabilityPolicy, TopMostPolicy
 from warpick.experiments import unrealistic_grips
 from warpick.log import ShardWriter
 from warpick.pick import heights_from_depth
-from warpick.scene import Tray
+from warpick.tray import Tray
 
 
 def _parts(*names):
@@ -157,11 +157,12 @@ def test_replay_with_the_exact_shape_repeats_a_grasp_from_the_same_pose():
     from scipy.spatial.transform import Rotation
 
     from warpick.experiments import replay
+    from warpick.piles import settle
     from warpick.scene import Scene
 
     (prism,) = _parts("hex_prism")
     scene = Scene([prism], part_count=1, worlds=1)
-    (pile,) = scene.settle([3])
+    (pile,) = settle(scene, [3])
     camera = OrthoCamera()
     depth = scene.depth_renderer(camera).render(pile.poses)
     axis = Rotation.from_quat(pile.poses[0, 3:]).apply([0.0, 0.0, 1.0])  # the prism's long axis

@@ -163,13 +163,15 @@ def test_bundled_parts():
         np.testing.assert_allclose(part.mesh.center_mass, 0.0, atol=1e-6)
 
 
-def test_bundled_parts_regenerate_from_the_script(tmp_path):
+@pytest.mark.parametrize("which", ["bundled", "heldout"])
+def test_parts_regenerate_from_the_script(tmp_path, which):
     subprocess.run(
-        [sys.executable, str(ROOT / "data" / "parts" / "make_parts.py"), "--out", str(tmp_path)],
+        [sys.executable, str(ROOT / "data" / "parts" / "make_parts.py"), "--set", which, "--out", str(tmp_path)],
         check=True,
         capture_output=True,
     )
-    committed = {p.name: p for p in warpick.bundled_parts()}
+    catalog = warpick.bundled_catalog() if which == "bundled" else ROOT / "data" / "heldout" / "parts.json"
+    committed = {p.name: p for p in load_catalog(catalog)}
     fresh = load_catalog(tmp_path / "parts.json")
     assert [p.name for p in fresh] == list(committed)
     for part in fresh:

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 import warpick
 from warpick.camera import OrthoCamera
 from warpick.pick import Grasp, TrialRunner, heights_from_depth, plan_descent, sample_grasps, TrialConfig
+from warpick.piles import settle
 from warpick.scene import Scene
 
 
@@ -19,7 +20,7 @@ def lone():
     """Two worlds, each one hex prism settled on the floor, with depth points and a trial runner."""
     parts = {p.name: p for p in warpick.bundled_parts()}
     scene = Scene([parts["hex_prism"]], part_count=1, worlds=2)
-    piles = scene.settle([0, 1])
+    piles = settle(scene, [0, 1])
     camera = OrthoCamera(125, 125, 0.002)
     renderer = scene.depth_renderer(camera)
     points = [heights_from_depth(renderer.render(p.poses), camera) for p in piles]
@@ -85,7 +86,7 @@ def test_sampled_grasps_aim_at_the_top_part(lone):
 
 
 def test_near_parts_keep_neighbours_and_supports():
-    from warpick.scene import Pile
+    from warpick.piles import Pile
 
     parts = {p.name: p for p in warpick.bundled_parts()}
     scene = Scene([parts["hex_prism"]], part_count=4, worlds=1)

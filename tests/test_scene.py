@@ -9,7 +9,10 @@ import trimesh
 import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera
-from warpick.scene import Proxy, Scene, Tray, expand_counts
+from warpick.piles import PileConfig, drop_poses, settle
+from warpick.proxy import Proxy
+from warpick.scene import Scene, expand_counts
+from warpick.tray import Tray
 
 from conftest import posed, trimesh_depth
 
@@ -26,7 +29,7 @@ def three_part_scene(parts):
 
 def test_lone_part_settles_on_the_floor(parts):
     scene = Scene([parts["hex_prism"]], part_count=1, worlds=1)
-    (pile,) = scene.settle([3])
+    (pile,) = settle(scene, [3])
     assert pile.ok and pile.settled and pile.reason == ""
     # It rests on the floor: its lowest vertex at z = 0 (within the solver's contact tolerance),
     # on a stable face: the centre 10.4 mm (half across flats) or 20 mm (half its length) up.
@@ -39,21 +42,21 @@ def test_lone_part_settles_on_the_floor(parts):
 
 def test_exploding_starts_are_discarded_with_a_reason(parts):
     scene = Scene([parts["hex_prism"]], part_count=2, worlds=3)
-    fine = scene.drop_poses(0)
+    fine = drop_poses(scene, 0, PileConfig(method="layers"))
     overlapping = fine.copy()
     overlapping[1] = overlapping[0]  # two parts in one place
     sunk = fine.copy()
     sunk[0, 2] = -0.004  # half inside the floor
-    piles = scene.settle([0, 1, 2], poses=np.stack([fine, overlapping, sunk]))
+    piles = settle(scene, [0, 1, 2], poses=np.stack([fine, overlapping, sunk]))
     assert piles[0].ok
     for pile in piles[1:]:
         assert not pile.ok
-        assert any(word in pile.reason for word in ("exploded", "left the tray", "penetration", "NaN"))
+        assert any(word in pile.reason for word in ("exploded", "fell out", "penetration", "NaN"))
 
 
 def test_depth_of_the_settled_pile_is_the_exact_meshes(three_part_scene, parts):
     scene = three_part_scene
-    piles = scene.settle([0, 1])
+    piles = settle(scene, [0, 1])
     assert all(p.ok for p in piles)
     camera = OrthoCamera(100, 100, 0.0025)
     renderer = scene.depth_renderer(camera)
@@ -73,14 +76,14 @@ def test_depth_of_the_settled_pile_is_the_exact_meshes(three_part_scene, parts):
 
 
 def test_same_seed_same_pile(three_part_scene):
-    a = three_part_scene.settle([5, 6])
-    b = three_part_scene.settle([5, 6])
+    a = settle(three_part_scene, [5, 6])
+    b = settle(three_part_scene, [5, 6])
     for p, q in zip(a, b):
         np.testing.assert_array_equal(p.poses, q.poses)
 
 
 def test_worlds_are_independent_piles(three_part_scene):
-    piles = three_part_scene.settle([7, 8])
+    piles = settle(three_part_scene, [7, 8])
     assert [p.part_names for p in piles] == [["hex_prism", "hex_prism", "l_bracket"]] * 2
     assert not np.allclose(piles[0].poses, piles[1].poses)
 
@@ -91,7 +94,7 @@ def test_bad_inputs(parts, three_part_scene):
     with pytest.raises(WarpickError, match="unknown proxy 'spheres'"):
         Scene([parts["hex_prism"]], proxy="spheres")
     with pytest.raises(WarpickError, match="1 seeds given for 2 worlds"):
-        three_part_scene.settle([1])
+        settle(three_part_scene, [1])
     assert [p.value for p in Proxy] == ["boxes", "hulls", "reference"]
 
 
@@ -100,7 +103,7 @@ def test_convex_hull_proxies_settle(parts, proxy):
     boxes = Scene([parts["l_bracket"]], part_count=2, worlds=1)
     scene = Scene([parts["l_bracket"]], part_count=2, worlds=1, proxy=proxy)
     assert scene.model.shape_count > boxes.model.shape_count - 2  # hulls replace the boxes
-    (pile,) = scene.settle([0])
+    (pile,) = settle(scene, [0])
     assert pile.ok and pile.min_separation_m > -0.002
 
 
@@ -109,7 +112,7 @@ def test_full_contact_buffer_is_an_error(parts):
 
     scene = Scene([parts["hex_nut"]], part_count=3, worlds=1, solver=SolverConfig(contacts_per_body=1))
     with pytest.raises(WarpickError, match=r"contact buffer is full .* raise SolverConfig.contacts_per_body"):
-        scene.settle([0])
+        settle(scene, [0])
 
 
 def test_unavailable_device_is_named():

@@ -29,7 +29,7 @@ def test_run_logs_every_trial_and_repeats(tmp_path, parts):
     a = simulate(parts, tmp_path / "a.mcap", TINY, progress=False)
     b = simulate(parts, tmp_path / "b.mcap", TINY, progress=False)
     assert a.piles == 2 and a.trials + 2 * sum(a.discarded.values()) == 4
-    assert set(a.timings_s) == {"settle", "render", "pick", "write"} and a.timings_s["pick"] > 0
+    assert set(a.timings_s) == {"settle", "render", "stats", "pick", "write"} and a.timings_s["pick"] > 0
     sa, sb = read_shard(tmp_path / "a.mcap"), read_shard(tmp_path / "b.mcap")
     assert not sa.truncated and len(sa.trials) == a.trials
     assert [_strip(t) for t in sa.trials] == [_strip(t) for t in sb.trials]
@@ -39,6 +39,10 @@ def test_run_logs_every_trial_and_repeats(tmp_path, parts):
     info = sa.piles[trial["pile_id"]]["info"]
     assert info["camera"]["kind"] == "orthographic" and len(info["parts"]) == 3
     assert all(len(p["mesh_sha256"]) == 64 and len(p["quat_xyzw"]) == 4 for p in info["parts"])
+    assert info["drop"] == "column" and info["spilled"] == 0 and all(p["present"] for p in info["parts"])
+    stats = info["stats"]
+    assert stats["part_count"] == 3 and 0.0 <= stats["resting_share"] <= 1.0 and 0.0 < stats["floor_coverage"] < 1.0
+    assert stats in a.pile_stats
     depth = sa.piles[trial["pile_id"]]["depth"]
     assert depth.shape == (64, 64) and depth.dtype == np.float32
     # u, v of the grasp is where the camera sees x, y.
@@ -67,10 +71,11 @@ def test_simulate_and_inspect_commands(tmp_path, capsys):
                "--worlds", "2", "--image-px", "48", "--out", str(out), "--quiet"])
     assert rc == 0
     printed = capsys.readouterr().out
-    assert "trials" in printed and f"wrote {out}" in printed
+    assert "trials" in printed and f"wrote {out}" in printed and "resting on others" in printed
     assert main(["inspect", str(out), "--png", str(png)]) == 0
     printed = capsys.readouterr().out
     assert "complete" in printed and "outcomes:" in printed
+    assert "piles (median of 2): 2 parts" in printed and "of the floor covered" in printed
     assert png.read_bytes()[:4] == b"\x89PNG"
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(out.read_bytes()[: out.stat().st_size // 2])
@@ -78,6 +83,13 @@ def test_simulate_and_inspect_commands(tmp_path, capsys):
     assert "TRUNCATED" in capsys.readouterr().out
     assert main(["simulate", "--parts", prism, "--piles", "1", "--counts", "1", "2", "--out", str(tmp_path / "x.mcap")]) == 2
     assert "2 --counts for 1 --parts" in capsys.readouterr().err
+    assert main(["simulate", "--parts", prism, "--piles", "1", "--part-count", "3", "--fill", "0.5",
+                 "--out", str(tmp_path / "x.mcap")]) == 2
+    assert "--part-count and --fill both say how many parts a pile has; give one" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # argparse's own usage error
+        main(["simulate", "--parts", prism, "--piles", "1", "--fill", "-1", "--out", str(tmp_path / "x.mcap")])
+    assert stop.value.code == 2 and "argument --fill: must be > 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "x.mcap").exists()
 
 
 def test_two_workers_write_two_shards(tmp_path, parts):
@@ -94,3 +106,12 @@ def test_two_workers_write_two_shards(tmp_path, parts):
     first = {k: v["info"]["parts"] for k, v in shards[0].piles.items()}
     assert all(one.piles[k]["info"]["parts"] == v for k, v in first.items())
     assert single.piles == 2
+
+
+def test_fill_sets_the_part_count(parts):
+    from warpick.piles import count_for_fill
+
+    resolved = SimulateConfig(fill=0.5).for_parts(parts)
+    assert resolved.part_count == count_for_fill(parts, 0.5) and resolved.fill == 0.5
+    assert SimulateConfig().for_parts(parts).part_count == count_for_fill(parts, 1.0)  # the stacked default
+    assert SimulateConfig(part_count=7, fill=3.0).for_parts(parts).part_count == 7

@@ -205,11 +205,16 @@ class DepthRenderer:
             self._instance_body = wp.array(body.astype(np.int32), dtype=wp.int32)
             self._instance_local = wp.array(local.astype(np.float32), dtype=wp.transform)
             self._depth = wp.empty((camera.height_px, camera.width_px), dtype=float)
+            self._ids = wp.empty((camera.height_px, camera.width_px), dtype=wp.int32)
             self._no_bodies = wp.zeros(1, dtype=wp.transform)
         self.triangle_count = len(tri_face)
 
-    def render(self, body_q=None, *, noise: DepthNoise | None = None, rng: np.random.Generator | None = None):
+    def render(self, body_q=None, *, noise: DepthNoise | None = None, rng: np.random.Generator | None = None,
+               ids: bool = False):
         """Depth image [m], float32 [height_px, width_px], NaN where no mesh is hit.
+
+        With ``ids``, also the instance seen at each pixel (int32 [height_px, width_px], -1 where
+        nothing is hit): ``(depth, ids)``.
 
         Args:
             body_q: body poses, a Warp array of transforms (e.g. a Newton ``State.body_q``) or
@@ -226,23 +231,26 @@ class DepthRenderer:
             body_q = wp.array(np.asarray(body_q, dtype=np.float32).reshape(-1, 7), dtype=wp.transform, device=self.device)
         kind = CAMERA_ORTHOGRAPHIC if self.camera.kind == OrthoCamera.kind else CAMERA_PINHOLE
         self._depth.fill_(np.inf)
-        if self.triangle_count:
+        self._ids.fill_(-1)
+        for write_ids in (0, 1) if ids else (0,):
+            if not self.triangle_count:
+                break
             wp.launch(
                 render_depth,
                 dim=self.triangle_count,
                 inputs=[
                     self._vertices, self._faces, self._tri_instance, self._tri_face, self._instance_body,
                     self._instance_local, body_q, kind, wp.vec3(*self.camera.position_m),
-                    wp.vec4(*self.camera.intrinsics()), 1.0e-6,
+                    wp.vec4(*self.camera.intrinsics()), 1.0e-6, write_ids,
                 ],
-                outputs=[self._depth],
+                outputs=[self._depth, self._ids],
                 device=self.device,
             )
         depth = self._depth.numpy().copy()  # numpy() is a view of the buffer on the CPU
         depth[~np.isfinite(depth)] = np.nan
         if noise is not None:
             depth = noise.apply(depth, rng if rng is not None else np.random.default_rng())
-        return depth
+        return (depth, self._ids.numpy().copy()) if ids else depth
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:

@@ -61,7 +61,8 @@ def _decompose(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .scene import Proxy
+    from .piles import PileConfig, summarize
+    from .proxy import Proxy
     from .simulate import SimulateConfig, shard_paths, simulate
 
     parts = _load_parts(args)
@@ -71,9 +72,9 @@ def _simulate(args: argparse.Namespace) -> int:
     config = SimulateConfig(
         piles=args.piles, trials_per_pile=args.trials_per_pile, seed=args.seed, worlds=args.worlds,
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
-        counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, image_px=args.image_px,
-        random_share=args.random_share,
-    )
+        counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
+        image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
+    ).for_parts(parts)
     if args.ray is not None:
         from .cluster import simulate_on_ray
 
@@ -90,6 +91,7 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
           f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
     print("kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(report.kinds.items())))
+    print(_stats_line(summarize(report.pile_stats), config.part_count))
     for reason, count in report.discarded.items():
         print(f"discarded {count}: {reason}")
     print("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))
@@ -101,10 +103,24 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stats_line(summary: dict, part_count: int | None = None) -> str:
+    """One line of pile statistics (medians over piles) from :func:`warpick.piles.summarize`."""
+    if not summary.get("piles") or "resting_share" not in summary:
+        return "piles: no statistics (no settled pile, or shards written before pile statistics existed)"
+    m = {k: v["median"] for k, v in summary.items() if isinstance(v, dict)}
+    parts = f"{part_count} parts" if part_count is not None else f"{m['part_count']:.0f} parts"
+    return (f"piles (median of {summary['piles']}): {parts}, {m['resting_share']:.0%} resting on others, "
+            f"{m['floor_coverage']:.0%} of the floor covered, {m['height_m'] * 1000:.0f} mm high, "
+            f"{m['visible_count']:.0f} visible from above; top part resting on others in "
+            f"{summary['top_part_resting_share']:.0%}")
+
+
 def _inspect(args: argparse.Namespace) -> int:
     from collections import Counter
 
     from .log import expand_paths, read_shard
+
+    from .piles import summarize
 
     total, successes, kinds, piles, discarded = 0, 0, Counter(), 0, 0
     shards = []
@@ -123,6 +139,9 @@ def _inspect(args: argparse.Namespace) -> int:
         print(f"all: {piles} piles ({discarded} discarded), {total} trials, {successes} successes "
               f"({successes / total if total else 0:.0%})")
     print("outcomes: " + (", ".join(f"{k} {kinds[k]}" for k in sorted(kinds)) or "none"))
+    stats = [p["info"]["stats"] for s in shards for p in s.piles.values()
+             if p.get("info") and p["info"].get("ok", True) and p["info"].get("stats")]
+    print(_stats_line(summarize(stats)))
     if args.png is not None:
         from .viz import save_trials_picture
 
@@ -203,8 +222,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         policies.append(PlannerPolicy(path, name=name or None))
     if not policies:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
-    config = ClosedLoopConfig(piles=args.trays, part_count=args.part_count, max_attempts=args.attempts,
-                              proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None)
+    from .piles import PileConfig
+
+    part_count = _part_count(args, parts, 8)
+    config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 8, max_attempts=args.attempts,
+                              proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
+                              pile=PileConfig(method=args.drop))
     report = closed_loop(parts, policies, config, progress=not args.quiet)
     metrics = report.metrics
     print(f"{'policy':18s} {'first-attempt':>13s} {'succ/attempt':>12s} {'clearance':>9s} {'attempts':>8s} {'s/decision':>10s}")
@@ -218,7 +241,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         from .viz import save_bars_picture
 
         save_bars_picture(args.png, headline(metrics),
-                          title=f"{args.trays} trays x {args.part_count} parts ({args.proxy})", ylabel="share")
+                          title=f"{args.trays} trays x {config.parts_per_tray} parts ({args.proxy})", ylabel="share")
         print(f"wrote {args.png}")
     if args.save_depth is not None:
         first = next((d for d in report.first_depths if d is not None), None)
@@ -249,14 +272,37 @@ def _load_parts(args: argparse.Namespace):
     parts = [load_part(p, units=args.units) for p in args.parts]
     if args.counts is not None and len(args.counts) != len(parts):
         raise WarpickError(f"{len(args.counts)} --counts for {len(parts)} --parts; give one count per part")
+    given = [name for name, value in (("--counts", args.counts), ("--part-count", args.part_count),
+                                      ("--fill", args.fill)) if value is not None]
+    if len(given) > 1:
+        raise WarpickError(f"{' and '.join(given)} both say how many parts a pile has; give one")
     return parts
 
 
-def _add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int) -> None:
+def _part_count(args: argparse.Namespace, parts, default: int) -> int | None:
+    """The part count the pile arguments ask for (None with --counts): --part-count, --fill, or ``default``."""
+    from .piles import count_for_fill
+
+    if args.counts is not None:
+        return None
+    if args.part_count is not None:
+        return args.part_count
+    return count_for_fill(parts, args.fill) if args.fill is not None else default
+
+
+def _add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int | None) -> None:
+    from .piles import DropMethod
+
     parser.add_argument("--parts", nargs="+", type=Path, required=True, metavar="P", help="part mesh files")
     parser.add_argument("--counts", nargs="+", type=int, metavar="N", help="parts of each type per pile")
+    default = "from --fill" if part_count is None else str(part_count)
     parser.add_argument("--part-count", type=_positive_int, default=part_count,
-                        help=f"parts per pile without --counts ({part_count})")
+                        help=f"parts per pile without --counts ({default})")
+    parser.add_argument("--fill", type=_positive_float, metavar="F",
+                        help="fill level without --counts or --part-count: the parts' summed mean shadow over the "
+                        "floor area (1.0 = a stacked bin)")
+    parser.add_argument("--drop", choices=[m.value for m in DropMethod], default=DropMethod.COLUMN.value,
+                        help="how piles start: a collapsing column of parts (column) or a sparse grid of layers")
     parser.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
 
 
@@ -336,6 +382,17 @@ _positive_int = _int_at_least(1)
 _non_negative_int = _int_at_least(0)
 
 
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0.0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -366,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Drop piles of parts in a tray, render exact-mesh depth, run parallel-jaw pick trials and "
         "log every trial to MCAP (one shard per worker).",
     )
-    _add_pile_arguments(sim, part_count=12)
+    _add_pile_arguments(sim, part_count=None)
     sim.add_argument("--piles", type=_positive_int, required=True, metavar="N", help="piles to simulate")
     sim.add_argument("--trials-per-pile", type=_positive_int, default=16, metavar="K", help="trials per pile (16)")
     sim.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="output shard (-wK per worker)")
@@ -423,6 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
         "and picks until a tray is empty or its attempts are spent. Prints first-attempt success, successes per "
         "attempt and clearance per policy.")
     _add_pile_arguments(evl, part_count=8)
+    evl.set_defaults(part_count=None)
     evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
     evl.add_argument("--planner", action="append", metavar="[NAME=]planner.pt", help="an exported CNN planner (repeat)")

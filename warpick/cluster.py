@@ -132,6 +132,7 @@ def simulate_on_ray(
         ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                  runtime_env={"env_vars": env})
     count = shards or max(int(ray.cluster_resources().get("CPU", 1)), int(np.ceil(config.piles / 8)))
+    config = config.for_parts(parts)
     ranges = shard_ranges(config.piles, count)
     manifest = load_manifest(out_dir, run_key(parts, config, ranges), config)
     todo = []

@@ -38,6 +38,7 @@ import numpy as np
 from .errors import WarpickError
 from .mesh import Part
 from .pick import Grasp, TrialConfig, heights_from_depth, sample_grasps
+from .piles import PileConfig, settle
 
 
 @dataclass
@@ -91,10 +92,15 @@ class ClosedLoopConfig:
     seed: int = 0
     counts: tuple[int, ...] | None = None
     trial: TrialConfig = field(default_factory=TrialConfig)
+    pile: PileConfig = field(default_factory=PileConfig)
+
+    @property
+    def parts_per_tray(self) -> int:
+        return sum(self.counts) if self.counts is not None else self.part_count
 
     @property
     def budget(self) -> int:
-        return self.max_attempts if self.max_attempts is not None else 2 * self.part_count
+        return self.max_attempts if self.max_attempts is not None else 2 * self.parts_per_tray
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -334,9 +340,9 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
     n = scene.world_count
     if not first_depths:
         first_depths.extend([None] * n)
-    piles = scene.settle(seeds)
-    runs = [TrayRun(int(s), len(scene.part_types)) for s in seeds]
-    present = np.ones((n, len(scene.part_types)), dtype=bool)
+    piles = settle(scene, seeds, config=config.pile)
+    runs = [TrayRun(int(s), int(p.present.sum())) for s, p in zip(seeds, piles)]
+    present = np.stack([p.present for p in piles])  # parts that fell out while settling are not in the tray
     rng = np.random.default_rng([config.seed, 99])
     failed: list[list[Grasp]] = [[] for _ in range(n)]
     thinking_s, asked = 0.0, 0
@@ -375,8 +381,10 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 run.ended = "budget"
             if bar is not None:
                 bar.update(1)
-        piles = scene.settle(seeds, poses=poses, parked=~present)
+        piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present)
         for w in active:
+            runs[w].removed += int((present[w] & ~piles[w].present).sum())  # fell out while settling again
+            present[w] &= piles[w].present
             if not runs[w].ended and not piles[w].ok:
                 runs[w].ended = f"pile failed: {piles[w].reason}"
     for run in runs:

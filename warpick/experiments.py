@@ -192,8 +192,7 @@ class Context:
 
 def boxes(ctx: Context) -> dict:
     """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part, hulls and the reference."""
-    from .approximation import approximate
-    from .scene import REFERENCE_MAX_PARTS, REFERENCE_THRESHOLD
+    from .proxy import REFERENCE_MAX_PARTS, proxy_approximation
     from .viz import save_tradeoff_picture
 
     parts, s = ctx.parts(), ctx.sizes
@@ -205,11 +204,7 @@ def boxes(ctx: Context) -> dict:
                                      random_share=0.0, seed=ctx.seed + 10, workers=1)
         paths = ctx.dataset(f"boxes-{proxy}{n}", parts, config)
         done = ctx.dataset_report(paths)
-        if proxy == "reference":
-            shapes = [approximate(p.mesh, max_boxes=n, method="hulls", threshold=REFERENCE_THRESHOLD).shape_count
-                      for p in parts]
-        else:
-            shapes = [approximate(p.mesh, max_boxes=n, method=proxy).shape_count for p in parts]
+        shapes = [proxy_approximation(p.mesh, proxy, max_boxes=n).shape_count for p in parts]
         label = f"{proxy} <= {n}" if proxy == "boxes" else proxy
         rows.append({"proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
                      "mean_shapes": round(float(np.mean(shapes)), 2), "trials": done["trials"],
@@ -303,7 +298,8 @@ def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "referenc
     exact shape's fine decomposition), from the same pose and depth image: did it succeed?"""
     from .camera import camera_from_dict
     from .pick import Grasp, TrialRunner, heights_from_depth
-    from .scene import Pile, Scene
+    from .piles import Pile
+    from .scene import Scene
 
     if not grips:
         return []

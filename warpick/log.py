@@ -64,8 +64,13 @@ PILE_INFO_SCHEMA = {
         "parts": {"type": "array", "items": {"type": "object", "properties": {
             "name": {"type": "string"}, "mesh_sha256": {"type": "string"},
             "position_m": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-            "quat_xyzw": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}}},
+            "quat_xyzw": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+            "present": {"type": "boolean", "description": "false: fell out of the bin while settling (parked)"}}}},
         "settle_s": {"type": "number"},
+        "drop": {"type": "string", "description": "how the pile started: column or layers"},
+        "spilled": {"type": "integer", "description": "parts that fell out of the bin while settling"},
+        "stats": {"type": ["object", "null"], "description": "pile statistics (docs/formats.md): part_count, "
+                  "resting_share, floor_coverage, height_m [m], visible_count, visible_share, top_part_resting"},
     },
     "required": ["schema_version", "pile_id", "camera", "tray", "parts"],
 }

@@ -28,7 +28,8 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from .errors import WarpickError
-from .scene import FINGER_PARK_POSES, Pile, Scene, park_positions
+from .piles import Pile
+from .scene import FINGER_PARK_POSES, Scene, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
 
@@ -60,7 +61,8 @@ class TrialConfig:
     start_clearance_m: float = 0.01
     lifted_fraction: float = 0.5
     explode_speed_m_s: float = 5.0
-    penetration_m: float = 0.006
+    penetration_m: float = 0.002
+    """A trial whose collision shapes overlap deeper than this [m] is judged ``unstable``."""
     check_every_steps: int = 25
     """Steps between checks for ended trials (a world starts its next trial at a check)."""
     near_margin_m: float | None = 0.02
@@ -177,7 +179,8 @@ def sample_grasps(
     The fingers open to the top part's largest extent plus ``opening_margin_m`` (capped at the
     gripper's maximum), as one sets a gripper for a known part; ``None`` opens fully.
     """
-    k = int(np.argmax(pile.poses[:, 2]))
+    z = pile.poses[:, 2] if pile.present is None else np.where(pile.present, pile.poses[:, 2], -np.inf)
+    k = int(np.argmax(z))
     top = pile.poses[k, :2]
     opening = None
     if opening_margin_m is not None:
@@ -351,6 +354,8 @@ class TrialRunner:
             kept = np.ones(len(bodies), dtype=bool)
             if cfg.near_margin_m is not None:
                 kept = self._near_parts(piles[w], grasp, opening)
+            if piles[w].present is not None:
+                kept &= piles[w].present  # parts that fell out of the bin stay parked
             poses = piles[w].poses.copy()
             poses[~kept, :3] = park_positions(w, np.flatnonzero(~kept))
             q[bodies] = poses

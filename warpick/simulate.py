@@ -23,7 +23,14 @@ from .camera import DepthNoise, OrthoCamera
 from .errors import WarpickError
 from .mesh import Part
 from .pick import TrialConfig, TrialResult
-from .scene import Gripper, PileConfig, SolverConfig, Tray
+from .gripper import Gripper
+from .piles import PileConfig
+from .scene import SolverConfig
+from .tray import Tray
+
+
+DEFAULT_FILL = 1.0
+"""Default fill level: the parts' summed mean shadow equals the floor area (a stacked bin, ``docs/piles.md``)."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +46,12 @@ class SimulateConfig:
     proxy: str = "boxes"
     max_boxes: int = 10
     counts: tuple[int, ...] | None = None
-    part_count: int = 12
+    """Parts of each type per pile; else ``part_count``; else ``fill``."""
+    part_count: int | None = None
+    """Parts per pile, spread evenly over the types (when ``counts`` is not given)."""
+    fill: float | None = None
+    """Fill level when neither ``counts`` nor ``part_count`` is given (:func:`~warpick.piles.count_for_fill`;
+    default :data:`DEFAULT_FILL`, a stacked bin)."""
     image_px: int = 500
     """Width and height of the orthographic depth image covering the tray interior."""
     position_noise_m: float = 0.005
@@ -50,6 +62,17 @@ class SimulateConfig:
     solver: SolverConfig = SolverConfig()
     pile: PileConfig = PileConfig()
     trial: TrialConfig = TrialConfig()
+
+    def for_parts(self, parts: Sequence[Part]) -> SimulateConfig:
+        """This config with its part count fixed: ``counts``, ``part_count``, or from the fill level."""
+        from dataclasses import replace
+
+        from .piles import count_for_fill
+
+        if self.counts is not None or self.part_count is not None:
+            return self
+        fill = DEFAULT_FILL if self.fill is None else self.fill
+        return replace(self, fill=fill, part_count=count_for_fill(parts, fill, tray=self.tray))
 
     def camera(self) -> OrthoCamera:
         size = max(self.tray.inner_x_m, self.tray.inner_y_m)
@@ -70,7 +93,10 @@ class SimulateReport:
     piles: int = 0
     discarded: dict = field(default_factory=dict)
     """Reason -> count of discarded piles."""
-    timings_s: dict = field(default_factory=lambda: {"settle": 0.0, "render": 0.0, "pick": 0.0, "write": 0.0})
+    pile_stats: list = field(default_factory=list)
+    """:class:`~warpick.piles.PileStats` (as dicts) of every logged pile that settled."""
+    timings_s: dict = field(default_factory=lambda: {"settle": 0.0, "render": 0.0, "stats": 0.0, "pick": 0.0,
+                                                     "write": 0.0})
     wall_s: float = 0.0
     interrupted: bool = False
 
@@ -79,6 +105,7 @@ class SimulateReport:
         self.successes += other.successes
         self.kinds.update(other.kinds)
         self.piles += other.piles
+        self.pile_stats += other.pile_stats
         for reason, count in other.discarded.items():
             self.discarded[reason] = self.discarded.get(reason, 0) + count
         for key, value in other.timings_s.items():
@@ -108,6 +135,7 @@ def simulate(
         raise WarpickError("piles, trials per pile, worlds and workers must all be >= 1")
     if config.seed < 0:
         raise WarpickError(f"seed must be >= 0, got {config.seed}")
+    config = config.for_parts(parts)
     paths = shard_paths(out, config.workers)
     existing = [p for p in paths if p.exists()]
     if existing and not overwrite:
@@ -192,8 +220,10 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     from . import __version__
     from .log import ShardWriter
     from .pick import TrialRunner, heights_from_depth, sample_grasps
+    from .piles import PileStatistics, settle
     from .scene import Scene
 
+    config = config.for_parts(parts)
     report = SimulateReport([Path(path)])
     progress = _Progress(sink)
     if not pile_indices:
@@ -206,6 +236,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
     renderer = scene.depth_renderer(camera)
+    statistics = PileStatistics(scene, config=config.pile)
     metadata = {
         "config": config.to_dict(),
         "parts": [{"name": p.name, "mesh_sha256": p.sha256, "density_kg_m3": p.density_kg_m3, "source": str(p.source)}
@@ -222,7 +253,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 seeds = [pile_seed(config.seed, i) for i in batch]
                 seeds += [pile_seed(config.seed, k, idle=True) for k in range(worlds - len(batch))]  # idle worlds
                 tick = time.perf_counter()
-                piles = scene.settle(seeds, pile=config.pile)
+                piles = settle(scene, seeds, config=config.pile)
                 report.timings_s["settle"] += time.perf_counter() - tick
                 points, grasps = [], []
                 pile_ids = [f"{config.seed}-{i:06d}" for i in batch]
@@ -248,7 +279,12 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     report.timings_s["render"] += time.perf_counter() - tick
                     if logged:
                         tick = time.perf_counter()
-                        writer.write_pile(pile_id, depth, _pile_info(pile, scene, camera, config), time_ns=t0)
+                        stats = statistics(pile.poses, pile.present).to_dict()
+                        report.pile_stats.append(stats)
+                        report.timings_s["stats"] += time.perf_counter() - tick
+                        tick = time.perf_counter()
+                        info = _pile_info(pile, scene, camera, config, stats)
+                        writer.write_pile(pile_id, depth, info, time_ns=t0)
                         report.timings_s["write"] += time.perf_counter() - tick
                         rng = np.random.default_rng([config.seed, batch[w], 1])
                         grasps.append(sample_grasps(pile, scene, config.trials_per_pile, rng,
@@ -273,7 +309,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     return report
 
 
-def _pile_info(pile, scene, camera, config: SimulateConfig) -> dict:
+def _pile_info(pile, scene, camera, config: SimulateConfig, stats: dict | None = None) -> dict:
     return {
         "seed": pile.seed,
         "world": pile.world,
@@ -284,10 +320,15 @@ def _pile_info(pile, scene, camera, config: SimulateConfig) -> dict:
         "proxy": scene.proxy.value,
         "settle_s": pile.settle_s,
         "settled": pile.settled,
+        "drop": config.pile.method,
+        "stats": stats,
+        "spilled": pile.spilled,
+        "min_separation_m": pile.min_separation_m,
         "parts": [
             {"name": scene.parts[t].name, "mesh_sha256": scene.parts[t].sha256, "type_index": int(t),
-             "position_m": pose[:3].tolist(), "quat_xyzw": pose[3:].tolist()}
-            for t, pose in zip(pile.part_types, pile.poses)
+             "position_m": pose[:3].tolist(), "quat_xyzw": pose[3:].tolist(),
+             "present": bool(pile.present is None or pile.present[k])}
+            for k, (t, pose) in enumerate(zip(pile.part_types, pile.poses))
         ],
     }
 

@@ -1,9 +1,12 @@
 """Generate warpick's bundled industrial parts (watertight meshes in metres).
 
 Run:  python data/parts/make_parts.py [--out DIR]
+      python data/parts/make_parts.py --set heldout [--out DIR]
 
 Writes one OBJ per part and ``parts.json`` (name, file, material, density, description) into DIR
-(default: the folder of this script). Every size below is in millimetres and converted to metres
+(default: the folder of this script, or ``data/heldout`` for the held-out set). The held-out
+parts are never used to choose a default or tune a setting: every goal is reported on them
+beside the bundled parts, as a check on parts the project has not seen. Every size below is in millimetres and converted to metres
 on export; each mesh is translated so that its centre of mass is the origin. Change a size here
 and rerun to get a variant; nothing in warpick treats these parts specially.
 
@@ -112,6 +115,45 @@ def flanged_bushing() -> mf.Manifold:
     return mf.Manifold.revolve(profile, 2 * SEGMENTS, 360.0)
 
 
+def spur_gear() -> mf.Manifold:
+    # 14 teeth, 36 mm tip diameter, 28 mm root diameter, 10 mm wide, 8 mm bore.
+    teeth, tip, root = 14, 18.0, 14.0
+    outline = []
+    for k in range(teeth):
+        a = 2.0 * math.pi * k / teeth
+        for da, r in ((-0.30, root), (-0.12, tip), (0.12, tip), (0.30, root)):
+            angle = a + da * 2.0 * math.pi / teeth
+            outline.append([r * math.cos(angle), r * math.sin(angle)])
+    return _prism(outline, 10.0) - mf.Manifold.cylinder(12.0, 4.0, 4.0, SEGMENTS).translate([0, 0, -1.0])
+
+
+def hex_bolt() -> mf.Manifold:
+    # M10 x 40 hex bolt: 16 mm across flats, 6.4 mm head, 10 mm shank.
+    head = _prism(_polygon(16.0 / math.cos(math.pi / 6.0) / 2.0, 6), 6.4)
+    shank = _tube_z(5.0, 40.0).translate([0, 0, 6.4])
+    return head + shank
+
+
+def u_channel() -> mf.Manifold:
+    # U-channel: 30 mm wide, 20 mm high, 3 mm walls, 45 mm long.
+    outline = [[-15, 0], [15, 0], [15, 20], [12, 20], [12, 3], [-12, 3], [-12, 20], [-15, 20]]
+    return _prism(outline, 45.0)
+
+
+def flanged_spacer() -> mf.Manifold:
+    # Stepped spacer: 30 mm disc, 5 mm thick, on a 14 mm sleeve 22 mm long, 6 mm bore.
+    profile = mf.CrossSection([[[3, 0], [15, 0], [15, 5], [7, 5], [7, 27], [3, 27]]])
+    return mf.Manifold.revolve(profile, 2 * SEGMENTS, 360.0)
+
+
+HELDOUT = [
+    ("spur_gear", spur_gear, "steel", "spur gear, 14 teeth, 36 mm, 10 mm wide, 8 mm bore"),
+    ("hex_bolt", hex_bolt, "steel", "M10 x 40 hex bolt"),
+    ("u_channel", u_channel, "aluminium", "U-channel, 30 x 20 mm, 3 mm walls, 45 mm long"),
+    ("flanged_spacer", flanged_spacer, "brass", "stepped spacer, 30 mm flange, 27 mm long"),
+]
+"""Parts the project never tunes on (written to ``data/heldout``)."""
+
 PARTS = [
     # name, builder, material, description
     ("hex_prism", hex_prism, "aluminium", "hexagonal prism, 24 mm across corners x 40 mm (paper)"),
@@ -138,14 +180,17 @@ def build(builder) -> trimesh.Trimesh:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent, help="output folder")
+    parser.add_argument("--set", choices=["bundled", "heldout"], default="bundled", help="which parts (bundled)")
+    parser.add_argument("--out", type=Path, help="output folder (default: data/parts or data/heldout)")
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    here = Path(__file__).resolve().parent
+    out = args.out or (here if args.set == "bundled" else here.parent / "heldout")
+    out.mkdir(parents=True, exist_ok=True)
     catalog = []
-    for name, builder, material, description in PARTS:
+    for name, builder, material, description in PARTS if args.set == "bundled" else HELDOUT:
         mesh = build(builder)
         file = f"{name}.obj"
-        mesh.export(args.out / file, file_type="obj", digits=9, include_normals=False, include_texture=False)
+        mesh.export(out / file, file_type="obj", digits=9, include_normals=False, include_texture=False)
         extents_mm = ", ".join(f"{e / MM:.1f}" for e in mesh.extents)
         print(f"{name:18s} {len(mesh.faces):6d} faces  extents [{extents_mm}] mm  {material}")
         catalog.append(
@@ -153,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
              "description": description}
         )
     doc = {"format": "warpick.parts", "version": 1, "units": "m", "parts": catalog}
-    (args.out / "parts.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "parts.json").write_text(json.dumps(doc, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,151 @@
+"""Piles: the column drop, fill levels, settling stacked heaps, and pile statistics against brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+import warpick
+from warpick import WarpickError
+from warpick.camera import OrthoCamera
+from warpick.piles import PileConfig, PileStatistics, count_for_fill, drop_poses, mean_shadow_area_m2, settle
+from warpick.scene import Scene
+from warpick.tray import Tray
+
+from conftest import posed, trimesh_depth
+
+SMALL_TRAY = Tray(inner_x_m=0.1, inner_y_m=0.1)
+"""A bin for tiny stacked piles: eight prisms cover its floor and have to lie on each other."""
+
+
+@pytest.fixture(scope="module")
+def parts():
+    return {p.name: p for p in warpick.bundled_parts()}
+
+
+@pytest.fixture(scope="module")
+def stacked(parts):
+    """Two settled worlds of eight hex prisms and two hex nuts in the small tray."""
+    scene = Scene([parts["hex_prism"], parts["hex_nut"]], counts=[8, 2], worlds=2, tray=SMALL_TRAY)
+    return scene, settle(scene, [11, 12])
+
+
+def _aabbs(scene: Scene, poses: np.ndarray) -> np.ndarray:
+    """World bounding boxes [N, 2, 3] of each part's collision proxy at ``poses``."""
+    out = []
+    for t, pose in zip(scene.part_types, poses):
+        p = Rotation.from_quat(pose[3:]).apply(scene.proxy_shapes[t].points()) + pose[:3]
+        out.append([p.min(axis=0), p.max(axis=0)])
+    return np.array(out)
+
+
+def test_column_start_poses_do_not_overlap_and_stay_in_the_bin(stacked):
+    scene, _ = stacked
+    config = PileConfig()
+    poses = drop_poses(scene, 5, config)
+    np.testing.assert_array_equal(poses, drop_poses(scene, 5, config))  # seeded
+    assert not np.array_equal(poses, drop_poses(scene, 6, config))
+    np.testing.assert_allclose(np.linalg.norm(poses[:, 3:], axis=1), 1.0, atol=1e-12)
+    boxes = _aabbs(scene, poses)
+    half = np.array([SMALL_TRAY.inner_x_m, SMALL_TRAY.inner_y_m]) / 2 - config.xy_margin_m
+    assert (boxes[:, 0, :2] >= -half - 1e-9).all() and (boxes[:, 1, :2] <= half + 1e-9).all()
+    assert (boxes[:, 0, 2] >= config.gap_m - 1e-9).all()
+    for i in range(len(boxes)):  # brute force: no two proxies' boxes overlap
+        for j in range(i + 1, len(boxes)):
+            apart = (boxes[i, 1] <= boxes[j, 0] + 1e-9) | (boxes[j, 1] <= boxes[i, 0] + 1e-9)
+            assert apart.any(), f"parts {i} and {j} start overlapping"
+    # Ten parts over a 10 cm square stack: some start above others.
+    assert boxes[:, 0, 2].max() > 0.01
+
+
+def test_an_overflowing_bin_names_how_many_fit(parts):
+    scene = Scene([parts["hex_prism"]], part_count=40, worlds=1, tray=SMALL_TRAY)
+    with pytest.raises(WarpickError, match=r"the bin overflows: 40 parts stack higher than 0.1 m .* about \d+ fit"):
+        drop_poses(scene, 0, PileConfig(max_column_m=0.1))
+    big = Tray(inner_x_m=0.03, inner_y_m=0.03)
+    with pytest.raises(WarpickError, match="does not fit the drop area"):
+        drop_poses(Scene([parts["pipe_tee"]], part_count=1, worlds=1, tray=big), 0)
+
+
+def test_bad_pile_configs_are_named():
+    with pytest.raises(WarpickError, match="unknown drop method 'pour'"):
+        PileConfig(method="pour")
+    with pytest.raises(WarpickError, match="drop area fraction"):
+        PileConfig(drop_area_fraction=0.0)
+    with pytest.raises(WarpickError, match="fill must be > 0"):
+        count_for_fill([], -1.0)
+
+
+def test_mean_shadow_is_the_average_projection(parts):
+    """Cauchy's formula against brute force: project the hull at many random orientations."""
+    for name in ("hex_prism", "l_bracket"):
+        part = parts[name]
+        vertices = np.asarray(part.mesh.convex_hull.vertices)
+        rotations = Rotation.random(800, random_state=0).as_matrix()
+        areas = [ConvexHull((vertices @ r.T)[:, :2]).volume for r in rotations]  # 2-D "volume" is the area
+        assert mean_shadow_area_m2(part) == pytest.approx(np.mean(areas), rel=0.03)
+    tray = Tray()
+    n = count_for_fill([parts["hex_prism"]], 1.0, tray=tray)
+    assert n * mean_shadow_area_m2(parts["hex_prism"]) == pytest.approx(tray.floor_area_m2, rel=0.02)
+    assert count_for_fill([parts["hex_prism"]], 0.5) == pytest.approx(n / 2, abs=1)
+
+
+def test_stacked_piles_settle_with_honest_contacts(stacked):
+    scene, piles = stacked
+    for pile in piles:
+        assert pile.ok, pile.reason
+        assert pile.min_separation_m >= -PileConfig().penetration_m
+        assert Tray.inside_xy(SMALL_TRAY, pile.poses[:, :3]).all()
+    stats = PileStatistics(scene)
+    assert max(stats(p.poses).resting_share for p in piles) > 0.2  # parts lie on parts
+
+
+def test_statistics_match_brute_force(stacked):
+    scene, piles = stacked
+    pile = piles[0]
+    stats = PileStatistics(scene, pixel_m=0.001)(pile.poses)
+    exact = [posed(scene.parts[t].mesh, pose) for t, pose in zip(scene.part_types, pile.poses)]
+    lows = np.array([m.vertices[:, 2].min() for m in exact])
+    assert stats.part_count == 10
+    assert stats.resting_share == pytest.approx(np.mean(lows > 0.003), abs=1e-4)  # both parts are thicker than 6 mm
+    assert stats.height_m == pytest.approx(max(m.vertices[:, 2].max() for m in exact), abs=1e-5)
+    camera = OrthoCamera(100, 100, 0.001, position_m=(0.0, 0.0, 1.0))
+    depth = trimesh_depth(camera, trimesh.util.concatenate(exact))
+    assert stats.floor_coverage == pytest.approx(np.isfinite(depth).mean(), abs=0.01)
+    # Visible parts: each part's own pixels in the pile's image, by trimesh's first hit.
+    ids = _first_hit_ids(camera, exact)
+    area = np.bincount(ids[ids >= 0], minlength=10) * 1e-6
+    assert abs(stats.visible_count - int((area >= PileConfig().visible_area_m2).sum())) <= 1
+    # Parked parts do not count.
+    present = np.ones(10, dtype=bool)
+    present[:3] = False
+    assert PileStatistics(scene)(pile.poses, present).part_count == 7
+
+
+def _first_hit_ids(camera, meshes) -> np.ndarray:
+    depths = np.stack([trimesh_depth(camera, m) for m in meshes])
+    nearest = np.where(np.isfinite(depths), depths, np.inf).argmin(axis=0)
+    return np.where(np.isfinite(depths).any(axis=0), nearest, -1)
+
+
+def test_id_render_names_the_nearest_instance(stacked):
+    scene, piles = stacked
+    camera = OrthoCamera(60, 60, 0.0015, position_m=(0.0, 0.0, 1.0))
+    renderer = scene.depth_renderer(camera, tray=False)
+    depth, ids = renderer.render(piles[1].poses, ids=True)
+    np.testing.assert_array_equal(depth, renderer.render(piles[1].poses), strict=True)
+    assert ((ids >= 0) == np.isfinite(depth)).all()
+    exact = [posed(scene.parts[t].mesh, pose) for t, pose in zip(scene.part_types, piles[1].poses)]
+    reference = _first_hit_ids(camera, exact)
+    assert (ids == reference).mean() > 0.99  # ties at shared edges may differ
+
+
+def test_thin_parts_rest_on_others_at_half_their_thickness(parts):
+    from warpick.piles import resting_height_m, thickness_m
+
+    assert thickness_m(parts["retaining_ring"]) == pytest.approx(0.0025, abs=1e-6)
+    assert resting_height_m(parts["retaining_ring"]) == pytest.approx(0.00125, abs=1e-6)
+    assert resting_height_m(parts["hex_prism"]) == 0.003

@@ -1,0 +1,430 @@
+"""Piles: how parts are dropped into the bin, settled, checked, and measured.
+
+**Drop methods** (:class:`DropMethod`), all seeded:
+
+- ``column`` (default): parts at random orientations are stacked into a loose column over the
+  drop area, each placed at a random spot as low as its collision proxy's bounding box allows
+  on what is already there (a height map of the boxes placed so far, ``gap_m`` apart); then
+  gravity collapses it. Parts start touching-close, so a heap of tens of parts settles in about
+  a second of simulated time, with parts lying on and against each other.
+- ``layers``: the earlier generator: one part per cell of a grid as large as the largest part,
+  layer above layer. With few parts it makes a sparse single layer.
+
+**Fill**: :func:`count_for_fill` turns a fill level into a part count: ``fill`` = summed mean
+shadow area of the parts / floor area. A convex body's shadow, averaged over orientations, is a
+quarter of its surface area (Cauchy); for a part, that of its convex hull.
+
+**Pile statistics** (:func:`pile_statistics`, stored in every ``/pile/info``): from the settled
+poses and the exact meshes: the share of parts resting on other parts (lowest point more than
+3 mm above the floor, or half the part's thickness if that is less), the share of the floor covered seen from above, the pile
+height (highest point above the floor) and the parts visible from above.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from enum import Enum
+from typing import Sequence
+
+import numpy as np
+
+from .errors import WarpickError
+from .mesh import Part
+from .scene import Scene, park_positions
+from .tray import Tray
+
+
+
+class DropMethod(str, Enum):
+    """How a pile's parts start before gravity settles them (module docstring)."""
+
+    COLUMN = "column"
+    LAYERS = "layers"
+
+
+@dataclass(frozen=True)
+class PileConfig:
+    """How piles are dropped and when they count as settled or as blown up."""
+
+    method: str = DropMethod.COLUMN.value
+    """A :class:`DropMethod`."""
+    drop_area_fraction: float = 1.0
+    """``column``: share of the interior's half-widths (less ``xy_margin_m``) the column covers."""
+    gap_m: float = 0.002
+    """``column``: vertical gap between stacked bounding boxes [m]."""
+    candidates: int = 3
+    """``column``: random spots tried per part; the lowest wins (more: a denser, flatter column)."""
+    max_column_m: float = 0.6
+    """``column``: a column taller than this [m] means the parts do not fit the bin: an error."""
+    drop_z_m: float = 0.04
+    """``layers``: height of the lowest layer of dropped parts [m] (centres)."""
+    drop_spacing_m: float | None = None
+    """``layers``: vertical spacing of the drop layers [m]; default the largest part's diagonal."""
+    xy_margin_m: float = 0.005
+    """Parts start at least this far inside the walls [m]."""
+    settle_speed_m_s: float = 0.02
+    """Settled when no part moves faster than this (linear speed [m/s]) ..."""
+    settle_max_s: float = 2.5
+    """... or when this much time is simulated [s] (then accepted if slower than moving_speed)."""
+    settle_min_s: float = 0.3
+    moving_speed_m_s: float = 0.1
+    """At the time cap, a part faster than this [m/s] means the pile never settled: discarded."""
+    check_every_steps: int = 25
+    explode_speed_m_s: float = 5.0
+    penetration_m: float = 0.001
+    """A settled pile whose collision shapes overlap deeper than this [m] is discarded."""
+    resting_height_m: float = 0.003
+    """Statistics: a part whose lowest point is higher than this above the floor rests on others [m]
+    (or higher than half its thickness, for parts thinner than twice this: a 2.5 mm ring on another)."""
+    visible_area_m2: float = 25e-6
+    """Statistics: a part seen from above over at least this area [m^2] is visible."""
+
+    def __post_init__(self):
+        try:
+            DropMethod(self.method)
+        except ValueError:
+            raise WarpickError(f"unknown drop method {self.method!r}; use one of "
+                               f"{', '.join(m.value for m in DropMethod)}") from None
+        if not 0.0 < self.drop_area_fraction <= 1.0:
+            raise WarpickError(f"drop area fraction must be in (0, 1], got {self.drop_area_fraction}")
+        if self.candidates < 1:
+            raise WarpickError(f"candidates must be >= 1, got {self.candidates}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Pile:
+    """One world's pile after settling."""
+
+    world: int
+    seed: int
+    part_names: list[str]
+    part_types: np.ndarray
+    """Index into the scene's part types, per part [N]."""
+    poses: np.ndarray
+    """Part poses after settling [N, 7] ([m], quaternion xyzw)."""
+    ok: bool = True
+    reason: str = ""
+    """Why the pile was discarded (empty when ok)."""
+    settled: bool = True
+    settle_s: float = 0.0
+    """Simulated time until settled [s]."""
+    max_speed_m_s: float = 0.0
+    min_separation_m: float = 0.0
+    wall_s: float = 0.0
+    present: np.ndarray | None = field(default=None, repr=False)
+    """Which parts are in the tray [N] bool (None: all); the others (left out, or spilled over the
+    walls while settling) wait parked out of the scene, and ``poses`` holds their park positions."""
+    spilled: int = 0
+    """Parts that fell out of the bin while the pile settled (then parked and left out)."""
+
+
+def mean_shadow_area_m2(part: Part) -> float:
+    """Mean area of the part's top-down shadow over random orientations [m^2] (hull area / 4)."""
+    return float(part.mesh.convex_hull.area) / 4.0
+
+
+def count_for_fill(parts: Sequence[Part], fill: float, *, tray: Tray = Tray()) -> int:
+    """Parts (spread evenly over the types) whose summed mean shadow is ``fill`` x the floor area."""
+    if not fill > 0.0:
+        raise WarpickError(f"fill must be > 0, got {fill}")
+    if not parts:
+        raise WarpickError("a pile needs at least one part type")
+    shadow = float(np.mean([mean_shadow_area_m2(p) for p in parts]))
+    return max(1, int(round(fill * tray.floor_area_m2 / shadow)))
+
+
+# --- drop poses ------------------------------------------------------------------------------
+
+
+def drop_poses(scene: Scene, seed: int, config: PileConfig = PileConfig()) -> np.ndarray:
+    """Random start poses [N, 7] ([m], xyzw) for one pile of ``scene``'s parts, by ``config.method``."""
+    rng = np.random.default_rng(seed)
+    if DropMethod(config.method) is DropMethod.LAYERS:
+        return _layer_poses(scene, rng, config)
+    return _column_poses(scene, rng, config)
+
+
+def _random_quats(n: int, rng: np.random.Generator) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(n, random_state=rng).as_quat()
+
+
+def _layer_poses(scene: Scene, rng: np.random.Generator, config: PileConfig) -> np.ndarray:
+    """One part per grid cell as large as the largest part's diagonal, layer above layer."""
+    n = len(scene.part_types)
+    cell = max(float(np.linalg.norm(p.mesh.extents)) for p in scene.parts)
+    spacing = config.drop_spacing_m or cell
+    span = np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) - 2 * config.xy_margin_m
+    cells_xy = np.floor(span / cell).astype(int)
+    if (cells_xy < 1).any():
+        raise WarpickError("the parts are too large for the tray and its xy margin")
+    per_layer = int(cells_xy.prod())
+    order = rng.permutation(n)
+    xy = np.zeros((n, 2))
+    z = np.zeros(n)
+    for k, part in enumerate(order):
+        layer, slot = divmod(k, per_layer)
+        if slot == 0:
+            slots = rng.permutation(per_layer)
+        i, j = divmod(int(slots[slot]), cells_xy[1])
+        centre = -span / 2 + (np.array([i, j]) + 0.5) * span / cells_xy
+        jitter = (span / cells_xy - cell) / 2
+        xy[part] = centre + rng.uniform(-1, 1, 2) * np.maximum(jitter, 0.0)
+        z[part] = config.drop_z_m + layer * spacing + rng.uniform(0.0, 0.2) * spacing
+    return np.column_stack([xy, z, _random_quats(n, rng)])
+
+
+HEIGHT_MAP_CELL_M = 0.002
+"""Cell size of the column generator's height map [m]."""
+
+
+def _column_poses(scene: Scene, rng: np.random.Generator, config: PileConfig) -> np.ndarray:
+    """Parts stacked at random spots as low as their bounding boxes allow (module docstring)."""
+    from scipy.spatial.transform import Rotation
+
+    n = len(scene.part_types)
+    quats = _random_quats(n, rng)
+    order = rng.permutation(n)
+    half = (np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) / 2 - config.xy_margin_m) * config.drop_area_fraction
+    cells = np.maximum(np.ceil(2 * half / HEIGHT_MAP_CELL_M).astype(int), 1)
+    cell = 2 * half / cells
+    top = np.zeros(cells)  # height of the highest box over each cell [m]
+    poses = np.zeros((n, 7))
+    points = [scene.proxy_shapes[t].points() for t in range(len(scene.parts))]
+    for placed, k in enumerate(order):
+        local = Rotation.from_quat(quats[k]).apply(points[scene.part_types[k]])
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        size = hi[:2] - lo[:2]
+        if (size > 2 * half + 1e-9).any():
+            name = scene.parts[scene.part_types[k]].name
+            raise WarpickError(f"part {name} ({size.max() * 1000:.0f} mm across) does not fit the drop area "
+                               f"({2 * half.min() * 1000:.0f} mm); raise drop_area_fraction or use a larger tray")
+        best = None
+        for _ in range(config.candidates):
+            corner = rng.uniform(-half, half - size)  # the box's lower xy corner, inside the drop area
+            i0, j0 = np.floor((corner + half) / cell).astype(int)
+            i1, j1 = np.ceil((corner + size + half) / cell).astype(int)
+            floor_z = float(top[i0:i1, j0:j1].max(initial=0.0))
+            if best is None or floor_z < best[0]:
+                best = (floor_z, corner, (i0, i1, j0, j1))
+        floor_z, corner, (i0, i1, j0, j1) = best
+        bottom = floor_z + config.gap_m
+        if bottom + hi[2] - lo[2] > config.max_column_m:
+            raise WarpickError(
+                f"the bin overflows: {n} parts stack higher than {config.max_column_m:g} m over the drop area; "
+                f"about {placed} fit (lower the part count or fill, or raise PileConfig.max_column_m)")
+        top[i0:i1, j0:j1] = bottom + hi[2] - lo[2]
+        poses[k, :2] = corner - lo[:2]
+        poses[k, 2] = bottom - lo[2]
+        poses[k, 3:] = quats[k]
+    return poses
+
+
+# --- settling --------------------------------------------------------------------------------
+
+
+def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfig(), poses=None,
+           parked: np.ndarray | None = None) -> list[Pile]:
+    """Drop one pile per world of ``scene`` (seeded by ``seeds``, or from ``poses`` [W, N, 7]) and settle it.
+
+    A pile that blows up (NaN, an explosion, penetration deeper than ``config.penetration_m``)
+    or never settles is returned with ``ok=False`` and its ``reason``; the others go on. A part
+    that falls out of the bin (over a wall) is parked, counted in ``Pile.spilled`` and left out
+    of the pile. ``parked`` ([W, N] bool) leaves those parts out from the start (picked parts,
+    say): they wait far below the tray and no check looks at them.
+    """
+    if len(seeds) != scene.world_count:
+        raise WarpickError(f"{len(seeds)} seeds given for {scene.world_count} worlds")
+    start = time.perf_counter()
+    if poses is None:
+        poses = np.stack([drop_poses(scene, int(s), config) for s in seeds])
+    scene.set_part_poses(poses, parked=parked)
+    n = len(scene.part_types)
+    present = np.ones((scene.world_count, n), dtype=bool) if parked is None else ~np.asarray(parked, dtype=bool)
+    scene.reset_separations(worlds=True)
+    names = [scene.parts[t].name for t in scene.part_types]
+    piles = [Pile(w, int(seeds[w]), names, scene.part_types.copy(), np.zeros((n, 7)), present=present[w].copy())
+             for w in range(scene.world_count)]
+    active = np.ones(scene.world_count, dtype=bool)
+    dt = scene.solver_config.dt_s
+    max_steps = int(round(config.settle_max_s / dt))
+    step = 0
+    while active.any() and step < max_steps:
+        for _ in range(config.check_every_steps):
+            scene.step()
+        step += config.check_every_steps
+        scene.check_contact_capacity()
+        q, qd = scene.part_state()
+        # Least separation over the last interval: a settled pile's, not the drop's impacts.
+        sep = scene.world_part_sep.numpy().copy()  # numpy() is a view on the CPU: copy before the reset
+        scene.reset_separations(fingers=False, worlds=True)
+        t_s = step * dt
+        for w in np.flatnonzero(active):
+            spilled = _spilled(scene, q[w], present[w])
+            if spilled.any():
+                scene.park_parts(w, np.flatnonzero(spilled))
+                present[w] &= ~spilled
+                piles[w].spilled += int(spilled.sum())
+            reason = _blow_up_reason(scene, q[w], qd[w], config, present[w])
+            speed = float(np.linalg.norm(qd[w][present[w], :3], axis=1).max(initial=0.0))
+            piles[w].max_speed_m_s = speed
+            piles[w].min_separation_m = float(sep[w])
+            if reason:
+                _finish(piles[w], q[w], t_s, ok=False, reason=reason)
+                active[w] = False
+            elif t_s >= config.settle_min_s and speed < config.settle_speed_m_s:
+                _finish(piles[w], q[w], t_s, ok=True)
+                active[w] = False
+    if active.any():
+        q, qd = scene.part_state()
+        for w in np.flatnonzero(active):
+            speed = piles[w].max_speed_m_s
+            slow = speed < config.moving_speed_m_s
+            reason = "" if slow else f"did not settle in {config.settle_max_s:g} s (a part moves at {speed:.2f} m/s)"
+            _finish(piles[w], q[w], step * dt, ok=slow, reason=reason, settled=False)
+    for w, p in enumerate(piles):
+        p.present = present[w].copy()
+        gone = np.flatnonzero(~present[w])
+        p.poses[gone, :3] = park_positions(w, gone)
+        p.poses[gone, 3:] = [0.0, 0.0, 0.0, 1.0]
+        if p.ok and not present[w].any() and p.spilled:
+            p.ok, p.reason = False, f"every part ({p.spilled}) fell out of the bin"
+        if p.ok and p.min_separation_m < -config.penetration_m:
+            p.ok = False
+            p.reason = (f"penetration {-p.min_separation_m * 1000:.1f} mm between collision shapes "
+                        f"(more than {config.penetration_m * 1000:g} mm)")
+        p.wall_s = time.perf_counter() - start
+    return piles
+
+
+def _blow_up_reason(scene: Scene, q: np.ndarray, qd: np.ndarray, config: PileConfig, present: np.ndarray) -> str:
+    index = np.flatnonzero(present)  # parked parts are not looked at
+    q, qd = q[index], qd[index]
+    if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        return "NaN in the simulation state"
+    if len(q) == 0:
+        return ""
+    speed = np.linalg.norm(qd[:, :3], axis=1)
+    if speed.max() > config.explode_speed_m_s:
+        return f"exploded (part {int(index[speed.argmax()])} at {speed.max():.1f} m/s)"
+    return ""
+
+
+def _spilled(scene: Scene, q: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Present parts [N] bool whose centre is outside the bin (beyond a wall, or below the floor)."""
+    out = ~scene.tray.inside_xy(q[:, :3], margin_m=0.005) | (q[:, 2] < -scene.tray.floor_thickness_m)
+    return present & out & np.isfinite(q).all(axis=1)
+
+
+def _finish(p: Pile, q: np.ndarray, t_s: float, *, ok: bool, reason: str = "", settled: bool = True) -> None:
+    p.poses, p.ok, p.reason, p.settle_s, p.settled = q.copy(), ok, reason, t_s, settled and ok
+
+
+def discard_reason_kind(reason: str) -> str:
+    """A discarded pile's reason without its numbers (for counting piles by kind of failure)."""
+    for kind in ("NaN", "exploded", "left the tray", "did not settle", "penetration"):
+        if kind in reason:
+            return kind
+    return reason
+
+
+# --- statistics ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PileStats:
+    """What a settled pile looks like (module docstring); JSON-ready via :meth:`to_dict`."""
+
+    part_count: int
+    """Parts in the tray."""
+    resting_share: float
+    """Share of the parts whose lowest point is above :func:`resting_height_m`: resting on others."""
+    floor_coverage: float
+    """Share of the interior floor that a part hides from a camera straight above."""
+    height_m: float
+    """Highest point of any part above the floor [m]."""
+    visible_count: int
+    """Parts seen from above over at least ``visible_area_m2``."""
+    visible_share: float
+    top_part_resting: bool
+    """Whether the part with the highest centre rests on others (the paper's grasp target)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def thickness_m(part: Part) -> float:
+    """The part's smallest extent [m] (of its minimum-volume oriented bounding box)."""
+    return float(np.min(part.mesh.bounding_box_oriented.primitive.extents))
+
+
+def resting_height_m(part: Part, config: PileConfig = PileConfig()) -> float:
+    """Lowest-point height [m] above which a part counts as resting on others (``PileConfig.resting_height_m``)."""
+    return min(config.resting_height_m, 0.5 * thickness_m(part))
+
+
+class PileStatistics:
+    """Computes :class:`PileStats` of a scene's piles (one top-down id render per pile)."""
+
+    def __init__(self, scene: Scene, *, config: PileConfig = PileConfig(), pixel_m: float = 0.001):
+        from .camera import OrthoCamera
+
+        tray = scene.tray
+        self.scene, self.config = scene, config
+        width = int(round(tray.inner_x_m / pixel_m))
+        height = int(round(tray.inner_y_m / pixel_m))
+        self.camera = OrthoCamera(width, height, pixel_m, position_m=(0.0, 0.0, 1.0))
+        self.renderer = scene.depth_renderer(self.camera, tray=False)
+        self.pixel_area_m2 = pixel_m * pixel_m
+        self._hull_vertices = [np.asarray(p.mesh.convex_hull.vertices) for p in scene.parts]
+        self.resting_height_m = np.array([resting_height_m(p, config) for p in scene.parts])
+        """Per part type: above this [m] its lowest point rests on other parts."""
+
+    def __call__(self, poses: np.ndarray, present: np.ndarray | None = None) -> PileStats:
+        """Statistics of a pile with part ``poses`` [N, 7]; ``present`` [N] bool (default all)."""
+        from scipy.spatial.transform import Rotation
+
+        scene, cfg = self.scene, self.config
+        n = len(scene.part_types)
+        present = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool)
+        index = np.flatnonzero(present)
+        if len(index) == 0:
+            return PileStats(0, 0.0, 0.0, 0.0, 0, 0.0, False)
+        rot = Rotation.from_quat(poses[index, 3:])
+        low, high = np.zeros(len(index)), np.zeros(len(index))
+        for j, k in enumerate(index):
+            z = rot[j].apply(self._hull_vertices[scene.part_types[k]])[:, 2] + poses[k, 2]
+            low[j], high[j] = z.min(), z.max()
+        shown = poses.copy()
+        shown[~present, :3] = [0.0, 0.0, -100.0]  # parked parts: far below the camera's view
+        _, ids = self.renderer.render(shown, ids=True)
+        seen = ids[(ids >= 0) & (ids < n)]
+        coverage = seen.size / ids.size
+        area = np.bincount(seen, minlength=n)[index] * self.pixel_area_m2
+        visible = int((area >= cfg.visible_area_m2).sum())
+        resting = low > self.resting_height_m[scene.part_types[index]]
+        top = int(np.argmax(poses[index, 2]))
+        return PileStats(
+            part_count=len(index), resting_share=round(float(resting.mean()), 4), floor_coverage=round(float(coverage), 4),
+            height_m=round(float(max(high.max(), 0.0)), 5), visible_count=visible,
+            visible_share=round(visible / len(index), 4), top_part_resting=bool(resting[top]),
+        )
+
+
+def summarize(stats: Sequence[PileStats | dict]) -> dict:
+    """Medians (and 10th/90th percentiles) of pile statistics over piles, JSON-ready."""
+    docs = [s.to_dict() if isinstance(s, PileStats) else s for s in stats]
+    out: dict = {"piles": len(docs)}
+    if not docs:
+        return out
+    for key in ("part_count", "resting_share", "floor_coverage", "height_m", "visible_count", "visible_share"):
+        values = np.array([d[key] for d in docs], dtype=float)
+        out[key] = {"median": round(float(np.median(values)), 4), "p10": round(float(np.percentile(values, 10)), 4),
+                    "p90": round(float(np.percentile(values, 90)), 4)}
+    out["top_part_resting_share"] = round(float(np.mean([d["top_part_resting"] for d in docs])), 4)
+    return out
