@@ -1,8 +1,9 @@
 """Do labels from near-only simulation agree with simulating every part?
 
-Run:  .venv/bin/python benchmarks/bench_near_only.py [--piles 16] [--trials-per-pile 8]
+Run:  .venv/bin/python benchmarks/bench_near_only.py [--piles 16] [--trials-per-pile 32]
 
-Settles the same 15-part piles once, then runs every trial twice from the same settled state:
+Settles the same default stacked bins of the five-part mix once (the default fill: 69 parts),
+then runs every trial twice from the same settled state:
 with ``TrialConfig.near_margin_m`` at its default (far parts parked) and with ``None`` (every
 part dynamic). Prints, last, one JSON line: the share of trials whose success label and kind
 agree, and the speed of each. The issue's bar: labels agree on >= 98 % of trials.
@@ -26,7 +27,8 @@ PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--piles", type=int, default=16)
-    parser.add_argument("--trials-per-pile", type=int, default=8)
+    parser.add_argument("--trials-per-pile", type=int, default=32)
+    parser.add_argument("--fill", type=float, default=None, help="fill level (default: warpick's default)")
     args = parser.parse_args()
 
     import numpy as np
@@ -34,12 +36,17 @@ def main() -> None:
     import warpick
     from warpick.camera import OrthoCamera
     from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
-    from warpick.piles import settle
+    from warpick.piles import PileStatistics, count_for_fill, settle, summarize
     from warpick.scene import Scene
+    from warpick.simulate import DEFAULT_FILL
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
-    scene = Scene([by_name[n] for n in PARTS], part_count=15, worlds=args.piles)
+    parts = [by_name[n] for n in PARTS]
+    count = count_for_fill(parts, DEFAULT_FILL if args.fill is None else args.fill)
+    scene = Scene(parts, part_count=count, worlds=args.piles)
     piles = settle(scene, list(range(100, 100 + args.piles)))
+    statistics = PileStatistics(scene)
+    pile_stats = summarize([statistics(p.poses, p.present) for p in piles if p.ok])
     camera = OrthoCamera()
     renderer = scene.depth_renderer(camera)
     points = [heights_from_depth(renderer.render(p.poses), camera) if p.ok else None for p in piles]
@@ -48,13 +55,19 @@ def main() -> None:
               for p in piles]
     points = [p if p is not None else np.zeros((1, 1, 3)) for p in points]
     runs, seconds = {}, {}
+    kept = []
     for name, margin in (("near_only", TrialConfig().near_margin_m), ("full", None)):
         runner = TrialRunner(scene, TrialConfig(near_margin_m=margin))
-        runner.run(piles, [g[0] for g in grasps], points)  # warm-up (kernels compiled)
+        if margin is not None:
+            runner.run(piles, [g[0] for g in grasps], points)  # warm-up: kernels compiled outside the timings
         tick = time.perf_counter()
         runs[name] = [r for k in range(args.trials_per_pile) for r in runner.run(piles, [g[k] for g in grasps], points)
                       if r is not None]
         seconds[name] = time.perf_counter() - tick
+        print(f"{name}: {len(runs[name])} trials in {seconds[name]:.0f} s", flush=True)
+        if margin is not None:
+            kept = [int(runner._prepare(p, g[k], pts)[3].sum()) for p, g, pts in zip(piles, grasps, points) if p.ok
+                    for k in range(args.trials_per_pile)]
     near, full = runs["near_only"], runs["full"]
     same_success = sum(a.success == b.success for a, b in zip(near, full))
     same_kind = sum(a.kind == b.kind for a, b in zip(near, full))
@@ -69,6 +82,10 @@ def main() -> None:
         "trials_per_s_full": round(len(full) / seconds["full"], 3),
         "trials_per_s_near_only": round(len(near) / seconds["near_only"], 3),
         "speedup": round(seconds["full"] / seconds["near_only"], 3),
+        "kept_parts_mean": round(float(np.mean(kept)), 2) if kept else None,
+        "parts_per_pile": count,
+        "pile_stats": pile_stats,
+        "disagreements": [{"near_only": a.kind, "full": b.kind} for a, b in zip(near, full) if a.kind != b.kind],
         "bar": 0.98,
     }
     print(json.dumps(figures))

@@ -47,7 +47,7 @@ def measure(label: str, catalogs: list[str], names: list[str], method: str, pile
     result = settle(scene, [seed * 1000 + k for k in range(piles)], config=config)
     wall = time.perf_counter() - tick
     statistics = PileStatistics(scene, config=config)
-    stats = [statistics(p.poses, p.present) for p in result if p.ok]
+    stats = [statistics(p.poses, p.present, p.resting_on) for p in result if p.ok]
     summary = summarize(stats)
     thickness = min(thickness_m(p) for p in parts)
     discarded: dict[str, int] = {}
@@ -64,7 +64,8 @@ def measure(label: str, catalogs: list[str], names: list[str], method: str, pile
         "thickness_m": round(thickness, 4), "process": multiprocessing.current_process().name,
     }
     if stats:
-        medians = {k: summary[k]["median"] for k in ("resting_share", "floor_coverage", "height_m", "visible_share")}
+        medians = {k: summary[k]["median"] for k in ("resting_share", "supported_share", "floor_coverage", "height_m",
+                                                     "visible_share")}
         row.update(medians)
         row["height_over_thickness"] = round(medians["height_m"] / thickness, 2)
         row["goals_met"] = {k: bool(row[k] >= v) for k, v in GOALS.items()}

@@ -1,13 +1,14 @@
 """Trial-generation throughput on this machine, against the PyBullet peer's figures.
 
-Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 32] [--trials-per-pile 20] [--worlds 32]
+Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 32] [--trials-per-pile 20] [--worlds 32] [--parts-per-pile N]
 
-Generates 15-part piles of bundled parts (box proxies, 2 ms steps) with one worker (one core),
-then times one reference 15-part pile settling alone. Prints, last, one JSON line:
-trials and successes per core-hour, the time split (settle, render, pick, write), wall-s per
-simulated s of the reference pile, and the 500 x 500 depth render time. The peer (a PyBullet
-implementation of the same protocol on this machine): ~12,400 trials and ~6,000 successes per
-core-hour, 0.12 wall-s per simulated s.
+Generates the default stacked bins of five bundled parts (the default fill: 69 parts; box proxies,
+2 ms steps) with one worker (one core), then times one reference pile settling alone. Prints,
+last, one JSON line: trials and successes per core-hour beside the pile statistics of the same
+run, the time split (settle, render, stats, pick, write), wall-s per simulated s of the
+reference pile, and the 500 x 500 depth render time. Run the PyBullet peer
+(``shared/peers/pybullet_trials.py``) beside it on the other core, on the same kind of bin
+(``N_OBJ=60 TRAY_HALF=0.125 DROP_FRAC=0.6 DROP_ZMAX=0.8``), and report the ratio of that run.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 
-PEER = {"trials_per_core_hour": 12400, "successes_per_core_hour": 6000, "wall_s_per_sim_s": 0.12}
+PEER = {"trials_per_core_hour": 1713, "note": "PyBullet peer, 60-part stacked bin in the 25 cm tray, as measured "
+        "beside an earlier run; rerun it beside this one for the ratio"}
 PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
 
 
@@ -32,7 +34,7 @@ def main() -> None:
     parser.add_argument("--piles", type=int, default=32)
     parser.add_argument("--trials-per-pile", type=int, default=20)
     parser.add_argument("--worlds", type=int, default=32)
-    parser.add_argument("--parts-per-pile", type=int, default=15)
+    parser.add_argument("--parts-per-pile", type=int, default=None, help="default: from the default fill")
     parser.add_argument("--device", default=None, help="Warp device (cuda:0 on a GPU; default: Warp's default)")
     args = parser.parse_args()
 
@@ -41,21 +43,22 @@ def main() -> None:
     import warpick
     from warpick.camera import OrthoCamera
     from warpick.piles import drop_poses
+    from warpick.piles import summarize
     from warpick.scene import Scene
     from warpick.simulate import SimulateConfig, simulate
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
     parts = [by_name[n] for n in PARTS]
     config = SimulateConfig(piles=args.piles, trials_per_pile=args.trials_per_pile, worlds=args.worlds,
-                            part_count=args.parts_per_pile, seed=1)
+                            part_count=args.parts_per_pile, seed=1).for_parts(parts)
     # Warm-up: compile every kernel once, outside the timings.
     with tempfile.TemporaryDirectory() as tmp:
-        simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=args.worlds,
-                 part_count=args.parts_per_pile), progress=False, device=args.device)
+        simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=1,
+                 part_count=config.part_count), progress=False, device=args.device)
         report = simulate(parts, Path(tmp) / "bench.mcap", config, progress=False, device=args.device)
 
-    # Reference pile: one world, 15 parts, stepped 1 simulated second after the drop.
-    scene = Scene(parts, part_count=15, worlds=1, device=args.device)
+    # Reference pile: one world, the same part count, stepped 1 simulated second after the drop.
+    scene = Scene(parts, part_count=config.part_count, worlds=1, device=args.device)
     scene.set_part_poses(drop_poses(scene, 0)[None])
     for _ in range(10):
         scene.step()
@@ -86,13 +89,14 @@ def main() -> None:
         "successes_per_core_hour": round(report.successes / hours),
         "success_rate": round(report.successes / max(report.trials, 1), 3),
         "time_split_s": {k: round(v, 2) for k, v in report.timings_s.items()},
-        "wall_s_per_sim_s_15_part_pile": round(wall_per_sim, 3),
+        "parts_per_pile": config.part_count,
+        "trials_per_pile": config.trials_per_pile,
+        "pile_stats": summarize(report.pile_stats),
+        "wall_s_per_sim_s_one_pile": round(wall_per_sim, 3),
         "depth_500x500_ms": round(render_ms, 2),
         "worlds": args.worlds,
         "peer": PEER,
         "ratio_trials_vs_peer": round(report.trials / hours / PEER["trials_per_core_hour"], 3),
-        "ratio_successes_vs_peer": round(report.successes / hours / PEER["successes_per_core_hour"], 3),
-        "ratio_step_speed_vs_peer": round(PEER["wall_s_per_sim_s"] / wall_per_sim, 3),
         "python": sys.version.split()[0],
         "warpick": warpick.__version__,
         "numpy": np.__version__,

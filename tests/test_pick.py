@@ -85,16 +85,27 @@ def test_sampled_grasps_aim_at_the_top_part(lone):
     assert np.ptp([g.x_m for g in spread]) > 0.15
 
 
-def test_near_parts_keep_neighbours_and_supports():
+def test_near_parts_keep_neighbours_what_rests_on_them_and_their_supports():
     from warpick.piles import Pile
 
     parts = {p.name: p for p in warpick.bundled_parts()}
-    scene = Scene([parts["hex_prism"]], part_count=4, worlds=1)
-    r = float(np.linalg.norm(parts["hex_prism"].mesh.extents)) / 2  # bounding radius, 25 mm
-    reach = np.hypot(0.03 + 0.008, 0.01)
-    xs = [0.0, reach + r + 0.01, reach + 3 * r, 0.11]  # under; near; on the near one; far
-    poses = np.array([[x, -0.1 if i == 3 else 0.0, 0.01, 0, 0, 0, 1] for i, x in enumerate(xs)])
-    pile = Pile(0, 0, ["hex_prism"] * 4, np.zeros(4, dtype=int), poses)
-    kept = TrialRunner(scene)._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06)
-    assert kept.tolist() == [True, True, True, False]
+    scene = Scene([parts["hex_prism"]], part_count=5, worlds=1)
+    # Upright prisms (24 mm across corners, 40 mm tall); the grasp at the origin closes along x,
+    # its open fingers' outer faces at x = +-0.038 m.
+    xy_z = [(0.0, 0.0, 0.02),  # A: under the grasp
+            (0.085, 0.0, 0.02),  # B: 35 mm beyond the fingers: not near, but C stands on it
+            (0.065, 0.0, 0.0605),  # C: 15 mm beyond the fingers (near), on top of B
+            (0.065, 0.0, 0.101),  # E: on top of C
+            (0.0, 0.1, 0.02)]  # D: far away
+    poses = np.array([[x, y, z, 0, 0, 0, 1] for x, y, z in xy_z])
+    pile = Pile(0, 0, ["hex_prism"] * 5, np.zeros(5, dtype=int), poses)
+    runner = TrialRunner(scene)
+    assert runner._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06, 0.005).tolist() == [True, True, True, True, False]
+    # Turned a quarter, the fingers close along y: C is then far from their strip.
+    assert runner._near_parts(pile, Grasp(0.0, 0.0, np.pi / 2), 0.06, 0.005).tolist() == [True] + [False] * 4
+    # Below the fingers' reach in z (the target above the parts' tops): nothing is near.
+    assert not runner._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06, 0.2).any()
+    # A settled pile's contact graph decides instead of the boxes: without it B holds up nothing.
+    pile.resting_on = np.zeros((5, 5), dtype=bool)
+    assert runner._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06, 0.005).tolist() == [True, False, True, True, False]
     assert TrialRunner(scene, TrialConfig(near_margin_m=None)).config.near_margin_m is None

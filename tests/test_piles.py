@@ -106,10 +106,12 @@ def test_stacked_piles_settle_with_honest_contacts(stacked):
 def test_statistics_match_brute_force(stacked):
     scene, piles = stacked
     pile = piles[0]
-    stats = PileStatistics(scene, pixel_m=0.001)(pile.poses)
+    stats = PileStatistics(scene, pixel_m=0.001)(pile.poses, resting_on=pile.resting_on)
     exact = [posed(scene.parts[t].mesh, pose) for t, pose in zip(scene.part_types, pile.poses)]
     lows = np.array([m.vertices[:, 2].min() for m in exact])
     assert stats.part_count == 10
+    assert stats.supported_share == pytest.approx(pile.resting_on.any(axis=1).mean())
+    assert stats.supported_share >= stats.resting_share - 0.1  # what lies on parts is held up by them
     assert stats.resting_share == pytest.approx(np.mean(lows > 0.003), abs=1e-4)  # both parts are thicker than 6 mm
     assert stats.height_m == pytest.approx(max(m.vertices[:, 2].max() for m in exact), abs=1e-5)
     camera = OrthoCamera(100, 100, 0.001, position_m=(0.0, 0.0, 1.0))
@@ -149,3 +151,21 @@ def test_thin_parts_rest_on_others_at_half_their_thickness(parts):
     assert thickness_m(parts["retaining_ring"]) == pytest.approx(0.0025, abs=1e-6)
     assert resting_height_m(parts["retaining_ring"]) == pytest.approx(0.00125, abs=1e-6)
     assert resting_height_m(parts["hex_prism"]) == 0.003
+
+
+def test_near_only_trials_agree_with_simulating_every_part(stacked):
+    """The near-only rule (neighbours, what rests on them, their supports) on a stacked pile."""
+    from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
+
+    scene, piles = stacked
+    camera = OrthoCamera(100, 100, 0.001)
+    renderer = scene.depth_renderer(camera)
+    points = [heights_from_depth(renderer.render(p.poses), camera) for p in piles]
+    rng = np.random.default_rng(3)
+    grasps = [sample_grasps(p, scene, 2, rng, random_share=0.5) for p in piles]
+    near, full = TrialRunner(scene), TrialRunner(scene, TrialConfig(near_margin_m=None))
+    kept = [near._prepare(p, g, pts)[3] for p, gs, pts in zip(piles, grasps, points) for g in gs]
+    assert 0 < np.mean([k.sum() for k in kept]) < 10  # some parts are left out, not all
+    a = [r.kind for k in range(2) for r in near.run(piles, [g[k] for g in grasps], points)]
+    b = [r.kind for k in range(2) for r in full.run(piles, [g[k] for g in grasps], points)]
+    assert a == b

@@ -115,3 +115,12 @@ def test_fill_sets_the_part_count(parts):
     assert resolved.part_count == count_for_fill(parts, 0.5) and resolved.fill == 0.5
     assert SimulateConfig().for_parts(parts).part_count == count_for_fill(parts, 1.0)  # the stacked default
     assert SimulateConfig(part_count=7, fill=3.0).for_parts(parts).part_count == 7
+
+
+def test_an_overflowing_bin_stops_before_any_work(tmp_path, capsys):
+    prism = str(ROOT / "data" / "parts" / "hex_prism.obj")
+    out = tmp_path / "full.mcap"
+    assert main(["simulate", "--parts", prism, "--part-count", "3000", "--piles", "1", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the bin overflows: 3000 parts stack higher than 0.6 m" in err and "fit" in err
+    assert not out.exists()

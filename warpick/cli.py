@@ -109,7 +109,8 @@ def _stats_line(summary: dict, part_count: int | None = None) -> str:
         return "piles: no statistics (no settled pile, or shards written before pile statistics existed)"
     m = {k: v["median"] for k, v in summary.items() if isinstance(v, dict)}
     parts = f"{part_count} parts" if part_count is not None else f"{m['part_count']:.0f} parts"
-    return (f"piles (median of {summary['piles']}): {parts}, {m['resting_share']:.0%} resting on others, "
+    held = f" ({m['supported_share']:.0%} held up by others)" if "supported_share" in m else ""
+    return (f"piles (median of {summary['piles']}): {parts}, {m['resting_share']:.0%} resting on others{held}, "
             f"{m['floor_coverage']:.0%} of the floor covered, {m['height_m'] * 1000:.0f} mm high, "
             f"{m['visible_count']:.0f} visible from above; top part resting on others in "
             f"{summary['top_part_resting_share']:.0%}")

@@ -67,13 +67,24 @@ class TrialConfig:
     """Steps between checks for ended trials (a world starts its next trial at a check)."""
     near_margin_m: float | None = 0.02
     """Simulate only the parts near the gripper: a part stays dynamic when its bounding circle
-    comes within this margin [m] of the open fingers' reach, or overlaps (twice removed) a part
-    that stays, so that what supports them stays too; the rest are parked out of the scene for
-    the trial. ``None`` simulates every part (see ``benchmarks/bench_near_only.py`` for the
-    agreement of the two)."""
+    comes within this margin [m] of the open fingers' reach; then, following the settled pile's
+    contact graph (``Pile.resting_on``), what rests on those parts (``near_up_hops`` removed) and
+    everything that holds them up (supports of supports, down to the floor) stays too; the rest
+    are parked out of the scene for the trial. ``None`` simulates every part (see
+    ``benchmarks/bench_near_only.py`` for the agreement of the two)."""
+    near_up_hops: int = 2
+    """How many parts removed, upwards, the near-only rule keeps what rests on the near parts."""
+
+    contact_headroom: float = 1.5
+    """The trials' contact buffer holds this many times the settled contacts of the parts a trial
+    simulates (plus the fingers'); a trial that fills it stops with an error naming this setting."""
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+FINGER_CONTACTS = 96
+"""Contacts a world's two fingers may add to the buffer (a trial's allowance)."""
 
 
 @dataclass(frozen=True)
@@ -227,18 +238,40 @@ class TrialRunner:
             self.finger_body = wp.array(scene.finger_bodies.ravel().astype(np.int32), dtype=wp.int32)
             self.z_at_lift_end = wp.zeros(scene.model.body_count, dtype=float)
 
-    def _near_parts(self, pile: Pile, grasp: Grasp, opening: float) -> np.ndarray:
-        """Which parts of a pile can matter to a grasp (bool [N]); see ``TrialConfig.near_margin_m``."""
-        scene = self.scene
-        radius = np.array([float(np.linalg.norm(scene.parts[t].mesh.extents)) / 2 for t in pile.part_types])
-        xy = pile.poses[:, :2]
-        reach = np.hypot(opening / 2 + scene.gripper.finger_thickness_m, scene.gripper.finger_width_m / 2)
-        gap = np.linalg.norm(xy - [grasp.x_m, grasp.y_m], axis=1) - radius - reach
-        kept = gap <= self.config.near_margin_m
-        touching = np.linalg.norm(xy[:, None] - xy[None], axis=2) <= radius[:, None] + radius[None]
-        for _ in range(2):  # what the kept parts lean on or lie under
-            kept = kept | (touching & kept[None, :]).any(axis=1)
-        return kept
+    def _near_parts(self, pile: Pile, grasp: Grasp, opening: float, z_target_m: float) -> np.ndarray:
+        """Which parts of a pile can matter to a grasp (bool [N]); see ``TrialConfig.near_margin_m``.
+
+        Near: a part whose collision proxy, measured in the gripper's frame, comes within the margin
+        of the strip the open fingers sweep while closing (their outer faces' span along the closing
+        axis by the finger width across it) and reaches above ``z_target_m`` less the margin.
+        """
+        from scipy.spatial.transform import Rotation
+
+        scene, cfg = self.scene, self.config
+        g = scene.gripper
+        n = len(pile.part_types)
+        present = np.ones(n, dtype=bool) if pile.present is None else pile.present
+        lo, hi = _proxy_bounds(scene, pile, Rotation.from_euler("z", grasp.yaw_rad),
+                               np.array([grasp.x_m, grasp.y_m, 0.0]))  # gripper frame: along, across, z
+        reach = opening / 2 + g.finger_thickness_m
+        half_width = g.finger_width_m / 2
+        gap_along = np.maximum(0.0, np.maximum(lo[:, 0] - reach, -reach - hi[:, 0]))
+        gap_across = np.maximum(0.0, np.maximum(lo[:, 1] - half_width, -half_width - hi[:, 1]))
+        margin = cfg.near_margin_m
+        kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
+        above = pile.resting_on  # above[i, j]: i rests on j
+        if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
+            wlo, whi = _proxy_bounds(scene, pile, Rotation.identity(), np.zeros(3))
+            touching = ((wlo[:, None] <= whi[None] + 0.001) & (wlo[None] <= whi[:, None] + 0.001)).all(axis=2)
+            above = touching & (pile.poses[:, 2][:, None] > pile.poses[:, 2][None, :])
+        above = above & present[:, None] & present[None, :]
+        for _ in range(cfg.near_up_hops):  # what rests on the kept parts (a lift may carry it)
+            kept = kept | (above & kept[None, :]).any(axis=1)
+        while True:  # what holds the kept parts up: supports, supports of supports, down to the floor
+            grown = kept | (above.T & kept[None, :]).any(axis=1)
+            if (grown == kept).all():
+                return kept
+            kept = grown
 
     def max_steps(self, z_drop_m: float) -> int:
         """Worst-case steps of a trial whose descent is ``z_drop_m`` long."""
@@ -274,17 +307,16 @@ class TrialRunner:
             grasps: the grasps to try on each world's pile, in order.
             points: world points of each pile's depth image [H, W, 3] (:func:`heights_from_depth`).
         """
-        from .kernels.gripper import PHASE_DONE, gripper_step, record_lift_heights
+        from .kernels.gripper import gripper_step, record_lift_heights
 
-        scene, cfg = self.scene, self.config
+        scene = self.scene
         wp = scene.wp
         n = scene.world_count
         if not (len(piles) == len(grasps) == len(points) == n):
             raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
-        queues = [list(g) if p.ok else [] for p, g in zip(piles, grasps)]
+        queues = [[self._prepare(p, g, pts) for g in gs] if p.ok else [] for p, gs, pts in zip(piles, grasps, points)]
         trials = [None] * n  # per world: dict of the running trial, or None
-        dt = scene.solver_config.dt_s
-        inputs = [self.params, dt, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y, self.grasp_yaw,
+        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y, self.grasp_yaw,
                   self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
                   self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop]
 
@@ -295,13 +327,58 @@ class TrialRunner:
                       device=scene.device)
 
         step = 0
-        self._start(piles, points, queues, trials, list(range(n)), step)
+        settle_capacity = scene.contact_capacity
+        scene.use_contact_capacity(self._contact_capacity(piles, queues))
+        try:
+            yield from self._run(piles, queues, trials, drive, step)
+        finally:
+            scene.use_contact_capacity(settle_capacity)
+
+    def _prepare(self, pile: Pile, grasp: Grasp, points: np.ndarray) -> tuple:
+        """A queued trial: the grasp, its descent plan, its opening and which parts it simulates."""
+        cfg = self.config
+        plan = plan_descent(points, grasp, self.scene, cfg)
+        opening = _opening(grasp, self.scene)
+        kept = np.ones(len(pile.part_types), dtype=bool)
+        if cfg.near_margin_m is not None:
+            kept = self._near_parts(pile, grasp, opening, plan[1])
+        if pile.present is not None:
+            kept &= pile.present  # parts that fell out of the bin stay parked
+        return grasp, plan, opening, kept
+
+    def _contact_capacity(self, piles: Sequence[Pile], queues) -> int:
+        """Contacts the trials' buffer needs, all worlds together (``TrialConfig.contact_headroom``).
+
+        Per world, the most any of its queued trials can use: the settled contacts of the parts it
+        simulates (``Pile.contact_count``; else ``contacts_per_body`` per part) and the fingers'.
+        """
+        scene, cfg = self.scene, self.config
+        total = 0
+        for pile, queue in zip(piles, queues):
+            need = 0.0
+            for _, _, _, kept in queue:
+                counted = (pile.contact_count[kept].sum() if pile.contact_count is not None
+                           else scene.contacts_per_body * kept.sum())
+                need = max(need, cfg.contact_headroom * counted + FINGER_CONTACTS)
+            total += need
+        capacity = 1024  # in steps of a quarter, so that few buffers are ever made and none is much too large
+        while capacity < total:
+            capacity = int(capacity * 1.25)
+        return min(capacity, scene.settle_capacity)
+
+    def _run(self, piles, queues, trials, drive, step):
+        from .kernels.gripper import PHASE_DONE
+
+        scene, cfg = self.scene, self.config
+        n = scene.world_count
+        dt = scene.solver_config.dt_s
+        self._start(piles, queues, trials, list(range(n)), step)
         while any(t is not None for t in trials):
             tick = time.perf_counter()
             for _ in range(cfg.check_every_steps):
                 scene.step(before_collide=drive)
             step += cfg.check_every_steps
-            scene.check_contact_capacity()
+            scene.check_contact_capacity(setting="TrialConfig.contact_headroom")
             running = [w for w in range(n) if trials[w] is not None]
             share = (time.perf_counter() - tick) / len(running)
             qd = scene.state.body_qd.numpy()[scene.part_bodies]
@@ -321,9 +398,9 @@ class TrialRunner:
             for w in ended:
                 t = trials[w]
                 yield w, t["index"], self._judge(w, piles[w], t, state, (step - t["start_step"]) * dt)
-            self._start(piles, points, queues, trials, ended, step)
+            self._start(piles, queues, trials, ended, step)
 
-    def _start(self, piles, points, queues, trials, worlds, step) -> None:
+    def _start(self, piles, queues, trials, worlds, step) -> None:
         """Begin the next queued trial in each of ``worlds`` (or park the world when none is left)."""
         from .kernels.gripper import PHASE_DESCEND, PHASE_DONE
 
@@ -347,15 +424,8 @@ class TrialRunner:
                 qd[bodies] = 0.0
                 q[fingers], qd[fingers] = FINGER_PARK_POSES, 0.0
                 continue
-            grasp = queues[w].pop(0)
+            grasp, (z_start, z_target, h_centre), opening, kept = queues[w].pop(0)
             index = 0 if previous is None else previous["index"] + 1
-            z_start, z_target, h_centre = plan_descent(points[w], grasp, scene, cfg)
-            opening = _opening(grasp, scene)
-            kept = np.ones(len(bodies), dtype=bool)
-            if cfg.near_margin_m is not None:
-                kept = self._near_parts(piles[w], grasp, opening)
-            if piles[w].present is not None:
-                kept &= piles[w].present  # parts that fell out of the bin stay parked
             poses = piles[w].poses.copy()
             poses[~kept, :3] = park_positions(w, np.flatnonzero(~kept))
             q[bodies] = poses
@@ -429,3 +499,18 @@ class TrialRunner:
             grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
             lifted=lifted_all,
         )
+
+
+def _proxy_bounds(scene: Scene, pile: Pile, frame, origin_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each part's collision-proxy bounds [N, 3] (lower, upper) in a frame at ``origin_m`` turned by
+    ``frame`` (a scipy Rotation: frame axes in world) [m]."""
+    from scipy.spatial.transform import Rotation
+
+    points = [scene.proxy_shapes[t].points() for t in range(len(scene.parts))]
+    counts = np.array([len(points[t]) for t in pile.part_types])
+    local = np.vstack([points[t] for t in pile.part_types])
+    rot = Rotation.from_quat(np.repeat(pile.poses[:, 3:], counts, axis=0))
+    world = rot.apply(local) + np.repeat(pile.poses[:, :3], counts, axis=0)
+    framed = frame.inv().apply(world - origin_m)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return np.minimum.reduceat(framed, starts, axis=0), np.maximum.reduceat(framed, starts, axis=0)

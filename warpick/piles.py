@@ -120,6 +120,12 @@ class Pile:
     walls while settling) wait parked out of the scene, and ``poses`` holds their park positions."""
     spilled: int = 0
     """Parts that fell out of the bin while the pile settled (then parked and left out)."""
+    resting_on: np.ndarray | None = field(default=None, repr=False)
+    """Which parts rest on which in the settled pile, [N, N] bool, ``[i, j]``: i rests on j
+    (:meth:`~warpick.scene.Scene.resting_on`): what the trials' near-only rule follows to the parts
+    that hold up, or lie on, the grasped ones."""
+    contact_count: np.ndarray | None = field(default=None, repr=False)
+    """Contacts of each part in the settled pile [N] (what a trial's contact buffer is sized from)."""
 
 
 def mean_shadow_area_m2(part: Part) -> float:
@@ -145,7 +151,20 @@ def drop_poses(scene: Scene, seed: int, config: PileConfig = PileConfig()) -> np
     rng = np.random.default_rng(seed)
     if DropMethod(config.method) is DropMethod.LAYERS:
         return _layer_poses(scene, rng, config)
-    return _column_poses(scene, rng, config)
+    points = [shapes.points() for shapes in scene.proxy_shapes]
+    return column_poses(points, scene.part_types, [p.name for p in scene.parts], scene.tray, rng, config)
+
+
+def check_fits(parts: Sequence[Part], part_types: np.ndarray, *, proxy: str = "boxes", max_boxes: int = 10,
+               tray: Tray = Tray(), config: PileConfig = PileConfig(), seed: int = 0) -> None:
+    """Raise the ``column`` drop's overflow error now, before a run builds its scenes, if the parts
+    cannot be stacked into the bin (nothing happens for the ``layers`` drop)."""
+    from .proxy import proxy_shapes
+
+    if DropMethod(config.method) is not DropMethod.COLUMN:
+        return
+    points = [proxy_shapes(p.mesh, proxy, max_boxes=max_boxes).points() for p in parts]
+    column_poses(points, part_types, [p.name for p in parts], tray, np.random.default_rng(seed), config)
 
 
 def _random_quats(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -183,25 +202,31 @@ HEIGHT_MAP_CELL_M = 0.002
 """Cell size of the column generator's height map [m]."""
 
 
-def _column_poses(scene: Scene, rng: np.random.Generator, config: PileConfig) -> np.ndarray:
-    """Parts stacked at random spots as low as their bounding boxes allow (module docstring)."""
+def column_poses(points_m: Sequence[np.ndarray], part_types: np.ndarray, names: Sequence[str], tray: Tray,
+                 rng: np.random.Generator, config: PileConfig = PileConfig()) -> np.ndarray:
+    """Start poses [N, 7] of the ``column`` drop (module docstring): parts stacked at random spots
+    as low as their collision proxies' bounding boxes allow.
+
+    Args:
+        points_m: per part type, its collision proxy's vertices in the part frame [P, 3] [m].
+        part_types: each part's type [N]; ``names`` the types' names (for messages).
+    """
     from scipy.spatial.transform import Rotation
 
-    n = len(scene.part_types)
+    n = len(part_types)
     quats = _random_quats(n, rng)
     order = rng.permutation(n)
-    half = (np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) / 2 - config.xy_margin_m) * config.drop_area_fraction
+    half = (np.array([tray.inner_x_m, tray.inner_y_m]) / 2 - config.xy_margin_m) * config.drop_area_fraction
     cells = np.maximum(np.ceil(2 * half / HEIGHT_MAP_CELL_M).astype(int), 1)
     cell = 2 * half / cells
     top = np.zeros(cells)  # height of the highest box over each cell [m]
     poses = np.zeros((n, 7))
-    points = [scene.proxy_shapes[t].points() for t in range(len(scene.parts))]
     for placed, k in enumerate(order):
-        local = Rotation.from_quat(quats[k]).apply(points[scene.part_types[k]])
+        local = Rotation.from_quat(quats[k]).apply(points_m[part_types[k]])
         lo, hi = local.min(axis=0), local.max(axis=0)
         size = hi[:2] - lo[:2]
         if (size > 2 * half + 1e-9).any():
-            name = scene.parts[scene.part_types[k]].name
+            name = names[part_types[k]]
             raise WarpickError(f"part {name} ({size.max() * 1000:.0f} mm across) does not fit the drop area "
                                f"({2 * half.min() * 1000:.0f} mm); raise drop_area_fraction or use a larger tray")
         best = None
@@ -292,6 +317,14 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
         gone = np.flatnonzero(~present[w])
         p.poses[gone, :3] = park_positions(w, gone)
         p.poses[gone, 3:] = [0.0, 0.0, 0.0, 1.0]
+    # The contact graph of the poses just recorded (each world stopped at its own time).
+    ok_poses = np.stack([p.poses if np.isfinite(p.poses).all() else np.tile([0, 0, -50.0, 0, 0, 0, 1], (n, 1))
+                         for p in piles])
+    scene.set_part_poses(ok_poses, parked=~present)
+    resting, contact_count = scene.contact_graph()
+    for w, p in enumerate(piles):
+        p.resting_on = resting[w] & present[w][:, None] & present[w][None, :]
+        p.contact_count = contact_count[w]
         if p.ok and not present[w].any() and p.spilled:
             p.ok, p.reason = False, f"every part ({p.spilled}) fell out of the bin"
         if p.ok and p.min_separation_m < -config.penetration_m:
@@ -353,6 +386,10 @@ class PileStats:
     visible_share: float
     top_part_resting: bool
     """Whether the part with the highest centre rests on others (the paper's grasp target)."""
+    supported_share: float | None = None
+    """Share of the parts that some other part holds up (a contact of their collision proxies
+    within 60 degrees of vertical, the other part below: ``Pile.resting_on``), leaning parts
+    with a foot on the floor included; None without the contact graph."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -385,8 +422,10 @@ class PileStatistics:
         self.resting_height_m = np.array([resting_height_m(p, config) for p in scene.parts])
         """Per part type: above this [m] its lowest point rests on other parts."""
 
-    def __call__(self, poses: np.ndarray, present: np.ndarray | None = None) -> PileStats:
-        """Statistics of a pile with part ``poses`` [N, 7]; ``present`` [N] bool (default all)."""
+    def __call__(self, poses: np.ndarray, present: np.ndarray | None = None, resting_on: np.ndarray | None = None
+                 ) -> PileStats:
+        """Statistics of a pile with part ``poses`` [N, 7]; ``present`` [N] bool (default all);
+        ``resting_on`` [N, N] (``Pile.resting_on``) adds ``supported_share``."""
         from scipy.spatial.transform import Rotation
 
         scene, cfg = self.scene, self.config
@@ -409,10 +448,14 @@ class PileStatistics:
         visible = int((area >= cfg.visible_area_m2).sum())
         resting = low > self.resting_height_m[scene.part_types[index]]
         top = int(np.argmax(poses[index, 2]))
+        supported = None
+        if resting_on is not None:
+            supported = round(float(np.asarray(resting_on)[np.ix_(index, index)].any(axis=1).mean()), 4)
         return PileStats(
             part_count=len(index), resting_share=round(float(resting.mean()), 4), floor_coverage=round(float(coverage), 4),
             height_m=round(float(max(high.max(), 0.0)), 5), visible_count=visible,
             visible_share=round(visible / len(index), 4), top_part_resting=bool(resting[top]),
+            supported_share=supported,
         )
 
 
@@ -422,7 +465,10 @@ def summarize(stats: Sequence[PileStats | dict]) -> dict:
     out: dict = {"piles": len(docs)}
     if not docs:
         return out
-    for key in ("part_count", "resting_share", "floor_coverage", "height_m", "visible_count", "visible_share"):
+    for key in ("part_count", "resting_share", "supported_share", "floor_coverage", "height_m", "visible_count",
+                "visible_share"):
+        if any(d.get(key) is None for d in docs):
+            continue
         values = np.array([d[key] for d in docs], dtype=float)
         out[key] = {"median": round(float(np.median(values)), 4), "p10": round(float(np.percentile(values, 10)), 4),
                     "p90": round(float(np.percentile(values, 90)), 4)}

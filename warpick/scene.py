@@ -56,6 +56,10 @@ class SolverConfig:
     10 boxes and over 108 with the retaining ring's 9 flat boxes. A run that fills it stops with
     an error naming this setting."""
 
+    broad_phase: str = "sap"
+    """Newton's broad phase: ``explicit`` (every shape pair of a world tested each step), ``sap``
+    (sweep and prune) or ``nxn``."""
+
     def contacts_for(self, proxy: str, shapes_per_part: int = 1) -> int:
         """The contact buffer capacity per body for a proxy kind (``boxes``, ``hulls``, ``reference``)
         whose part types have at most ``shapes_per_part`` collision shapes."""
@@ -193,9 +197,10 @@ class Scene:
         self.state, self._next = model.state(), model.state()
         self.control = model.control()
         self.contacts_per_body = s.contacts_for(self.proxy.value, max(p.shape_count for p in self.proxy_shapes))
-        self.contact_capacity = int(self.contacts_per_body * model.body_count)
-        self.pipeline = newton.CollisionPipeline(model, rigid_contact_max=self.contact_capacity)
-        self.contacts = self.pipeline.contacts()
+        self._buffers: dict[int, tuple] = {}
+        self.settle_capacity = int(self.contacts_per_body * model.body_count)
+        """Contact buffer capacity for settling whole piles (``contacts_per_body`` per body)."""
+        self.use_contact_capacity(self.settle_capacity)
         self.peak_contacts = 0
         """Most contacts seen at a check (:meth:`check_contact_capacity`), for sizing the buffer."""
 
@@ -211,6 +216,23 @@ class Scene:
         self.body_world = model.body_world
 
     # --- stepping ----------------------------------------------------------------------------
+
+    def use_contact_capacity(self, capacity: int) -> None:
+        """Collide into a contact buffer of ``capacity`` contacts (all worlds together) from now on.
+
+        XPBD's contact kernels run over the whole buffer, so a trial that simulates only the parts
+        near the gripper runs faster with a buffer sized for them (:class:`~warpick.pick.TrialRunner`
+        sizes it); buffers are kept and reused by capacity.
+        """
+        import newton
+
+        capacity = int(capacity)
+        if capacity not in self._buffers:
+            pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=capacity,
+                                                broad_phase=self.solver_config.broad_phase)
+            self._buffers[capacity] = (pipeline, pipeline.contacts())
+        self.pipeline, self.contacts = self._buffers[capacity]
+        self.contact_capacity = capacity
 
     def reset_separations(self, *, fingers: bool = True, worlds: bool = False) -> None:
         """Refill the running-minimum separation arrays with a large value."""
@@ -242,6 +264,48 @@ class Scene:
         )
         self.solver.step(state, self._next, self.control, self.contacts, self.solver_config.dt_s)
         self.state, self._next = self._next, state
+
+    def contact_graph(self, *, tolerance_m: float = 0.0005, min_normal_z: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """Which parts rest on which in the current state, and how many contacts each part has.
+
+        Returns ``resting_on`` [W, N, N] bool (``[w, i, j]``: part i rests on part j) and
+        ``contact_count`` [W, N] (contacts in the buffer, speculative ones included, that involve
+        the part). Part i rests on part j when some pair of their collision shapes is closer than
+        ``tolerance_m`` [m] (signed separation, as in ``kernels/contact.py``) with a contact normal
+        within 60 degrees of vertical (``|n_z| >= min_normal_z``), i above; side contacts are not
+        support. The tray and the fingers are not parts.
+        """
+        self.pipeline.collide(self.state, self.contacts)
+        self.check_contact_capacity()
+        c = self.contacts
+        count = int(c.rigid_contact_count.numpy()[0])
+        n = len(self.part_types)
+        out = np.zeros((self.world_count, n, n), dtype=bool)
+        counts = np.zeros((self.world_count, n), dtype=np.int64)
+        if count == 0:
+            return out, counts
+        s0, s1 = c.rigid_contact_shape0.numpy()[:count], c.rigid_contact_shape1.numpy()[:count]
+        shape_body = self.model.shape_body.numpy()
+        b0, b1 = shape_body[s0], shape_body[s1]
+        q = self.state.body_q.numpy()
+        p0 = _transform_points(q[b0], c.rigid_contact_point0.numpy()[:count])
+        p1 = _transform_points(q[b1], c.rigid_contact_point1.numpy()[:count])
+        sep = (np.einsum("ij,ij->i", c.rigid_contact_normal.numpy()[:count], p1 - p0)
+               - c.rigid_contact_margin0.numpy()[:count] - c.rigid_contact_margin1.numpy()[:count])
+        body_world = np.full(self.model.body_count, -1)
+        body_part = np.full(self.model.body_count, -1)
+        body_world[self.part_bodies.ravel()] = np.repeat(np.arange(self.world_count), n)
+        body_part[self.part_bodies.ravel()] = np.tile(np.arange(n), self.world_count)
+        nz = c.rigid_contact_normal.numpy()[:count, 2]  # the normal points from shape 0 to shape 1
+        for b in (b0, b1):
+            mine = (b >= 0) & (body_part[np.maximum(b, 0)] >= 0)
+            np.add.at(counts, (body_world[b[mine]], body_part[b[mine]]), 1)
+        ok = (s0 >= 0) & (s1 >= 0) & (b0 >= 0) & (b1 >= 0) & (sep < tolerance_m) & (np.abs(nz) >= min_normal_z)
+        ok &= (body_part[np.maximum(b0, 0)] >= 0) & (body_part[np.maximum(b1, 0)] >= 0) & (b0 != b1)
+        w, i, j, up = body_world[b0[ok]], body_part[b0[ok]], body_part[b1[ok]], nz[ok] > 0
+        out[w[up], j[up], i[up]] = True  # 1 lies above 0: 1 rests on 0
+        out[w[~up], i[~up], j[~up]] = True
+        return out, counts
 
     # --- poses -------------------------------------------------------------------------------
 
@@ -282,14 +346,14 @@ class Scene:
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
 
-    def check_contact_capacity(self) -> None:
-        """Raise when the last step filled the contact buffer (contacts would be dropped)."""
+    def check_contact_capacity(self, *, setting: str = "SolverConfig.contacts_per_body") -> None:
+        """Raise when the last step filled the contact buffer (contacts would be dropped), naming
+        the ``setting`` that sizes it."""
         count = int(self.contacts.rigid_contact_count.numpy()[0])
         self.peak_contacts = max(self.peak_contacts, count)
         if count >= self.contact_capacity:
             raise WarpickError(
-                f"the contact buffer is full ({count} contacts, {self.contacts_per_body} per body); "
-                "raise SolverConfig.contacts_per_body"
+                f"the contact buffer is full ({count} contacts of {self.contact_capacity}); raise {setting}"
             )
 
     def part_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -314,3 +378,10 @@ class Scene:
             camera, meshes, [*self.part_types, *tray_ids],
             instance_body=[*range(len(self.part_types)), *([-1] * len(tray_ids))], device=self.device,
         )
+
+
+def _transform_points(transforms: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points [P, 3] in body frames moved by body transforms [P, 7] (position, quaternion xyzw) [m]."""
+    t, xyz, w = transforms[:, :3], transforms[:, 3:6], transforms[:, 6:7]
+    u = 2.0 * np.cross(xyz, points)
+    return points + w * u + np.cross(xyz, u) + t

@@ -135,7 +135,12 @@ def simulate(
         raise WarpickError("piles, trials per pile, worlds and workers must all be >= 1")
     if config.seed < 0:
         raise WarpickError(f"seed must be >= 0, got {config.seed}")
+    from .piles import check_fits
+    from .scene import expand_counts
+
     config = config.for_parts(parts)
+    check_fits(parts, expand_counts(parts, config.counts, config.part_count or 1), proxy=config.proxy,
+               max_boxes=config.max_boxes, tray=config.tray, config=config.pile, seed=pile_seed(config.seed, 0))
     paths = shard_paths(out, config.workers)
     existing = [p for p in paths if p.exists()]
     if existing and not overwrite:
@@ -279,7 +284,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     report.timings_s["render"] += time.perf_counter() - tick
                     if logged:
                         tick = time.perf_counter()
-                        stats = statistics(pile.poses, pile.present).to_dict()
+                        stats = statistics(pile.poses, pile.present, pile.resting_on).to_dict()
                         report.pile_stats.append(stats)
                         report.timings_s["stats"] += time.perf_counter() - tick
                         tick = time.perf_counter()
