@@ -71,6 +71,10 @@ class PileConfig:
     moving_speed_m_s: float = 0.1
     """At the time cap, a part faster than this [m/s] means the pile never settled: discarded."""
     check_every_steps: int = 25
+    solver_iterations: int = 30
+    """XPBD iterations per step while settling (trials use ``SolverConfig.iterations``): a heap's
+    weight presses thin stacked boxes deeper than 1 mm into each other at 10 (the retaining ring's,
+    the hex nut's), and it settles no slower at 30."""
     explode_speed_m_s: float = 5.0
     penetration_m: float = 0.001
     """A settled pile whose collision shapes overlap deeper than this [m] is discarded."""
@@ -268,6 +272,15 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
     start = time.perf_counter()
     if poses is None:
         poses = np.stack([drop_poses(scene, int(s), config) for s in seeds])
+    iterations = scene.solver.iterations
+    scene.solver.iterations = config.solver_iterations
+    try:
+        return _settle(scene, seeds, config, poses, parked, start)
+    finally:
+        scene.solver.iterations = iterations
+
+
+def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float) -> list[Pile]:
     scene.set_part_poses(poses, parked=parked)
     n = len(scene.part_types)
     present = np.ones((scene.world_count, n), dtype=bool) if parked is None else ~np.asarray(parked, dtype=bool)
