@@ -101,6 +101,11 @@ def test_stacked_piles_settle_with_honest_contacts(stacked):
         assert Tray.inside_xy(SMALL_TRAY, pile.poses[:, :3]).all()
     stats = PileStatistics(scene)
     assert max(stats(p.poses).resting_share for p in piles) > 0.2  # parts lie on parts
+    for pile in piles:  # the contact graph: what rests on what sits higher
+        i, j = np.nonzero(pile.resting_on)
+        assert len(i) > 0 and not pile.resting_on.diagonal().any()
+        assert np.mean(pile.poses[i, 2] > pile.poses[j, 2]) > 0.9
+        assert (pile.contact_count > 0).all()  # every part touches the floor or a part
 
 
 def test_statistics_match_brute_force(stacked):
