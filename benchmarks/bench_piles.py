@@ -8,7 +8,7 @@ five-part mix of ``bench_sim.py`` and a held-out mix, settles ``--piles`` defaul
 exact meshes: share of parts resting on others, floor coverage, pile height, parts visible
 from above, and the wall time per pile on one core. The five-part mix is also dropped with the
 earlier ``layers`` generator, the comparison of drop methods. Prints a table, then, last, one
-JSON line with every figure and the issue's goals: >= 40 % resting, >= 50 % of the floor
+JSON line with every figure and the goals for stacked bins: >= 40 % resting, >= 50 % of the floor
 covered, median pile height >= twice the smallest part's thickness.
 """
 
