@@ -103,7 +103,9 @@ def test_bad_shards(tmp_path):
 
 
 WRITER_SCRIPT = """
-import sys, time, numpy as np
+import signal, sys, time, numpy as np
+# As in a terminal: a shell that starts this in the background may have set SIGINT to be ignored.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from warpick.log import ShardWriter
 from warpick.simulate import _terminate_as_interrupt
 with _terminate_as_interrupt(), ShardWriter(sys.argv[1], metadata={}) as w:
