@@ -28,7 +28,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from .errors import WarpickError
-from .piles import Pile
+from .piles import Pile, posed_bounds
 from .scene import FINGER_PARK_POSES, Scene, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
@@ -251,8 +251,9 @@ class TrialRunner:
         g = scene.gripper
         n = len(pile.part_types)
         present = np.ones(n, dtype=bool) if pile.present is None else pile.present
-        lo, hi = _proxy_bounds(scene, pile, Rotation.from_euler("z", grasp.yaw_rad),
-                               np.array([grasp.x_m, grasp.y_m, 0.0]))  # gripper frame: along, across, z
+        gripper_frame = Rotation.from_euler("z", grasp.yaw_rad)  # axes: along the closing axis, across, up
+        lo, hi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses, frame=gripper_frame,
+                              origin_m=(grasp.x_m, grasp.y_m, 0.0))
         reach = opening / 2 + g.finger_thickness_m
         half_width = g.finger_width_m / 2
         gap_along = np.maximum(0.0, np.maximum(lo[:, 0] - reach, -reach - hi[:, 0]))
@@ -261,7 +262,7 @@ class TrialRunner:
         kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
         above = pile.resting_on  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
-            wlo, whi = _proxy_bounds(scene, pile, Rotation.identity(), np.zeros(3))
+            wlo, whi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses)
             touching = ((wlo[:, None] <= whi[None] + 0.001) & (wlo[None] <= whi[:, None] + 0.001)).all(axis=2)
             above = touching & (pile.poses[:, 2][:, None] > pile.poses[:, 2][None, :])
         above = above & present[:, None] & present[None, :]
@@ -316,8 +317,8 @@ class TrialRunner:
             raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
         queues = [[self._prepare(p, g, pts) for g in gs] if p.ok else [] for p, gs, pts in zip(piles, grasps, points)]
         trials = [None] * n  # per world: dict of the running trial, or None
-        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y, self.grasp_yaw,
-                  self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
+        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y,
+                  self.grasp_yaw, self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
                   self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop]
 
         def drive(state):
@@ -499,18 +500,3 @@ class TrialRunner:
             grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
             lifted=lifted_all,
         )
-
-
-def _proxy_bounds(scene: Scene, pile: Pile, frame, origin_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each part's collision-proxy bounds [N, 3] (lower, upper) in a frame at ``origin_m`` turned by
-    ``frame`` (a scipy Rotation: frame axes in world) [m]."""
-    from scipy.spatial.transform import Rotation
-
-    points = [scene.proxy_shapes[t].points() for t in range(len(scene.parts))]
-    counts = np.array([len(points[t]) for t in pile.part_types])
-    local = np.vstack([points[t] for t in pile.part_types])
-    rot = Rotation.from_quat(np.repeat(pile.poses[:, 3:], counts, axis=0))
-    world = rot.apply(local) + np.repeat(pile.poses[:, :3], counts, axis=0)
-    framed = frame.inv().apply(world - origin_m)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    return np.minimum.reduceat(framed, starts, axis=0), np.maximum.reduceat(framed, starts, axis=0)

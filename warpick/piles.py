@@ -147,6 +147,23 @@ def count_for_fill(parts: Sequence[Part], fill: float, *, tray: Tray = Tray()) -
     return max(1, int(round(fill * tray.floor_area_m2 / shadow)))
 
 
+def posed_bounds(points_m: Sequence[np.ndarray], part_types: np.ndarray, poses: np.ndarray, *, frame=None,
+                 origin_m=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Each part's bounds [N, 3] (lower, upper) [m]: its type's points ``points_m[t]`` [P, 3] (part
+    frame) moved by its pose ``poses`` [N, 7] (xyzw), measured in a frame at ``origin_m`` turned by
+    ``frame`` (a scipy Rotation, the frame's axes in world; default the world's axes)."""
+    from scipy.spatial.transform import Rotation
+
+    counts = np.array([len(points_m[t]) for t in part_types])
+    local = np.vstack([points_m[t] for t in part_types])
+    world = Rotation.from_quat(np.repeat(poses[:, 3:], counts, axis=0)).apply(local)
+    framed = world + np.repeat(poses[:, :3], counts, axis=0) - np.asarray(origin_m)
+    if frame is not None:
+        framed = frame.inv().apply(framed)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return np.minimum.reduceat(framed, starts, axis=0), np.maximum.reduceat(framed, starts, axis=0)
+
+
 # --- drop poses ------------------------------------------------------------------------------
 
 
@@ -155,8 +172,7 @@ def drop_poses(scene: Scene, seed: int, config: PileConfig = PileConfig()) -> np
     rng = np.random.default_rng(seed)
     if DropMethod(config.method) is DropMethod.LAYERS:
         return _layer_poses(scene, rng, config)
-    points = [shapes.points() for shapes in scene.proxy_shapes]
-    return column_poses(points, scene.part_types, [p.name for p in scene.parts], scene.tray, rng, config)
+    return column_poses(scene.proxy_points, scene.part_types, [p.name for p in scene.parts], scene.tray, rng, config)
 
 
 def check_fits(parts: Sequence[Part], part_types: np.ndarray, *, proxy: str = "boxes", max_boxes: int = 10,
@@ -439,19 +455,14 @@ class PileStatistics:
                  ) -> PileStats:
         """Statistics of a pile with part ``poses`` [N, 7]; ``present`` [N] bool (default all);
         ``resting_on`` [N, N] (``Pile.resting_on``) adds ``supported_share``."""
-        from scipy.spatial.transform import Rotation
-
         scene, cfg = self.scene, self.config
         n = len(scene.part_types)
         present = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool)
         index = np.flatnonzero(present)
         if len(index) == 0:
             return PileStats(0, 0.0, 0.0, 0.0, 0, 0.0, False)
-        rot = Rotation.from_quat(poses[index, 3:])
-        low, high = np.zeros(len(index)), np.zeros(len(index))
-        for j, k in enumerate(index):
-            z = rot[j].apply(self._hull_vertices[scene.part_types[k]])[:, 2] + poses[k, 2]
-            low[j], high[j] = z.min(), z.max()
+        lo, hi = posed_bounds(self._hull_vertices, scene.part_types[index], poses[index])
+        low, high = lo[:, 2], hi[:, 2]
         shown = poses.copy()
         shown[~present, :3] = [0.0, 0.0, -100.0]  # parked parts: far below the camera's view
         _, ids = self.renderer.render(shown, ids=True)

@@ -134,6 +134,8 @@ class Scene:
         self.proxy_shapes = [proxy_shapes(p.mesh, self.proxy, max_boxes=self.max_boxes, seed=self.approximation_seed)
                              for p in self.parts]
         """The collision shapes of each part type (:class:`~warpick.proxy.ProxyShapes`)."""
+        self.proxy_points = [shapes.points() for shapes in self.proxy_shapes]
+        """Each part type's collision-shape vertices in the part frame [P, 3] [m]."""
         with wp.ScopedDevice(self.device):
             self._build()
 
@@ -288,8 +290,8 @@ class Scene:
         shape_body = self.model.shape_body.numpy()
         b0, b1 = shape_body[s0], shape_body[s1]
         q = self.state.body_q.numpy()
-        p0 = _transform_points(q[b0], c.rigid_contact_point0.numpy()[:count])
-        p1 = _transform_points(q[b1], c.rigid_contact_point1.numpy()[:count])
+        p0 = _transform_points(q, b0, c.rigid_contact_point0.numpy()[:count])
+        p1 = _transform_points(q, b1, c.rigid_contact_point1.numpy()[:count])
         sep = (np.einsum("ij,ij->i", c.rigid_contact_normal.numpy()[:count], p1 - p0)
                - c.rigid_contact_margin0.numpy()[:count] - c.rigid_contact_margin1.numpy()[:count])
         body_world = np.full(self.model.body_count, -1)
@@ -380,8 +382,13 @@ class Scene:
         )
 
 
-def _transform_points(transforms: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points [P, 3] in body frames moved by body transforms [P, 7] (position, quaternion xyzw) [m]."""
-    t, xyz, w = transforms[:, :3], transforms[:, 3:6], transforms[:, 6:7]
-    u = 2.0 * np.cross(xyz, points)
-    return points + w * u + np.cross(xyz, u) + t
+def _transform_points(body_q: np.ndarray, body: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Contact points [P, 3] given in the frames of ``body`` [P] (-1: the world, as Newton lists a
+    static shape's points) moved into the world by ``body_q`` [B, 7] (position, quaternion xyzw) [m]."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.array(points, dtype=np.float64)
+    moving = body >= 0
+    q = body_q[body[moving]]
+    out[moving] = Rotation.from_quat(q[:, 3:]).apply(out[moving]) + q[:, :3]
+    return out

@@ -131,13 +131,13 @@ def simulate(
     overwrite: bool = False, device=None,
 ) -> SimulateReport:
     """Generate ``config.piles`` piles with their trials into one MCAP shard per worker."""
+    from .piles import check_fits
+    from .scene import expand_counts
+
     if config.piles < 1 or config.trials_per_pile < 1 or config.worlds < 1 or config.workers < 1:
         raise WarpickError("piles, trials per pile, worlds and workers must all be >= 1")
     if config.seed < 0:
         raise WarpickError(f"seed must be >= 0, got {config.seed}")
-    from .piles import check_fits
-    from .scene import expand_counts
-
     config = config.for_parts(parts)
     check_fits(parts, expand_counts(parts, config.counts, config.part_count or 1), proxy=config.proxy,
                max_boxes=config.max_boxes, tray=config.tray, config=config.pile, seed=pile_seed(config.seed, 0))
