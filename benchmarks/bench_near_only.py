@@ -24,6 +24,18 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
 
 
+def _left_out_movers(full_result, kept, pile, moved_m: float = 0.002) -> dict:
+    """Parts the near-only rule parked that moved more than ``moved_m`` in the full simulation."""
+    import numpy as np
+
+    shift = np.linalg.norm(full_result.final_poses[:, :3] - pile.poses[:, :3], axis=1)
+    moved = (shift > moved_m) & ~kept
+    if pile.present is not None:
+        moved &= pile.present
+    return {"left_out_moved": int(moved.sum()), "left_out_max_shift_m": round(float(shift[moved].max(initial=0.0)), 4),
+            "kept": int(kept.sum())}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--piles", type=int, default=16)
@@ -66,9 +78,11 @@ def main() -> None:
         seconds[name] = time.perf_counter() - tick
         print(f"{name}: {len(runs[name])} trials in {seconds[name]:.0f} s", flush=True)
         if margin is not None:
-            kept = [int(runner._prepare(p, g[k], pts)[3].sum()) for p, g, pts in zip(piles, grasps, points) if p.ok
-                    for k in range(args.trials_per_pile)]
+            kept_sets = [runner._prepare(p, g[k], pts)[3] for k in range(args.trials_per_pile)
+                         for p, g, pts in zip(piles, grasps, points) if p.ok]
+            kept = [int(k.sum()) for k in kept_sets]
     near, full = runs["near_only"], runs["full"]
+    ok_piles = dict(enumerate(piles))
     same_success = sum(a.success == b.success for a, b in zip(near, full))
     same_kind = sum(a.kind == b.kind for a, b in zip(near, full))
     figures = {
@@ -85,7 +99,10 @@ def main() -> None:
         "kept_parts_mean": round(float(np.mean(kept)), 2) if kept else None,
         "parts_per_pile": count,
         "pile_stats": pile_stats,
-        "disagreements": [{"near_only": a.kind, "full": b.kind} for a, b in zip(near, full) if a.kind != b.kind],
+        "disagreements": [{"near_only": a.kind, "full": b.kind, **_left_out_movers(b, k, ok_piles[b.world])}
+                          for a, b, k in zip(near, full, kept_sets) if a.kind != b.kind],
+        "agreeing_trials_with_left_out_movers": sum(bool(_left_out_movers(b, k, ok_piles[b.world])["left_out_moved"])
+                                                    for a, b, k in zip(near, full, kept_sets) if a.kind == b.kind),
         "bar": 0.98,
     }
     print(json.dumps(figures))

@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera
-from warpick.piles import PileConfig, PileStatistics, count_for_fill, drop_poses, mean_shadow_area_m2, settle
+from warpick.piles import (PileConfig, PileStatistics, count_for_fill, drop_poses, hull_shadow_area_m2,
+                           mean_shadow_area_m2, settle)
 from warpick.scene import Scene
 from warpick.tray import Tray
 
@@ -79,14 +80,44 @@ def test_bad_pile_configs_are_named():
         count_for_fill([], -1.0)
 
 
+def _union_area_m2(vertices_2d: np.ndarray, faces: np.ndarray, pixel_m: float = 0.0002) -> float:
+    """Brute force: the area of the union of 2-D triangles, by point-in-triangle tests on a fine grid."""
+    lo, hi = vertices_2d.min(axis=0), vertices_2d.max(axis=0)
+    xs = np.arange(lo[0], hi[0], pixel_m) + pixel_m / 2
+    ys = np.arange(lo[1], hi[1], pixel_m) + pixel_m / 2
+    gx, gy = np.meshgrid(xs, ys)
+    points = np.column_stack([gx.ravel(), gy.ravel()])
+    covered = np.zeros(len(points), dtype=bool)
+    for a, b, c in vertices_2d[faces]:
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        if abs(d) < 1e-14:
+            continue
+        u = ((b[0] - points[:, 0]) * (c[1] - points[:, 1]) - (b[1] - points[:, 1]) * (c[0] - points[:, 0])) / d
+        v = ((c[0] - points[:, 0]) * (a[1] - points[:, 1]) - (c[1] - points[:, 1]) * (a[0] - points[:, 0])) / d
+        covered |= (u >= 0) & (v >= 0) & (u + v <= 1)
+    return covered.sum() * pixel_m * pixel_m
+
+
+def test_rendered_mean_shadow_is_the_average_projection_of_concave_parts(parts):
+    """The rendered shadow against brute-force projections of the exact mesh at the same rotations;
+    for a convex part it is Cauchy's (the hull's area / 4), for an L-bracket less."""
+    part = parts["l_bracket"]
+    rotations = Rotation.random(16, random_state=3)
+    vertices = np.asarray(part.mesh.vertices)
+    reference = np.mean([_union_area_m2(r.apply(vertices)[:, :2], np.asarray(part.mesh.faces)) for r in rotations])
+    assert mean_shadow_area_m2(part, orientations=16, seed=3) == pytest.approx(reference, rel=0.02)
+    assert mean_shadow_area_m2(part) < 0.9 * hull_shadow_area_m2(part)
+    assert mean_shadow_area_m2(parts["hex_prism"]) == pytest.approx(hull_shadow_area_m2(parts["hex_prism"]), rel=0.02)
+
+
 def test_mean_shadow_is_the_average_projection(parts):
-    """Cauchy's formula against brute force: project the hull at many random orientations."""
+    """Cauchy's formula for the hull against brute force: project the hull at many random orientations."""
     for name in ("hex_prism", "l_bracket"):
         part = parts[name]
         vertices = np.asarray(part.mesh.convex_hull.vertices)
         rotations = Rotation.random(800, random_state=0).as_matrix()
         areas = [ConvexHull((vertices @ r.T)[:, :2]).volume for r in rotations]  # 2-D "volume" is the area
-        assert mean_shadow_area_m2(part) == pytest.approx(np.mean(areas), rel=0.03)
+        assert hull_shadow_area_m2(part) == pytest.approx(np.mean(areas), rel=0.03)
     tray = Tray()
     n = count_for_fill([parts["hex_prism"]], 1.0, tray=tray)
     assert n * mean_shadow_area_m2(parts["hex_prism"]) == pytest.approx(tray.floor_area_m2, rel=0.02)

@@ -68,12 +68,20 @@ class TrialConfig:
     near_margin_m: float | None = 0.02
     """Simulate only the parts near the gripper: a part stays dynamic when its bounding circle
     comes within this margin [m] of the open fingers' reach; then, following the settled pile's
-    contact graph (``Pile.resting_on``), what rests on those parts (``near_up_hops`` removed) and
-    everything that holds them up (supports of supports, down to the floor) stays too; the rest
+    contact graph, what those parts touch (``Pile.touching``: leaning on them or they on it),
+    what rests on them (``Pile.resting_on``, ``near_up_hops`` removed) and everything that holds
+    them up (supports of supports, down to the floor) stays too; the rest
     are parked out of the scene for the trial. ``None`` simulates every part (see
     ``benchmarks/bench_near_only.py`` for the agreement of the two)."""
     near_up_hops: int = 2
     """How many parts removed, upwards, the near-only rule keeps what rests on the near parts."""
+
+    wake_speed_m_s: float | None = 0.02
+    """The settled pile sleeps: its parts are held at rest (as a real heap stays put) until
+    something touches them faster than this [m/s] or a finger comes near
+    (:meth:`~warpick.scene.Scene.sleep_parts`); what wakes stays awake for the trial. XPBD alone
+    lets a settled heap creep (the median part of a default bin slides 4-5 mm in a trial's 1.3 s).
+    ``None``: every simulated part is awake from the start."""
 
     contact_headroom: float = 1.5
     """The trials' contact buffer holds this many times the settled contacts of the parts a trial
@@ -260,12 +268,15 @@ class TrialRunner:
         gap_across = np.maximum(0.0, np.maximum(lo[:, 1] - half_width, -half_width - hi[:, 1]))
         margin = cfg.near_margin_m
         kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
-        above = pile.resting_on  # above[i, j]: i rests on j
+        above, touching = pile.resting_on, pile.touching  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
             wlo, whi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses)
             touching = ((wlo[:, None] <= whi[None] + 0.001) & (wlo[None] <= whi[:, None] + 0.001)).all(axis=2)
             above = touching & (pile.poses[:, 2][:, None] > pile.poses[:, 2][None, :])
-        above = above & present[:, None] & present[None, :]
+        both = present[:, None] & present[None, :]
+        above = above & both
+        if touching is not None:  # what the near parts lean on, and what leans on them
+            kept = kept | (touching & both & kept[None, :]).any(axis=1)
         for _ in range(cfg.near_up_hops):  # what rests on the kept parts (a lift may carry it)
             kept = kept | (above & kept[None, :]).any(axis=1)
         while True:  # what holds the kept parts up: supports, supports of supports, down to the floor
@@ -330,10 +341,13 @@ class TrialRunner:
         step = 0
         settle_capacity = scene.contact_capacity
         scene.use_contact_capacity(self._contact_capacity(piles, queues))
+        if self.config.wake_speed_m_s is not None:
+            scene.sleep_parts(np.zeros(scene.part_bodies.shape, dtype=bool), wake_speed_m_s=self.config.wake_speed_m_s)
         try:
             yield from self._run(piles, queues, trials, drive, step)
         finally:
             scene.use_contact_capacity(settle_capacity)
+            scene.wake_all()
 
     def _prepare(self, pile: Pile, grasp: Grasp, points: np.ndarray) -> tuple:
         """A queued trial: the grasp, its descent plan, its opening and which parts it simulates."""
@@ -411,6 +425,7 @@ class TrialRunner:
             "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "phase", "phase_time", "blocked", "grip_opening",
             "z_stop", "half_open", "z_at_lift_end")}
         finger_sep = scene.finger_sep.numpy().copy()
+        asleep = scene.asleep.numpy().copy()
         world_sep = scene.world_part_sep.numpy().copy()
         q = scene.state.body_q.numpy().copy()
         qd = scene.state.body_qd.numpy().copy()
@@ -419,6 +434,7 @@ class TrialRunner:
             trials[w] = None
             bodies = scene.part_bodies[w]
             fingers = scene.finger_bodies[w]
+            asleep[bodies] = 0
             if not queues[w]:
                 arrays["phase"][w] = int(PHASE_DONE)
                 q[bodies, :3] = park_positions(w, np.arange(len(bodies)))
@@ -431,6 +447,8 @@ class TrialRunner:
             poses[~kept, :3] = park_positions(w, np.flatnonzero(~kept))
             q[bodies] = poses
             qd[bodies] = 0.0
+            if scene.sleeping:
+                asleep[bodies[kept]] = 1
             arrays["grasp_x"][w], arrays["grasp_y"][w], arrays["grasp_yaw"][w] = grasp.x_m, grasp.y_m, grasp.yaw_rad
             arrays["z_target"][w], arrays["z_tip"][w], arrays["z_stop"][w] = z_target, z_start, z_start
             arrays["phase"][w], arrays["phase_time"][w] = int(PHASE_DESCEND), 0.0
@@ -446,6 +464,7 @@ class TrialRunner:
             getattr(self, name).assign(values)
         scene.finger_sep.assign(finger_sep)
         scene.world_part_sep.assign(world_sep)
+        scene.asleep.assign(asleep)
         scene.state.body_q.assign(wp.array(q, dtype=wp.transform, device=scene.device))
         scene.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=scene.device))
 

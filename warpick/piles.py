@@ -11,8 +11,9 @@
   layer above layer. With few parts it makes a sparse single layer.
 
 **Fill**: :func:`count_for_fill` turns a fill level into a part count: ``fill`` = summed mean
-shadow area of the parts / floor area. A convex body's shadow, averaged over orientations, is a
-quarter of its surface area (Cauchy); for a part, that of its convex hull.
+shadow area of the parts / floor area, the shadow rendered from the exact mesh at random
+orientations (:func:`mean_shadow_area_m2`). A convex body's mean shadow is a quarter of its
+surface area (Cauchy); a concave part's is less than its hull's, and such parts pack closer.
 
 **Pile statistics** (:func:`pile_statistics`, stored in every ``/pile/info``): from the settled
 poses and the exact meshes: the share of parts resting on other parts (lowest point more than
@@ -130,11 +131,55 @@ class Pile:
     that hold up, or lie on, the grasped ones."""
     contact_count: np.ndarray | None = field(default=None, repr=False)
     """Contacts of each part in the settled pile [N] (what a trial's contact buffer is sized from)."""
+    touching: np.ndarray | None = field(default=None, repr=False)
+    """Which parts touch which in the settled pile, [N, N] bool, symmetric, whatever the contact's
+    direction (a part leaning on another touches it): the near-only rule keeps what the grasped
+    parts lean on and what leans on them."""
 
 
-def mean_shadow_area_m2(part: Part) -> float:
-    """Mean area of the part's top-down shadow over random orientations [m^2] (hull area / 4)."""
+def hull_shadow_area_m2(part: Part) -> float:
+    """Mean area of the part's convex hull's shadow over orientations [m^2]: its area / 4 (Cauchy)."""
     return float(part.mesh.convex_hull.area) / 4.0
+
+
+_SHADOWS: dict[tuple, float] = {}
+
+
+def mean_shadow_area_m2(part: Part, *, orientations: int = 64, pixel_m: float = 0.0005, seed: int = 0) -> float:
+    """Mean area of the part's top-down shadow over random orientations [m^2].
+
+    Rendered: ``orientations`` copies of the exact mesh, each turned by a seeded uniformly random
+    rotation, laid out apart and seen from above at ``pixel_m`` pixels (the pile statistics' id
+    render). A concave part (a bracket, a ring, a nut) casts less shadow than its convex hull,
+    whose mean shadow is its area / 4 (:func:`hull_shadow_area_m2`), and packs closer; for a convex
+    part the two agree. Cached per mesh.
+    """
+    import hashlib
+
+    from scipy.spatial.transform import Rotation
+
+    from .camera import DepthRenderer, OrthoCamera
+
+    mesh = part.mesh
+    key = (hashlib.sha1(np.ascontiguousarray(mesh.vertices).tobytes() + np.ascontiguousarray(mesh.faces).tobytes())
+           .hexdigest(), orientations, pixel_m, seed)
+    if key not in _SHADOWS:
+        centre = np.array(mesh.bounding_box.centroid, dtype=float)
+        radius = float(np.linalg.norm(np.asarray(mesh.vertices) - centre, axis=1).max())
+        side = int(np.ceil(np.sqrt(orientations)))
+        spacing = 2.0 * radius + 4.0 * pixel_m
+        rotations = Rotation.random(orientations, random_state=seed)
+        k = np.arange(orientations)
+        grid = np.column_stack([(k % side - (side - 1) / 2) * spacing, (k // side - (side - 1) / 2) * spacing,
+                                np.zeros(orientations)])
+        local = np.hstack([grid - rotations.apply(centre), rotations.as_quat()])  # each copy centred on its cell
+        pixels = int(np.ceil(side * spacing / pixel_m)) + 2
+        camera = OrthoCamera(pixels, pixels, pixel_m, position_m=(0.0, 0.0, radius + 1.0))
+        renderer = DepthRenderer(camera, [mesh], np.zeros(orientations, dtype=int), instance_local=local)
+        _, ids = renderer.render(ids=True)
+        areas = np.bincount(ids[ids >= 0], minlength=orientations) * pixel_m**2
+        _SHADOWS[key] = float(areas.mean())
+    return _SHADOWS[key]
 
 
 def count_for_fill(parts: Sequence[Part], fill: float, *, tray: Tray = Tray()) -> int:
@@ -350,10 +395,11 @@ def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float
     ok_poses = np.stack([p.poses if np.isfinite(p.poses).all() else np.tile([0, 0, -50.0, 0, 0, 0, 1], (n, 1))
                          for p in piles])
     scene.set_part_poses(ok_poses, parked=~present)
-    resting, contact_count = scene.contact_graph()
+    resting, contact_count, touching = scene.contact_graph()
     for w, p in enumerate(piles):
         p.resting_on = resting[w] & present[w][:, None] & present[w][None, :]
         p.contact_count = contact_count[w]
+        p.touching = touching[w] & present[w][:, None] & present[w][None, :]
         if p.ok and not present[w].any() and p.spilled:
             p.ok, p.reason = False, f"every part ({p.spilled}) fell out of the bin"
         if p.ok and p.min_separation_m < -config.penetration_m:

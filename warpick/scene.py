@@ -158,7 +158,7 @@ class Scene:
         meshes = {}
         for k, t in enumerate(self.part_types):
             part = self.parts[t]
-            body = world.add_body(xform=wp.transform((0.3 * k, 0.0, 2.0), wp.quat_identity()), label=f"part{k}")
+            body = world.add_link(xform=wp.transform((0.3 * k, 0.0, 2.0), wp.quat_identity()), label=f"part{k}")
             if t not in meshes:
                 meshes[t] = newton.Mesh(part.mesh.vertices.astype(np.float32), part.mesh.faces.astype(np.int32).ravel())
             visual_cfg = cfg(density=part.density_kg_m3, has_shape_collision=False, has_particle_collision=False)
@@ -174,7 +174,7 @@ class Scene:
                     world.add_shape_convex_hull(body, mesh=hull, cfg=proxy_cfg)
         g = self.gripper
         for side in range(2):
-            body = world.add_body(
+            body = world.add_link(
                 xform=wp.transform(tuple(FINGER_PARK_POSES[side, :3]), wp.quat_identity()), is_kinematic=True,
                 label=f"finger{side}",
             )
@@ -216,6 +216,31 @@ class Scene:
         self.finger_sep = wp.zeros(self.finger_bodies.size, dtype=float)
         self.world_part_sep = wp.zeros(self.world_count, dtype=float)
         self.body_world = model.body_world
+        self._build_sleep()
+
+    def _build_sleep(self) -> None:
+        """Arrays for sleeping parts (``kernels/sleep.py``) and the fingers' tray touches."""
+        wp = self.wp
+        model, g = self.model, self.gripper
+        sleeps = np.zeros(model.body_count, dtype=np.int32)
+        sleeps[self.part_bodies.ravel()] = 1
+        radius = np.zeros(model.body_count, dtype=np.float32)
+        radius[self.part_bodies] = [float(np.linalg.norm(pts, axis=1).max()) for pts in
+                                    (self.proxy_points[t] for t in self.part_types)]
+        first_box = np.full(model.body_count, -1, dtype=np.int32)
+        first_box[self.part_bodies] = self.finger_bodies[:, :1]
+        half = np.array([g.finger_thickness_m, g.finger_width_m, g.finger_length_m], dtype=np.float32) / 2
+        self._sleeps = wp.array(sleeps, dtype=wp.int32)
+        self.asleep = wp.zeros(model.body_count, dtype=wp.int32)
+        """1 for a part held at rest until disturbed (:meth:`sleep_parts`)."""
+        self.sleeping = False
+        self._body_radius = wp.array(radius, dtype=float)
+        self._first_box = wp.array(first_box, dtype=wp.int32)
+        self._box_half = wp.array(np.stack([half, half]), dtype=wp.vec3)
+        fingers = self.finger_bodies.ravel().astype(np.int32)
+        self._finger_body = wp.array(fingers, dtype=wp.int32)
+        self._finger_half = wp.array(np.tile(half, (len(fingers), 1)), dtype=wp.vec3)
+        self._finger_slot = wp.array(np.arange(len(fingers), dtype=np.int32), dtype=wp.int32)
 
     # --- stepping ----------------------------------------------------------------------------
 
@@ -230,8 +255,11 @@ class Scene:
 
         capacity = int(capacity)
         if capacity not in self._buffers:
+            # Pairs of immovable bodies (sleeping parts, the tray, the kinematic fingers) are not
+            # collided; the fingers' touches of the tray are found by ``kernels/sleep.py``.
             pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=capacity,
-                                                broad_phase=self.solver_config.broad_phase)
+                                                broad_phase=self.solver_config.broad_phase,
+                                                include_static_kinematic_pairs=False)
             self._buffers[capacity] = (pipeline, pipeline.contacts())
         self.pipeline, self.contacts = self._buffers[capacity]
         self.contact_capacity = capacity
@@ -247,11 +275,18 @@ class Scene:
         """One physics step of every world: ``before_collide(state)``, contacts, separations, solve."""
         from .kernels.contact import contact_separations
 
+        from .kernels.sleep import box_tray_separations, wake_near_boxes, wake_on_contact
+
         wp = self.wp
         state = self.state
         state.clear_forces()
         if before_collide is not None:
             before_collide(state)
+        if self.sleeping:
+            wp.launch(wake_near_boxes, dim=self.model.body_count,
+                      inputs=[state.body_q, self._body_radius, self._first_box, 2, self._box_half,
+                              self.solver_config.rigid_gap_m], outputs=[self.asleep], device=self.device)
+            self._apply_sleep(state)
         self.pipeline.collide(state, self.contacts)
         self.reset_separations(fingers=True)
         c = self.contacts
@@ -264,15 +299,66 @@ class Scene:
             outputs=[self.finger_sep, self.world_part_sep],
             device=self.device,
         )
+        t = self.tray
+        wp.launch(box_tray_separations, dim=len(self.finger_bodies.ravel()),
+                  inputs=[state.body_q, self._finger_body, self._finger_half, self._finger_slot, t.inner_x_m / 2,
+                          t.inner_y_m / 2, t.wall_height_m], outputs=[self.finger_sep], device=self.device)
         self.solver.step(state, self._next, self.control, self.contacts, self.solver_config.dt_s)
         self.state, self._next = self._next, state
+        if self.sleeping:
+            wp.launch(wake_on_contact, dim=c.rigid_contact_max,
+                      inputs=[c.rigid_contact_count, c.rigid_contact_shape0, c.rigid_contact_shape1,
+                              c.rigid_contact_point0, c.rigid_contact_point1, self.model.shape_body, self.state.body_q,
+                              self.state.body_qd, self.model.body_com, self.wake_speed_m_s],
+                      outputs=[self.asleep], device=self.device)
 
-    def contact_graph(self, *, tolerance_m: float = 0.0005, min_normal_z: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    # --- sleeping parts ----------------------------------------------------------------------
+
+    wake_speed_m_s: float = 0.02
+    """A sleeping part wakes when something touches it faster than this [m/s] (``kernels/sleep.py``)."""
+
+    def sleep_parts(self, asleep: np.ndarray, *, wake_speed_m_s: float | None = None) -> None:
+        """Hold the parts marked in ``asleep`` ([W, N] bool) at rest until something disturbs them.
+
+        A sleeping part is a kinematic body at zero velocity: it neither creeps nor costs contacts
+        with other sleeping parts or the tray. It wakes, for good, when an awake body touches it
+        faster than ``wake_speed_m_s`` [m/s] or a finger comes within the rigid gap of its bounding
+        sphere (``kernels/sleep.py``). :meth:`wake_all` ends sleeping.
+        """
+        a = np.asarray(asleep, dtype=bool).reshape(self.part_bodies.shape)
+        if wake_speed_m_s is not None:
+            if wake_speed_m_s <= 0.0:
+                raise WarpickError(f"wake speed must be > 0 m/s, got {wake_speed_m_s}")
+            self.wake_speed_m_s = float(wake_speed_m_s)
+        flags = np.zeros(self.model.body_count, dtype=np.int32)
+        flags[self.part_bodies.ravel()] = a.ravel()
+        self.asleep.assign(flags)
+        self.sleeping = True
+        self._apply_sleep(self.state)
+
+    def wake_all(self) -> None:
+        """Every part dynamic again (and no sleeping from now on)."""
+        self.asleep.zero_()
+        self._apply_sleep(self.state)
+        self.sleeping = False
+
+    def _apply_sleep(self, state) -> None:
+        import newton
+
+        from .kernels.sleep import apply_sleep
+
+        self.wp.launch(apply_sleep, dim=self.model.body_count, inputs=[self.asleep, self._sleeps],
+                       outputs=[self.model.body_flags, state.body_qd], device=self.device)
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_PROPERTIES)
+
+    def contact_graph(self, *, tolerance_m: float = 0.0005,
+                      min_normal_z: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which parts rest on which in the current state, and how many contacts each part has.
 
         Returns ``resting_on`` [W, N, N] bool (``[w, i, j]``: part i rests on part j) and
         ``contact_count`` [W, N] (contacts in the buffer, speculative ones included, that involve
-        the part). Part i rests on part j when some pair of their collision shapes is closer than
+        the part), and ``touching`` [W, N, N] bool (symmetric: some pair of their collision shapes is
+        closer than ``tolerance_m``, whatever the normal). Part i rests on part j when some pair of their collision shapes is closer than
         ``tolerance_m`` [m] (signed separation, as in ``kernels/contact.py``) with a contact normal
         within 60 degrees of vertical (``|n_z| >= min_normal_z``), i above; side contacts are not
         support. The tray and the fingers are not parts.
@@ -285,7 +371,7 @@ class Scene:
         out = np.zeros((self.world_count, n, n), dtype=bool)
         counts = np.zeros((self.world_count, n), dtype=np.int64)
         if count == 0:
-            return out, counts
+            return out, counts, out.copy()
         s0, s1 = c.rigid_contact_shape0.numpy()[:count], c.rigid_contact_shape1.numpy()[:count]
         shape_body = self.model.shape_body.numpy()
         b0, b1 = shape_body[s0], shape_body[s1]
@@ -302,12 +388,16 @@ class Scene:
         for b in (b0, b1):
             mine = (b >= 0) & (body_part[np.maximum(b, 0)] >= 0)
             np.add.at(counts, (body_world[b[mine]], body_part[b[mine]]), 1)
-        ok = (s0 >= 0) & (s1 >= 0) & (b0 >= 0) & (b1 >= 0) & (sep < tolerance_m) & (np.abs(nz) >= min_normal_z)
-        ok &= (body_part[np.maximum(b0, 0)] >= 0) & (body_part[np.maximum(b1, 0)] >= 0) & (b0 != b1)
+        near = (s0 >= 0) & (s1 >= 0) & (b0 >= 0) & (b1 >= 0) & (sep < tolerance_m) & (b0 != b1)
+        near &= (body_part[np.maximum(b0, 0)] >= 0) & (body_part[np.maximum(b1, 0)] >= 0)
+        touching = np.zeros_like(out)
+        w, i, j = body_world[b0[near]], body_part[b0[near]], body_part[b1[near]]
+        touching[w, i, j] = touching[w, j, i] = True
+        ok = near & (np.abs(nz) >= min_normal_z)
         w, i, j, up = body_world[b0[ok]], body_part[b0[ok]], body_part[b1[ok]], nz[ok] > 0
         out[w[up], j[up], i[up]] = True  # 1 lies above 0: 1 rests on 0
         out[w[~up], i[~up], j[~up]] = True
-        return out, counts
+        return out, counts, touching
 
     # --- poses -------------------------------------------------------------------------------
 
