@@ -2,7 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/bench_near_only.py [--piles 16] [--trials-per-pile 32]
 
-Settles the same default stacked bins of the five-part mix once (the default fill: 69 parts),
+Settles the same default stacked bins of the five-part mix once (the default fill: 74 parts),
 then runs every trial twice from the same settled state:
 with ``TrialConfig.near_margin_m`` at its default (far parts parked) and with ``None`` (every
 part dynamic). Prints, last, one JSON line: the share of trials whose success label and kind

@@ -2,7 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/bench_sim.py [--piles 32] [--trials-per-pile 20] [--worlds 32] [--parts-per-pile N]
 
-Generates the default stacked bins of five bundled parts (the default fill: 69 parts; box proxies,
+Generates the default stacked bins of five bundled parts (the default fill: 74 parts; box proxies,
 2 ms steps) with one worker (one core), then times one reference pile settling alone. Prints,
 last, one JSON line: trials and successes per core-hour beside the pile statistics of the same
 run, the time split (settle, render, stats, pick, write), wall-s per simulated s of the
