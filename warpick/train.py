@@ -197,7 +197,12 @@ def run_cli(args: list[str] | None = None):
         def after_fit(self):
             # With a held-out test set, report Table II on it with the best checkpoint right away.
             if self.datamodule.hparams.test_paths and not self.trainer.interrupted:
-                self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best")
+                best = getattr(self.trainer.checkpoint_callback, "best_model_path", "")
+                if not best:  # the monitored metric was never logged: no "best" to load
+                    print("warpick-train: no best checkpoint (the validation piles gave no monitored metric; "
+                          f"{len(self.datamodule.val_indices)} validation samples after balancing): "
+                          "testing the last weights", flush=True)
+                self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best" if best else None)
 
     return CLI(GraspModule, GraspDataModule, args=args, save_config_kwargs={"overwrite": True})
 
