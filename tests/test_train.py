@@ -248,3 +248,24 @@ def test_ddp_on_two_cpu_processes(tmp_path):
     assert (run / "checkpoints" / "last.ckpt").exists()
     table = json.loads((run / "table_ii.json").read_text())["ours"]
     assert table["TP"] + table["FP"] + table["FN"] + table["TN"] == 20  # the whole test set, summed over ranks
+
+
+def test_fit_without_a_best_checkpoint_tests_the_last_weights(tmp_path, monkeypatch, capsys):
+    """Validation piles of one class leave nothing after balancing: no val metric, no "best"."""
+    import warpick.data as data
+
+    original = data.balance
+    calls = []
+
+    def no_validation(indices, labels, seed):
+        calls.append(seed)
+        return indices[:0] if len(calls) == 2 else original(indices, labels, seed)  # the second: validation
+
+    monkeypatch.setattr(data, "balance", no_validation)
+    shard, test = write_shard(tmp_path / "a.mcap"), write_shard(tmp_path / "t.mcap", piles=2, prefix="t")
+    main(["fit", "--config", str(ROOT / "configs" / "cpu-small.yaml"), f"--data.paths=[{shard}]",
+          f"--data.test_paths=[{test}]", "--trainer.max_steps=1", "--trainer.logger=false",
+          f"--trainer.default_root_dir={tmp_path / 'run'}", "--data.batch_size=4"])
+    out = capsys.readouterr().out
+    assert "no best checkpoint" in out and "0 validation samples" in out
+    assert "precision" in out  # Table II on the test piles, from the last weights
