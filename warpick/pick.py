@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import WarpickError
 from .piles import Pile, posed_bounds
-from .scene import FINGER_PARK_POSES, Scene, park_positions
+from .scene import FINGER_PARK_POSES, WAKE_SPEED_M_S, Scene, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
 
@@ -76,7 +76,7 @@ class TrialConfig:
     near_up_hops: int = 2
     """How many parts removed, upwards, the near-only rule keeps what rests on the near parts."""
 
-    wake_speed_m_s: float | None = 0.02
+    wake_speed_m_s: float | None = WAKE_SPEED_M_S
     """The settled pile sleeps: its parts are held at rest (as a real heap stays put) until
     something touches them faster than this [m/s] or a finger comes near
     (:meth:`~warpick.scene.Scene.sleep_parts`); what wakes stays awake for the trial. XPBD alone
@@ -243,7 +243,6 @@ class TrialRunner:
             self.lift_end_flag = wp.zeros(n, dtype=wp.int32)
             self.z_stop = f()
             self.half_open = wp.zeros(2 * n, dtype=float)
-            self.finger_body = wp.array(scene.finger_bodies.ravel().astype(np.int32), dtype=wp.int32)
             self.z_at_lift_end = wp.zeros(scene.model.body_count, dtype=float)
 
     def _near_parts(self, pile: Pile, grasp: Grasp, opening: float, z_target_m: float) -> np.ndarray:
@@ -328,7 +327,7 @@ class TrialRunner:
             raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
         queues = [[self._prepare(p, g, pts) for g in gs] if p.ok else [] for p, gs, pts in zip(piles, grasps, points)]
         trials = [None] * n  # per world: dict of the running trial, or None
-        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, self.finger_body, self.grasp_x, self.grasp_y,
+        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, scene.finger_body, self.grasp_x, self.grasp_y,
                   self.grasp_yaw, self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
                   self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop]
 

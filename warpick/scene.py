@@ -28,6 +28,9 @@ FINGER_PARK_Z_M = 1.0
 FINGER_PARK_POSES = np.array([[0.0, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1], [0.1, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1]])
 """Poses of a world's two idle fingers [m, xyzw]."""
 
+WAKE_SPEED_M_S = 0.02
+"""A sleeping part wakes when something touches it faster than this [m/s] (``kernels/sleep.py``)."""
+
 
 def park_positions(world: int, part_index: np.ndarray) -> np.ndarray:
     """Where parts wait out of the scene [m]: 50 m below the tray, 0.5 m apart, touching nothing."""
@@ -234,11 +237,14 @@ class Scene:
         self.asleep = wp.zeros(model.body_count, dtype=wp.int32)
         """1 for a part held at rest until disturbed (:meth:`sleep_parts`)."""
         self.sleeping = False
+        self.wake_speed_m_s = WAKE_SPEED_M_S
+        """What wakes a sleeping part [m/s] (:meth:`sleep_parts`)."""
         self._body_radius = wp.array(radius, dtype=float)
         self._first_box = wp.array(first_box, dtype=wp.int32)
         self._box_half = wp.array(np.stack([half, half]), dtype=wp.vec3)
         fingers = self.finger_bodies.ravel().astype(np.int32)
-        self._finger_body = wp.array(fingers, dtype=wp.int32)
+        self.finger_body = wp.array(fingers, dtype=wp.int32)
+        """Body index of each finger slot (world * 2 + side), on the device."""
         self._finger_half = wp.array(np.tile(half, (len(fingers), 1)), dtype=wp.vec3)
         self._finger_slot = wp.array(np.arange(len(fingers), dtype=np.int32), dtype=wp.int32)
 
@@ -301,7 +307,7 @@ class Scene:
         )
         t = self.tray
         wp.launch(box_tray_separations, dim=len(self.finger_bodies.ravel()),
-                  inputs=[state.body_q, self._finger_body, self._finger_half, self._finger_slot, t.inner_x_m / 2,
+                  inputs=[state.body_q, self.finger_body, self._finger_half, self._finger_slot, t.inner_x_m / 2,
                           t.inner_y_m / 2, t.wall_height_m], outputs=[self.finger_sep], device=self.device)
         self.solver.step(state, self._next, self.control, self.contacts, self.solver_config.dt_s)
         self.state, self._next = self._next, state
@@ -314,10 +320,7 @@ class Scene:
 
     # --- sleeping parts ----------------------------------------------------------------------
 
-    wake_speed_m_s: float = 0.02
-    """A sleeping part wakes when something touches it faster than this [m/s] (``kernels/sleep.py``)."""
-
-    def sleep_parts(self, asleep: np.ndarray, *, wake_speed_m_s: float | None = None) -> None:
+    def sleep_parts(self, asleep: np.ndarray, *, wake_speed_m_s: float = WAKE_SPEED_M_S) -> None:
         """Hold the parts marked in ``asleep`` ([W, N] bool) at rest until something disturbs them.
 
         A sleeping part is a kinematic body at zero velocity: it neither creeps nor costs contacts
@@ -326,10 +329,9 @@ class Scene:
         sphere (``kernels/sleep.py``). :meth:`wake_all` ends sleeping.
         """
         a = np.asarray(asleep, dtype=bool).reshape(self.part_bodies.shape)
-        if wake_speed_m_s is not None:
-            if wake_speed_m_s <= 0.0:
-                raise WarpickError(f"wake speed must be > 0 m/s, got {wake_speed_m_s}")
-            self.wake_speed_m_s = float(wake_speed_m_s)
+        if not wake_speed_m_s > 0.0:
+            raise WarpickError(f"wake speed must be > 0 m/s, got {wake_speed_m_s}")
+        self.wake_speed_m_s = float(wake_speed_m_s)
         flags = np.zeros(self.model.body_count, dtype=np.int32)
         flags[self.part_bodies.ravel()] = a.ravel()
         self.asleep.assign(flags)
@@ -358,8 +360,8 @@ class Scene:
         Returns ``resting_on`` [W, N, N] bool (``[w, i, j]``: part i rests on part j) and
         ``contact_count`` [W, N] (contacts in the buffer, speculative ones included, that involve
         the part), and ``touching`` [W, N, N] bool (symmetric: some pair of their collision shapes is
-        closer than ``tolerance_m``, whatever the normal). Part i rests on part j when some pair of their collision shapes is closer than
-        ``tolerance_m`` [m] (signed separation, as in ``kernels/contact.py``) with a contact normal
+        closer than ``tolerance_m``, whatever the normal). Part i rests on part j when some pair of
+        their collision shapes is closer than ``tolerance_m`` [m] (signed separation, as in ``kernels/contact.py``) with a contact normal
         within 60 degrees of vertical (``|n_z| >= min_normal_z``), i above; side contacts are not
         support. The tray and the fingers are not parts.
         """
