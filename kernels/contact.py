@@ -1,4 +1,4 @@
-"""Signed separations from Newton's contact list: finger touches and deep penetrations.
+"""Signed separations from Newton's contact list: gripper touches and deep penetrations.
 
 Newton's list holds speculative pairs inside the rigid gap too, so "a contact exists" is not
 "touching": the separation ``n . (p1 - p0) - margin0 - margin1`` [m] (positive apart) is.
@@ -24,12 +24,13 @@ def contact_separations(
     shape_part: wp.array(dtype=wp.int32),
     shape_world: wp.array(dtype=wp.int32),
     # Out:
-    finger_sep_out: wp.array(dtype=float),
+    gripper_sep_out: wp.array(dtype=float),
     world_part_sep_out: wp.array(dtype=float),
 ):
-    """Per finger slot: least separation to anything. Per world: least part-part/part-tray separation.
+    """Per gripper slot: least separation to anything. Per world: least part-part/part-tray separation.
 
-    ``shape_finger[s]`` is the finger slot (world * 2 + side) of a finger shape, else -1;
+    ``shape_finger[s]`` is the gripper slot (``kernels/gripper.py``: world * 3 + 0, 1 the fingers,
+    + 2 the palm) of a gripper shape, else -1;
     ``shape_part[s]`` is 1 for a part's collision shape. Outputs must be filled with a large value.
     """
     i = wp.tid()
@@ -50,9 +51,11 @@ def contact_separations(
     sep = wp.dot(normal[i], p1 - p0) - margin0[i] - margin1[i]
     f0 = shape_finger[s0]
     f1 = shape_finger[s1]
+    if f0 >= 0 and f1 >= 0:
+        return  # the gripper against itself (its fingers nearly closed)
     if f0 >= 0:
-        wp.atomic_min(finger_sep_out, f0, sep)
+        wp.atomic_min(gripper_sep_out, f0, sep)
     if f1 >= 0:
-        wp.atomic_min(finger_sep_out, f1, sep)
+        wp.atomic_min(gripper_sep_out, f1, sep)
     if f0 < 0 and f1 < 0 and (shape_part[s0] == 1 or shape_part[s1] == 1):
         wp.atomic_min(world_part_sep_out, shape_world[s0], sep)

@@ -1,9 +1,15 @@
-"""Parallel-jaw gripper: a per-world state machine that drives two kinematic finger bodies.
+"""Parallel-jaw gripper: a per-world state machine driving a kinematic palm and two dynamic fingers.
 
-Phases: descend vertically to a target height (stop early when a finger touches something),
-close each finger until it touches, then press each finger ``squeeze_m`` into what it touches
-(and keep it there, like a force-limited gripper) while squeezing, lifting and holding; done. Everything runs
-on the device, one thread per world, so no host round trip is needed between steps.
+The palm is moved kinematically (the robot): it descends vertically to a target height (stopping
+early when a finger or the palm touches something), waits while the fingers close and squeeze,
+lifts with a bounded acceleration, and holds. The fingers are dynamic bodies on prismatic joints
+of the palm (coupled by a mimic relation in ``parallel`` closing); each is driven by a velocity
+loop whose force along the closing axis never exceeds the grip force: it closes at the closing
+speed in free space and presses with at most ``grip_force_n`` once it meets resistance. Everything
+runs on the device, one thread per world, so no host round trip is needed between steps.
+
+Separation slots per world (``sep``): ``3 w + 0`` and ``3 w + 1`` the fingers (side +1, -1),
+``3 w + 2`` the palm.
 """
 
 import warp as wp
@@ -15,32 +21,46 @@ PHASE_LIFT = wp.constant(3)
 PHASE_HOLD = wp.constant(4)
 PHASE_DONE = wp.constant(5)
 
+BLOCKED_FINGER = wp.constant(1)
+BLOCKED_PALM = wp.constant(2)
+
 
 @wp.struct
 class GripperParams:
     finger_thickness_m: float  # along the closing axis
-    finger_width_m: float  # across it
     finger_length_m: float  # vertical
+    max_opening_m: float
+    palm_height_m: float
+    finger_mass_kg: float
+    grip_force_n: float  # per finger, the force limit
+    force_rise_s: float  # time for a stalled finger's force to rise to the limit
+    independent: int  # 1: each finger stops at its own first touch until both touch
     descend_speed_m_s: float
     close_speed_m_s: float
     lift_speed_m_s: float
-    touch_tol_m: float  # a finger "touches" below this separation
-    squeeze_m: float  # contact depth each finger keeps once both touch
+    lift_accel_m_s2: float
+    touch_tol_m: float  # a finger or the palm "touches" below this separation
+    closed_tol_m: float  # a finger this close to its stop has closed on nothing
     squeeze_hold_s: float
-    squeeze_timeout_s: float
-    grip_time_constant_s: float  # of the finger's approach to its contact depth
     lift_m: float
     hold_s: float
     close_timeout_s: float
 
 
 @wp.func
-def _finger_pose(x: float, y: float, yaw: float, z_tip: float, half_open: float, side: float, p: GripperParams):
-    c = wp.cos(yaw)
-    s = wp.sin(yaw)
-    r = side * (half_open + 0.5 * p.finger_thickness_m)
-    pos = wp.vec3(x + r * c, y + r * s, z_tip + 0.5 * p.finger_length_m)
+def palm_pose(x: float, y: float, yaw: float, z_tip: float, p: GripperParams):
+    """The palm's pose [m] for finger tips at ``z_tip``: its box sits on the fingers' tops."""
+    pos = wp.vec3(x, y, z_tip + p.finger_length_m + 0.5 * p.palm_height_m)
     return wp.transform(pos, wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw))
+
+
+@wp.func
+def _servo(v_cmd: float, v: float, integral: float, p: GripperParams, dt: float):
+    """A force-limited velocity loop: (new integral, force) [N] for command and speed [m/s]."""
+    gain = p.grip_force_n / (p.close_speed_m_s * p.force_rise_s)
+    i = wp.clamp(integral + gain * (v_cmd - v) * dt, -p.grip_force_n, p.grip_force_n)
+    f = wp.clamp(i + p.finger_mass_kg * (v_cmd - v) / dt, -p.grip_force_n, p.grip_force_n)
+    return wp.vec2(i, f)
 
 
 @wp.kernel
@@ -48,43 +68,63 @@ def gripper_step(
     # In:
     params: GripperParams,
     dt: float,
-    finger_sep: wp.array(dtype=float),
+    sep: wp.array(dtype=float),
+    palm_body: wp.array(dtype=wp.int32),
     finger_body: wp.array(dtype=wp.int32),
     grasp_x: wp.array(dtype=float),
     grasp_y: wp.array(dtype=float),
     grasp_yaw: wp.array(dtype=float),
     z_target: wp.array(dtype=float),
-    # In/out (per world, fingers per world * 2 + side):
+    # In/out (per world; per finger slot world * 2 + side index):
     phase: wp.array(dtype=wp.int32),
     phase_time: wp.array(dtype=float),
     z_tip: wp.array(dtype=float),
-    half_open: wp.array(dtype=float),
+    vz_palm: wp.array(dtype=float),
     z_lift_end: wp.array(dtype=float),
     blocked: wp.array(dtype=wp.int32),
     grip_opening: wp.array(dtype=float),
     lift_end_flag: wp.array(dtype=wp.int32),
     z_stop: wp.array(dtype=float),
+    force_integral: wp.array(dtype=float),
     # Out:
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
+    body_f: wp.array(dtype=wp.spatial_vector),
 ):
     w = wp.tid()
     ph = phase[w]
+    if ph == PHASE_DONE:
+        return
     t = phase_time[w] + dt
     z = z_tip[w]
     vz = float(0.0)
-    ho0 = half_open[2 * w]
-    ho1 = half_open[2 * w + 1]
-    v0 = float(0.0)  # inward speed of finger 0 and 1 [m/s]
-    v1 = float(0.0)
-    touch0 = finger_sep[2 * w] < params.touch_tol_m
-    touch1 = finger_sep[2 * w + 1] < params.touch_tol_m
+    yaw = grasp_yaw[w]
+    axis = wp.vec3(wp.cos(yaw), wp.sin(yaw), 0.0)
+    pb = palm_body[w]
+    palm_pos = wp.transform_get_translation(body_q[pb])
+    palm_v = wp.spatial_top(body_qd[pb])
+    b0 = finger_body[2 * w]
+    b1 = finger_body[2 * w + 1]
+    # Each finger's half opening (inner face to the centre) and closing speed [m, m/s].
+    half_t = 0.5 * params.finger_thickness_m
+    ho0 = wp.dot(wp.transform_get_translation(body_q[b0]) - palm_pos, axis) - half_t
+    ho1 = -wp.dot(wp.transform_get_translation(body_q[b1]) - palm_pos, axis) - half_t
+    v0 = -wp.dot(wp.spatial_top(body_qd[b0]) - palm_v, axis)
+    v1 = wp.dot(wp.spatial_top(body_qd[b1]) - palm_v, axis)
+    touch0 = sep[3 * w] < params.touch_tol_m
+    touch1 = sep[3 * w + 1] < params.touch_tol_m
+    touch_palm = sep[3 * w + 2] < params.touch_tol_m
     lift_end_flag[w] = 0
     next_ph = ph
+    cmd0 = float(0.0)  # commanded closing speed of each finger [m/s]
+    cmd1 = float(0.0)
 
     if ph == PHASE_DESCEND:
-        if (touch0 or touch1) and z > z_target[w] + 0.001:
-            blocked[w] = 1
+        if (touch0 or touch1 or touch_palm) and z > z_target[w] + 0.001:
+            if touch_palm:
+                blocked[w] = BLOCKED_PALM
+            else:
+                blocked[w] = BLOCKED_FINGER
             next_ph = PHASE_CLOSE
         elif z - params.descend_speed_m_s * dt <= z_target[w]:
             vz = (z_target[w] - z) / dt
@@ -94,49 +134,56 @@ def gripper_step(
             vz = -params.descend_speed_m_s
             z = z + vz * dt
     elif ph == PHASE_CLOSE:
-        step = params.close_speed_m_s * dt
-        if not touch0 and ho0 > 0.0:
-            v0 = wp.min(params.close_speed_m_s, ho0 / dt)
-        if not touch1 and ho1 > 0.0:
-            v1 = wp.min(params.close_speed_m_s, ho1 / dt)
+        cmd0 = params.close_speed_m_s
+        cmd1 = params.close_speed_m_s
+        if params.independent == 1 and not (touch0 and touch1):
+            if touch0:
+                cmd0 = 0.0
+            if touch1:
+                cmd1 = 0.0
         if touch0 and touch1:
-            grip_opening[w] = ho0 + ho1
-            v0 = 0.0
-            v1 = 0.0
             next_ph = PHASE_SQUEEZE
-        elif (ho0 <= step and ho1 <= step) or t > params.close_timeout_s:
+        elif (ho0 <= params.closed_tol_m and ho1 <= params.closed_tol_m) or t > params.close_timeout_s:
             grip_opening[w] = ho0 + ho1  # closed on nothing (or stalled): lift anyway, a miss
             next_ph = PHASE_LIFT
             z_lift_end[w] = z + params.lift_m
     elif ph == PHASE_SQUEEZE:
-        # Lift once both fingers press at least half the contact depth (the grip has settled),
-        # or at the timeout: XPBD's friction moves a part at most mu x the contact correction a step.
-        pressed = finger_sep[2 * w] < -0.5 * params.squeeze_m and finger_sep[2 * w + 1] < -0.5 * params.squeeze_m
-        if (t > params.squeeze_hold_s and pressed) or t > params.squeeze_timeout_s:
+        cmd0 = params.close_speed_m_s
+        cmd1 = params.close_speed_m_s
+        if t > params.squeeze_hold_s:
+            grip_opening[w] = ho0 + ho1
             next_ph = PHASE_LIFT
             z_lift_end[w] = z + params.lift_m
     elif ph == PHASE_LIFT:
-        vz = wp.min(params.lift_speed_m_s, (z_lift_end[w] - z) / dt)
+        cmd0 = params.close_speed_m_s
+        cmd1 = params.close_speed_m_s
+        left = z_lift_end[w] - z
+        # Accelerate, cruise, brake: no step change of speed (it would shake the part loose).
+        vz = wp.min(wp.min(params.lift_speed_m_s, vz_palm[w] + params.lift_accel_m_s2 * dt),
+                    wp.sqrt(2.0 * params.lift_accel_m_s2 * wp.max(left, 0.0)) + params.lift_accel_m_s2 * dt)
+        vz = wp.min(vz, left / dt)
         z = z + vz * dt
-        if z >= z_lift_end[w] - 1.0e-7:
+        if z >= z_lift_end[w] - 1.0e-6:
             lift_end_flag[w] = 1
             next_ph = PHASE_HOLD
+            vz = 0.0
     elif ph == PHASE_HOLD:
+        cmd0 = params.close_speed_m_s
+        cmd1 = params.close_speed_m_s
         if t > params.hold_s:
             next_ph = PHASE_DONE
-    if ph >= PHASE_SQUEEZE and ph <= PHASE_HOLD:
-        # Grip like a force-limited gripper: keep each finger pressed squeeze_m into what it
-        # touches, so the grip holds while the part turns or settles between the fingers.
-        # Proportional, not bang-bang: a finger rushing in kicks a part out of a corner grasp.
-        e0 = finger_sep[2 * w] + params.squeeze_m
-        e1 = finger_sep[2 * w + 1] + params.squeeze_m
-        if e0 > 0.0 and ho0 > 0.0:
-            v0 = wp.min(wp.min(params.close_speed_m_s, e0 / params.grip_time_constant_s), ho0 / dt)
-        if e1 > 0.0 and ho1 > 0.0:
-            v1 = wp.min(wp.min(params.close_speed_m_s, e1 / params.grip_time_constant_s), ho1 / dt)
 
-    ho0 = ho0 - v0 * dt
-    ho1 = ho1 - v1 * dt
+    s0 = _servo(cmd0, v0, force_integral[2 * w], params, dt)
+    s1 = _servo(cmd1, v1, force_integral[2 * w + 1], params, dt)
+    if ph == PHASE_DESCEND:  # fingers held open in free space
+        s0 = wp.vec2(0.0, 0.0)
+        s1 = wp.vec2(0.0, 0.0)
+    force_integral[2 * w] = s0[0]
+    force_integral[2 * w + 1] = s1[0]
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    body_f[b0] = body_f[b0] + wp.spatial_vector(-s0[1] * axis, zero)
+    body_f[b1] = body_f[b1] + wp.spatial_vector(s1[1] * axis, zero)
+
     if next_ph != ph:
         t = 0.0
         if ph == PHASE_DESCEND:
@@ -144,19 +191,9 @@ def gripper_step(
     phase[w] = next_ph
     phase_time[w] = t
     z_tip[w] = z
-    half_open[2 * w] = ho0
-    half_open[2 * w + 1] = ho1
-
-    yaw = grasp_yaw[w]
-    axis = wp.vec3(wp.cos(yaw), wp.sin(yaw), 0.0)
-    b0 = finger_body[2 * w]
-    b1 = finger_body[2 * w + 1]
-    body_q[b0] = _finger_pose(grasp_x[w], grasp_y[w], yaw, z, ho0, 1.0, params)
-    body_q[b1] = _finger_pose(grasp_x[w], grasp_y[w], yaw, z, ho1, -1.0, params)
-    up = wp.vec3(0.0, 0.0, vz)
-    zero = wp.vec3(0.0, 0.0, 0.0)
-    body_qd[b0] = wp.spatial_vector(up - v0 * axis, zero)
-    body_qd[b1] = wp.spatial_vector(up + v1 * axis, zero)
+    vz_palm[w] = vz
+    body_q[pb] = palm_pose(grasp_x[w], grasp_y[w], yaw, z, params)
+    body_qd[pb] = wp.spatial_vector(wp.vec3(0.0, 0.0, vz), zero)
 
 
 @wp.kernel

@@ -135,7 +135,7 @@ def box_tray_separations(
     # In/out:
     sep_out: wp.array(dtype=float),
 ):
-    """Least separation [m] of each kinematic gripper box from the tray's floor and walls.
+    """Least separation [m] of each gripper box (palm, fingers) from the tray's floor and walls.
 
     Newton does not collide kinematic bodies with static ones once pairs of immovable bodies are
     filtered, so the gripper's touches of the tray are found here: box ``i`` (body

@@ -87,3 +87,19 @@ def test_bad_flags_exit_with_usage(flag, capsys):
 def test_console_script_runs():
     result = subprocess.run([sys.executable, "-m", "warpick.cli", "--version"], capture_output=True, text=True)
     assert result.returncode == 0 and result.stdout.startswith("warpick ")
+
+
+@pytest.mark.parametrize("command", ["simulate", "evaluate"])
+def test_a_bad_gripper_file_is_one_line_and_nothing_is_written(tmp_path, capsys, command):
+    import yaml
+
+    from warpick.gripper import Gripper
+
+    bad = tmp_path / "gripper.yaml"
+    bad.write_text(yaml.safe_dump({**Gripper().to_dict(), "grip_force_n": -5.0}))
+    out = tmp_path / "run.mcap"
+    args = {"simulate": ["--piles", "1", "--out", str(out)], "evaluate": ["--out", str(tmp_path / "loop.json")]}[command]
+    assert main([command, "--parts", str(PARTS / "hex_prism.obj"), "--gripper", str(bad), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"warpick: error: {bad}: ") and "grip_force_n must be a number > 0" in err[0]
+    assert list(tmp_path.iterdir()) == [bad]

@@ -16,6 +16,7 @@ from warpick.camera import OrthoCamera
 from warpick.cli import main
 from warpick.evaluate import ClosedLoopConfig, GraspabilityPolicy, TopMostPolicy, View, closed_loop
 from warpick.experiments import unrealistic_grips
+from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.pick import heights_from_depth
 from warpick.tray import Tray
@@ -62,8 +63,8 @@ def test_policies_face_the_same_trays_and_names_must_differ():
         closed_loop(parts, [TopMostPolicy(), TopMostPolicy()], config, progress=False)
 
 
-def _brute_force_level(policy: GraspabilityPolicy, hz: np.ndarray, level: float, yaw_index: int, row: int,
-                       col: int, wall_m: float) -> float:
+def _brute_force_level(policy: GraspabilityPolicy, gripper: Gripper, opening_m: float, hz: np.ndarray, level: float,
+                       yaw_index: int, row: int, col: int, wall_m: float) -> float:
     """The index at one cell by explicit geometry: every cell's centre tested against the
     closing rectangle and the finger rectangles at this yaw."""
     cell = policy.cell_m
@@ -74,10 +75,10 @@ def _brute_force_level(policy: GraspabilityPolicy, hz: np.ndarray, level: float,
     du, dv = (uu - col) * cell, (vv - row) * cell
     phi = -yaw_index * math.pi / policy.yaws
     along, across = du * math.cos(phi) + dv * math.sin(phi), -du * math.sin(phi) + dv * math.cos(phi)
-    in_width = np.abs(across) <= policy.finger_width_m / 2
-    closing = (np.abs(along) <= policy.opening_m / 2) & in_width
-    reach = policy.opening_m / 2 + policy.finger_thickness_m
-    fingers = (np.abs(along) > policy.opening_m / 2 - cell / 2) & (np.abs(along) <= reach + cell / 2) & in_width
+    in_width = np.abs(across) <= gripper.finger_width_m / 2
+    closing = (np.abs(along) <= opening_m / 2) & in_width
+    reach = opening_m / 2 + gripper.finger_thickness_m
+    fingers = (np.abs(along) > opening_m / 2 - cell / 2) & (np.abs(along) <= reach + cell / 2) & in_width
     contact = (heights[closing] >= level).mean()
     collision = (heights[fingers] > level - policy.grasp_depth_m).any()
     centre = level <= hz[row, col] < level + policy.level_step_m
@@ -90,8 +91,8 @@ def test_graspability_convolution_equals_explicit_geometry():
     for _ in range(5):  # a few blocks of 8-30 mm
         r, c = rng.integers(0, 34, 2)
         hz[r : r + rng.integers(4, 12), c : c + rng.integers(4, 12)] = rng.uniform(0.008, 0.03)
-    policy = GraspabilityPolicy(opening_m=0.03)
-    contact_t, collision_t = policy.templates()
+    policy, gripper, opening = GraspabilityPolicy(), Gripper(), 0.03
+    contact_t, collision_t = policy.templates(gripper, opening)
     pad = contact_t.shape[-1] // 2
     wall = 0.08
     padded = F.pad(torch.from_numpy(hz)[None, None], (pad, pad, pad, pad), value=wall)
@@ -100,7 +101,7 @@ def test_graspability_convolution_equals_explicit_geometry():
         for yaw_index, row, col in [(0, 20, 20), (3, 10, 30), (5, 30, 8), *zip(rng.integers(0, 8, 12),
                                                                                 rng.integers(0, 40, 12),
                                                                                 rng.integers(0, 40, 12))]:
-            expected = _brute_force_level(policy, hz, level, int(yaw_index), int(row), int(col), wall)
+            expected = _brute_force_level(policy, gripper, opening, hz, level, int(yaw_index), int(row), int(col), wall)
             assert maps[yaw_index, row, col] == pytest.approx(expected, abs=1e-5)
 
 
@@ -112,7 +113,7 @@ def test_graspability_picks_a_lone_block_across_its_narrow_side():
     points = heights_from_depth(depth, camera)
 
     class _Scene:
-        tray = Tray()
+        tray, gripper, opening_m = Tray(), Gripper(), 0.05
 
     grasp = GraspabilityPolicy()(View(depth, camera, points, None, _Scene(), np.random.default_rng(0)))
     assert abs(grasp.x_m) <= 0.025 and abs(grasp.y_m) <= 0.004

@@ -17,10 +17,15 @@ from warpick.scene import Scene
 
 @pytest.fixture(scope="module")
 def lone():
-    """Two worlds, each one hex prism settled on the floor, with depth points and a trial runner."""
+    """Two worlds, each one hex prism settled on the floor, with depth points and a trial runner.
+
+    The settled prisms are slid (still at rest on the floor) to where the palm clears the walls.
+    """
     parts = {p.name: p for p in warpick.bundled_parts()}
     scene = Scene([parts["hex_prism"]], part_count=1, worlds=2)
     piles = settle(scene, [0, 1])
+    for pile, xy in zip(piles, [(0.01, -0.015), (0.03, 0.02)]):
+        pile.poses[0, :2] = xy
     camera = OrthoCamera(125, 125, 0.002)
     renderer = scene.depth_renderer(camera)
     points = [heights_from_depth(renderer.render(p.poses), camera) for p in piles]
@@ -64,7 +69,7 @@ def test_idle_worlds_and_same_records(lone):
 
 def test_finger_over_a_wall_is_blocked(lone):
     scene, piles, points, _ = lone
-    near_wall = Grasp(scene.tray.inner_x_m / 2 - 0.035, 0.0, 0.0)  # the +x finger comes down on the wall
+    near_wall = Grasp(scene.tray.inner_x_m / 2 - 0.035, 0.0, 0.0, 0.07)  # the +x finger comes down on the wall
     z_start, z_target, _ = plan_descent(points[0], near_wall, scene, TrialConfig())
     assert z_start >= scene.tray.wall_height_m and z_target < 0.01
     runner = TrialRunner(scene, TrialConfig(lift_m=0.02, hold_s=0.05))

@@ -14,6 +14,7 @@ import torch
 from warpick import WarpickError
 from warpick.cli import main
 from warpick.features import FeatureConfig, depth_crops, gripper_images
+from warpick.gripper import Gripper
 from warpick.model import GraspCNN, NetConfig
 from warpick.planner import CandidateGrid, Planner, build_planner, export_planner
 
@@ -28,13 +29,15 @@ LATTICE_NET = NetConfig(input_px=56, kernels=(2, 3, 3, 3), strides=(2, 1, 1, 1),
 LATTICE_FEATURES = FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002)
 
 
-def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=()):
-    """A checkpoint as warpick-train writes it (random weights)."""
+def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=(), opening_m=0.05):
+    """A checkpoint as warpick-train writes it (random weights, the default gripper opened to ``opening_m``)."""
     torch.manual_seed(0)
     net = GraspCNN(net_config)
     saved_features = {k: v for k, v in features.to_dict().items() if k not in drop}
-    torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
-                "warpick_features": saved_features, "warpick_net": net_config.to_dict()}, path)
+    gripper = {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": opening_m}
+    saved = {"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+             "warpick_features": saved_features, "warpick_net": net_config.to_dict(), "warpick_gripper": gripper}
+    torch.save({k: v for k, v in saved.items() if k not in drop}, path)
     return path
 
 
@@ -60,9 +63,9 @@ def _depth(seed=0, size=64) -> torch.Tensor:
     (LATTICE_NET, FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, depth_reference="crop"), "per_position"),
 ])
 def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features, scoring):
-    planner, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", net_config, features), image_hw=(96, 96),
-                                  opening_m=0.03)
-    assert meta["scoring"] == scoring
+    planner, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", net_config, features, opening_m=0.03),
+                                  image_hw=(96, 96))
+    assert meta["scoring"] == scoring and meta["opening_m"] == 0.03 and meta["gripper_sha256"] == Gripper().sha256()
     depth = _depth(size=96)
     depth[60:, :6] = float("nan")  # a few holes (2 %), which every crop must see as no return
     out = planner(depth)
@@ -187,3 +190,19 @@ def test_cpp_example_builds_and_agrees(checkpoint, tmp_path):
     bad = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "missing.npy")],
                          capture_output=True, text=True)
     assert bad.returncode == 1 and "missing.npy: cannot open" in bad.stderr
+
+
+def test_a_checkpoint_without_its_gripper_is_refused(tmp_path):
+    with pytest.raises(WarpickError, match="records no gripper"):
+        build_planner(_save_checkpoint(tmp_path / "m.ckpt", drop=("warpick_gripper",)), image_hw=(64, 64))
+
+
+def test_the_closed_loop_refuses_a_planner_trained_with_another_gripper(checkpoint, tmp_path):
+    from warpick.evaluate import PlannerPolicy
+
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
+    policy = PlannerPolicy(tmp_path / "p.pt")
+    policy.check_gripper(Gripper())
+    assert policy.opening_m == 0.05
+    with pytest.raises(WarpickError, match="trained with gripper .* simulates gripper"):
+        policy.check_gripper(Gripper(grip_force_n=40.0))

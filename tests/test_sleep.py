@@ -8,7 +8,7 @@ import pytest
 import warpick
 from warpick import WarpickError
 from warpick.piles import PileConfig, settle
-from warpick.scene import FINGER_PARK_POSES, Scene
+from warpick.scene import GRIPPER_PARK_Z_M, Scene, gripper_poses
 
 
 @pytest.fixture(scope="module")
@@ -109,15 +109,15 @@ def test_bad_wake_speed_is_refused(stacked):
     ],
 )
 def test_fingers_touch_the_tray_floor_and_walls(parts, xyz, yaw, expected):
-    """Kinematic fingers are not collided with the static tray by Newton; the kernel finds the touch."""
+    """The kernel finds a gripper box's touches of the tray (Newton does not collide the kinematic palm with it)."""
     scene = Scene([parts["hex_prism"]], part_count=1, worlds=1)
     q = scene.state.body_q.numpy()
     q[scene.part_bodies[0]] = [0.0, 0.0, -50.0, 0, 0, 0, 1]
     f0, f1 = scene.finger_bodies[0]
     q[f0] = [*xyz, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]
-    q[f1] = FINGER_PARK_POSES[1]
+    q[f1] = gripper_poses(scene.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, scene.gripper.max_opening_m)[2]
     scene.state.body_q.assign(scene.wp.array(q, dtype=scene.wp.transform, device=scene.device))
-    scene.step()  # fingers are kinematic: they stay where they were put
-    sep = scene.finger_sep.numpy()
+    scene.step()  # separations are found before the solve, where the finger was put
+    sep = scene.gripper_sep.numpy()
     assert sep[0] == pytest.approx(expected, abs=1e-5)
     assert sep[1] > 0.05

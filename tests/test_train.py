@@ -14,6 +14,7 @@ from warpick import WarpickError
 from warpick.camera import DepthRenderer, OrthoCamera
 from warpick.data import DIHEDRAL, GraspDataModule, balance, load_trials, split_by_pile
 from warpick.features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
+from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
 from warpick.train import GraspModule, confusion_table, main
@@ -24,11 +25,12 @@ TINY = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddin
                  channels=(4, 8, 8, 8), fc=16, dropout=0.0)
 
 
-def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0, prefix="p"):
+def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0, prefix="p", gripper=Gripper(),
+                opening_m=0.04):
     """A synthetic shard: random-box depth images, trials with alternating (or given) labels."""
     rng = np.random.default_rng(0)
     camera = OrthoCamera(size, size, 0.002).to_dict()
-    with ShardWriter(path, metadata={"config": {"gripper": {"finger_thickness_m": 0.008, "finger_width_m": 0.02}}}) as w:
+    with ShardWriter(path, metadata={"config": {"gripper": gripper.to_dict()}}) as w:
         for p in range(piles):
             depth = np.full((size, size), 0.5, np.float32)
             for _ in range(5):
@@ -39,7 +41,7 @@ def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift
                 ok = bool((k + p) % 2) if labels is None else labels
                 w.write_trial({"pile_id": f"{prefix}{p}", "x_m": 0.0, "y_m": 0.0, "u_px": float(rng.uniform(20, size - 20)),
                                "v_px": float(rng.uniform(20, size - 20)), "yaw_rad": float(rng.uniform(0, math.pi)),
-                               "opening_m": 0.04, "success": ok, "kind": "success" if ok else "miss"}, time_ns=p)
+                               "opening_m": opening_m, "success": ok, "kind": "success" if ok else "miss"}, time_ns=p)
     return path
 
 
@@ -137,6 +139,21 @@ def test_datamodule_batches(tmp_path):
     assert dm.pile_keys(dm.train_indices).isdisjoint(dm.pile_keys(dm.val_indices))
 
 
+def test_shards_of_two_grippers_or_two_openings_are_refused(tmp_path):
+    write_shard(tmp_path / "a.mcap")
+    write_shard(tmp_path / "b.mcap", prefix="q", gripper=Gripper(grip_force_n=40.0))
+    with pytest.raises(WarpickError, match="b.mcap: simulated with another gripper .*one gripper"):
+        GraspDataModule([str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")]).setup("fit")
+    write_shard(tmp_path / "c.mcap", prefix="r", opening_m=0.05)
+    with pytest.raises(WarpickError, match="open the gripper 2 ways"):
+        GraspDataModule([str(tmp_path / "a.mcap"), str(tmp_path / "c.mcap")]).setup("fit")
+    with pytest.raises(WarpickError, match="test shards were simulated with another gripper"):
+        GraspDataModule([str(tmp_path / "a.mcap")], test_paths=[str(tmp_path / "b.mcap")]).setup("fit")
+    dm = GraspDataModule([str(tmp_path / "a.mcap")], crop_px=64, input_px=32)
+    dm.setup("fit")
+    assert dm.gripper == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
+
+
 def test_held_out_test_set_of_fresh_piles(tmp_path):
     train = write_shard(tmp_path / "train.mcap")
     test = write_shard(tmp_path / "test.mcap", piles=4, prefix="t")  # 20 successes, 20 failures
@@ -186,6 +203,7 @@ def test_cli_fit_one_step(tmp_path):
     (ckpt,) = (tmp_path / "run" / "checkpoints").glob("last.ckpt")
     saved = torch.load(ckpt, weights_only=False)
     assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
+    assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
     module = GraspModule.load_from_checkpoint(ckpt)
     assert module.features.crop_px == 250
 

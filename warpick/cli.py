@@ -74,6 +74,7 @@ def _simulate(args: argparse.Namespace) -> int:
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
+        gripper=_load_gripper(args),
     ).for_parts(parts)
     if args.ray is not None:
         from .cluster import simulate_on_ray
@@ -160,7 +161,7 @@ def _export(args: argparse.Namespace) -> int:
     _check_writable(args.out)
     grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)
     meta = export_planner(args.checkpoint, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
-                          opening_m=args.opening_m, depth_range_m=(args.depth_min_m, args.depth_max_m))
+                          depth_range_m=(args.depth_min_m, args.depth_max_m))
     print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
           f"depth, config {meta['config_sha256'][:12]}")
     return 0
@@ -228,7 +229,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     part_count = _part_count(args, parts, 8)
     config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 8, max_attempts=args.attempts,
                               proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
-                              pile=PileConfig(method=args.drop))
+                              pile=PileConfig(method=args.drop), gripper=_load_gripper(args))
     report = closed_loop(parts, policies, config, progress=not args.quiet)
     metrics = report.metrics
     print(f"{'policy':18s} {'first-attempt':>13s} {'succ/attempt':>12s} {'clearance':>9s} {'attempts':>8s} {'s/decision':>10s}")
@@ -259,7 +260,8 @@ def _experiment(args: argparse.Namespace) -> int:
 
     if not args.names and args.report is None:
         raise WarpickError("name an experiment (or all), or give --report to rewrite the report from earlier runs")
-    written = run(args.names, out=args.out, size=args.size, progress=not args.quiet) if args.names else []
+    written = (run(args.names, out=args.out, size=args.size, progress=not args.quiet, gripper=_load_gripper(args))
+               if args.names else [])
     for path in written:
         print(f"wrote {path}")
     if args.report is not None:
@@ -278,6 +280,13 @@ def _load_parts(args: argparse.Namespace):
     if len(given) > 1:
         raise WarpickError(f"{' and '.join(given)} both say how many parts a pile has; give one")
     return parts
+
+
+def _load_gripper(args: argparse.Namespace):
+    """The ``--gripper FILE`` gripper, else the default one."""
+    from .gripper import Gripper
+
+    return Gripper() if args.gripper is None else Gripper.from_file(args.gripper)
 
 
 def _part_count(args: argparse.Namespace, parts, default: int) -> int | None:
@@ -305,6 +314,8 @@ def _add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int | No
     parser.add_argument("--drop", choices=[m.value for m in DropMethod], default=DropMethod.COLUMN.value,
                         help="how piles start: a collapsing column of parts (column) or a sparse grid of layers")
     parser.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the part files (m)")
+    parser.add_argument("--gripper", type=Path, metavar="FILE",
+                        help="gripper file, YAML or JSON (default: data/grippers/default.yaml's gripper)")
 
 
 def _read_depth(path: Path, depth_scale: float):
@@ -462,7 +473,6 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--cols", type=_positive_int, default=6)
     exp.add_argument("--height-px", type=_positive_int, default=500)
     exp.add_argument("--width-px", type=_positive_int, default=500)
-    exp.add_argument("--opening-m", type=float, default=0.05, help="gripper opening drawn [m] (0.05)")
     exp.add_argument("--depth-min-m", type=float, default=0.3, help="smallest valid depth [m] (0.3)")
     exp.add_argument("--depth-max-m", type=float, default=0.7, help="largest valid depth [m] (0.7)")
     exp.set_defaults(run=_export)
@@ -506,6 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
     xp.add_argument("--out", type=Path, default=Path("out/experiments"), help="output folder (out/experiments)")
     xp.add_argument("--report", type=Path, metavar="results.md", help="then write the report (docs/results.md)")
     xp.add_argument("--quiet", action="store_true", help="no progress bars")
+    xp.add_argument("--gripper", type=Path, metavar="FILE", help="gripper file, YAML or JSON (default gripper)")
     xp.set_defaults(run=_experiment)
     return parser
 

@@ -62,8 +62,9 @@ def load_trials(paths) -> TrialTable:
         shard_gripper = config.get("gripper", {})
         if gripper is None:
             gripper = shard_gripper
-        elif shard_gripper and shard_gripper != gripper:
-            raise WarpickError(f"{path}: gripper {shard_gripper} differs from the other shards' {gripper}")
+        elif shard_gripper != gripper:
+            raise WarpickError(f"{path}: simulated with another gripper ({_gripper_hash(shard_gripper)}) than the "
+                               f"other shards ({_gripper_hash(gripper)}); train on the shards of one gripper")
         index = {}
         for pile_id, pile in shard.piles.items():
             info = pile.get("info")
@@ -93,6 +94,28 @@ def load_trials(paths) -> TrialTable:
         raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
     return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
                       float(pixel_size), gripper or {})
+
+
+def _gripper_hash(values: dict) -> str:
+    """Short hash of a shard's gripper record, for messages."""
+    import hashlib
+
+    return "sha256 " + hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def gripper_record(table: TrialTable) -> dict:
+    """What a trained network must know of the gripper: its fields, their hash and the one opening
+    the trials used (the planner draws that opening); mixed openings are refused."""
+    from .gripper import Gripper
+
+    if not table.gripper:
+        raise WarpickError("the shards record no gripper (simulated before grippers were recorded); simulate them again")
+    gripper = Gripper.from_dict(table.gripper, source="the shards' gripper")
+    openings = np.unique(np.round(table.opening_m, 6))
+    if len(openings) != 1:
+        raise WarpickError(f"the trials open the gripper {len(openings)} ways ({', '.join(f'{o:g}' for o in openings[:4])} m); "
+                           "a planner draws one opening: simulate with one (opening_m in the gripper file)")
+    return {"gripper": gripper.to_dict(), "sha256": gripper.sha256(), "opening_m": float(openings[0])}
 
 
 def split_by_pile(table: TrialTable, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +210,8 @@ class GraspDataModule(L.LightningDataModule):
         self.save_hyperparameters()
         self.table: TrialTable | None = None
         self.features: FeatureConfig | None = None
+        self.gripper: dict | None = None
+        """The trials' gripper (:func:`gripper_record`), saved in the checkpoint."""
         self.class_weights: torch.Tensor | None = None
 
     def setup(self, stage: str | None = None) -> None:
@@ -194,7 +219,8 @@ class GraspDataModule(L.LightningDataModule):
             return
         h = self.hparams
         self.table = load_trials(h.paths)
-        fingers = {k: self.table.gripper[k] for k in ("finger_thickness_m", "finger_width_m") if k in self.table.gripper}
+        self.gripper = gripper_record(self.table)
+        fingers = {k: self.gripper["gripper"][k] for k in ("finger_thickness_m", "finger_width_m")}
         self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
                                       depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference, **fingers)
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
@@ -209,6 +235,8 @@ class GraspDataModule(L.LightningDataModule):
         self.test_table, self.test_indices = self.table, val
         if h.test_paths:
             self.test_table = load_trials(h.test_paths)
+            if gripper_record(self.test_table)["sha256"] != self.gripper["sha256"]:
+                raise WarpickError("the test shards were simulated with another gripper than the training shards")
             everything = np.arange(len(self.test_table.label))
             self.test_indices = balance(everything, self.test_table.label, h.seed + 2) if h.balance == "subsample" else everything
             if h.test_per_class:

@@ -36,6 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import WarpickError
+from .gripper import Gripper
 from .mesh import Part
 from .pick import Grasp, TrialConfig, heights_from_depth, sample_grasps
 from .piles import PileConfig, settle
@@ -93,6 +94,7 @@ class ClosedLoopConfig:
     counts: tuple[int, ...] | None = None
     trial: TrialConfig = field(default_factory=TrialConfig)
     pile: PileConfig = field(default_factory=PileConfig)
+    gripper: Gripper = field(default_factory=Gripper)
 
     @property
     def parts_per_tray(self) -> int:
@@ -114,21 +116,21 @@ class RandomPolicy:
 
     name = "random"
 
-    def __init__(self, *, yaws: int = 8, rows: int = 6, cols: int = 6, opening_m: float = 0.05):
+    def __init__(self, *, yaws: int = 8, rows: int = 6, cols: int = 6):
         from .planner import CandidateGrid
 
-        self.grid, self.opening_m = CandidateGrid(yaws, rows, cols, snap=False), opening_m
+        self.grid = CandidateGrid(yaws, rows, cols, snap=False)
 
     def __call__(self, view: View) -> Grasp:
         g = self.grid
         uu, vv = g.positions_px(*view.depth_m.shape)
         row, col, k = view.rng.integers(g.rows), view.rng.integers(g.cols), view.rng.integers(g.yaws)
         x, y = view.points_m[int(round(float(vv[row, col]))), int(round(float(uu[row, col]))), :2]
-        return Grasp(float(x), float(y), float(g.yaws_rad()[k]), self.opening_m)
+        return Grasp(float(x), float(y), float(g.yaws_rad()[k]), view.scene.opening_m)
 
 
 class TopMostPolicy:
-    """The top-most part's centre, yaw uniform, opened to its extent + 1 cm (privileged: reads poses)."""
+    """The top-most part's centre, yaw uniform, opened by the gripper's rule (privileged: reads poses)."""
 
     name = "top_most"
 
@@ -150,32 +152,32 @@ class GraspabilityPolicy:
     - graspability = contact where there is no collision and the surface at the centre lies
       within the level's step, smoothed by a Gaussian (``sigma_m``).
 
-    The highest graspability over levels, yaws and positions is the grasp.
+    The highest graspability over levels, yaws and positions is the grasp. The fingers' sizes and
+    opening are the simulated gripper's (``view.scene.gripper``, ``view.scene.opening_m``).
     """
 
     name = "graspability"
 
-    def __init__(self, *, yaws: int = 8, opening_m: float = 0.05, finger_thickness_m: float = 0.008,
-                 finger_width_m: float = 0.02, grasp_depth_m: float = 0.015, cell_m: float = 0.002,
+    def __init__(self, *, yaws: int = 8, grasp_depth_m: float = 0.015, cell_m: float = 0.002,
                  level_step_m: float = 0.005, levels: int = 12, sigma_m: float = 0.003):
-        self.yaws, self.opening_m, self.grasp_depth_m = yaws, opening_m, grasp_depth_m
-        self.finger_thickness_m, self.finger_width_m = finger_thickness_m, finger_width_m
+        self.yaws, self.grasp_depth_m = yaws, grasp_depth_m
         self.cell_m, self.level_step_m, self.levels, self.sigma_m = cell_m, level_step_m, levels, sigma_m
 
-    def templates(self):
-        """(contact, collision) templates [yaws, 1, K, K] (torch, float32) on ``cell_m`` cells."""
+    def templates(self, gripper, opening_m: float):
+        """(contact, collision) templates [yaws, 1, K, K] (torch, float32) on ``cell_m`` cells for
+        a :class:`~warpick.gripper.Gripper` opened to ``opening_m`` [m]."""
         import torch
 
-        reach = self.opening_m / 2 + self.finger_thickness_m
-        half = int(math.ceil(math.hypot(reach, self.finger_width_m / 2) / self.cell_m)) + 1
+        reach = opening_m / 2 + gripper.finger_thickness_m
+        half = int(math.ceil(math.hypot(reach, gripper.finger_width_m / 2) / self.cell_m)) + 1
         coords = torch.arange(-half, half + 1, dtype=torch.float32) * self.cell_m
         vv, uu = torch.meshgrid(coords, coords, indexing="ij")
         phi = -torch.arange(self.yaws, dtype=torch.float32)[:, None, None] * math.pi / self.yaws  # v points down
         along = uu * torch.cos(phi) + vv * torch.sin(phi)
         across = -uu * torch.sin(phi) + vv * torch.cos(phi)
-        in_width = across.abs() <= self.finger_width_m / 2
-        contact = (along.abs() <= self.opening_m / 2) & in_width
-        collision = (along.abs() > self.opening_m / 2 - self.cell_m / 2) & (along.abs() <= reach + self.cell_m / 2) & in_width
+        in_width = across.abs() <= gripper.finger_width_m / 2
+        contact = (along.abs() <= opening_m / 2) & in_width
+        collision = (along.abs() > opening_m / 2 - self.cell_m / 2) & (along.abs() <= reach + self.cell_m / 2) & in_width
         return contact.float()[:, None], collision.float()[:, None]
 
     def scores(self, view: View):
@@ -187,7 +189,7 @@ class GraspabilityPolicy:
         pixel_m = view.camera.pixel_size_m
         k = max(1, int(round(self.cell_m / pixel_m)))
         hz = F.max_pool2d(z[None, None], k, ceil_mode=True)[0, 0]  # conservative: the highest point per cell
-        contact_t, collision_t = self.templates()
+        contact_t, collision_t = self.templates(view.scene.gripper, view.scene.opening_m)
         pad = contact_t.shape[-1] // 2
         wall = view.scene.tray.wall_height_m
         top = float(hz.max())
@@ -236,7 +238,7 @@ class GraspabilityPolicy:
         v = np.minimum(np.round(vv.numpy()[row, col]).astype(int), h - 1)
         candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], yaw_index * math.pi / self.yaws])
         k = first_untried(candidates, np.arange(len(order)), view.failed)
-        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
+        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), view.scene.opening_m)
 
 
 class PlannerPolicy:
@@ -249,6 +251,13 @@ class PlannerPolicy:
         self.planner = Planner.load(self.path)
         self.name = name or f"cnn:{self.path.stem}"
         self.opening_m = float(self.planner.metadata["opening_m"])
+
+    def check_gripper(self, gripper) -> None:
+        """Refuse a simulated gripper other than the one the planner was trained with."""
+        trained = self.planner.metadata.get("gripper_sha256")
+        if trained != gripper.sha256():
+            raise WarpickError(f"{self.path}: trained with gripper {str(trained)[:12]}; this evaluation simulates "
+                               f"gripper {gripper.sha256()[:12]} (give --gripper the file the training run used)")
 
     def check_camera(self, camera) -> None:
         meta = self.planner.metadata
@@ -311,8 +320,11 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
 
     if config.piles < 1 or config.part_count < 1 or config.budget < 1:
         raise WarpickError("piles, part count and attempts must all be >= 1")
+    for policy in policies:
+        if hasattr(policy, "check_gripper"):
+            policy.check_gripper(config.gripper)
     scene = Scene(parts, counts=config.counts, part_count=config.part_count, worlds=config.piles, proxy=config.proxy,
-                  max_boxes=config.max_boxes, device=device)
+                  max_boxes=config.max_boxes, gripper=config.gripper, device=device)
     runner = TrialRunner(scene, config.trial)
     camera = OrthoCamera()
     for policy in policies:

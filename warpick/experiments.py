@@ -78,8 +78,12 @@ training grasps' scatter, where the paper's 6 x 6 grid leaves 4 cm."""
 class Context:
     """Where an experiment writes, at which sizes, and the shared steps (simulate, train, export)."""
 
-    def __init__(self, out: str | Path, sizes: Sizes, *, progress: bool = True, seed: int = 0):
+    def __init__(self, out: str | Path, sizes: Sizes, *, progress: bool = True, seed: int = 0, gripper=None):
+        from .gripper import Gripper
+
         self.out, self.sizes, self.progress, self.seed = Path(out), sizes, progress, seed
+        self.gripper = Gripper() if gripper is None else gripper
+        """The gripper every simulation and the closed loop use."""
         self.work = self.out / "work"
         self.work.mkdir(parents=True, exist_ok=True)
 
@@ -176,7 +180,8 @@ class Context:
 
         s = self.sizes
         base = SimulateConfig(piles=s.train_piles, trials_per_pile=s.trials_per_pile, seed=self.seed + 1,
-                              workers=s.workers, part_count=s.part_count, random_share=TRAIN_RANDOM_SHARE)
+                              workers=s.workers, part_count=s.part_count, random_share=TRAIN_RANDOM_SHARE,
+                              gripper=self.gripper)
         return replace(base, **changes)
 
     def write(self, name: str, result: dict) -> Path:
@@ -293,9 +298,12 @@ def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
     return out
 
 
-def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "reference", worlds: int = 32) -> list[bool]:
+def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "reference", worlds: int = 32,
+           gripper=None) -> list[bool]:
     """Run each grip's grasp again on its tray with the part's ``proxy`` geometry (by default the
-    exact shape's fine decomposition), from the same pose and depth image: did it succeed?"""
+    exact shape's fine decomposition), from the same pose and depth image, with ``gripper`` (a
+    :class:`~warpick.gripper.Gripper`, default the default one): did it succeed?"""
+    from .gripper import Gripper
     from .camera import camera_from_dict
     from .pick import Grasp, TrialRunner, heights_from_depth
     from .piles import Pile
@@ -304,7 +312,7 @@ def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "referenc
     if not grips:
         return []
     n = min(worlds, len(grips))
-    scene = Scene([part], part_count=1, worlds=n, proxy=proxy)
+    scene = Scene([part], part_count=1, worlds=n, proxy=proxy, gripper=Gripper() if gripper is None else gripper)
     runner = TrialRunner(scene)
     out: list[bool] = []
     for start in range(0, len(grips), n):
@@ -340,7 +348,7 @@ def approximation(ctx: Context) -> dict:
         config = ctx.simulate_config(piles=piles, trials_per_pile=8, part_count=1, seed=ctx.seed + 3, random_share=0.0)
         shards = ctx.dataset(f"isolated-{name}", part, config)
         found = unrealistic_grips(shards, {name: part[0]})[: s.isolated_successes]
-        exact = replay(part[0], found)
+        exact = replay(part[0], found, gripper=ctx.gripper)
         grips = []
         for (g, _), exact_success, p in zip(found, exact, cnn_scores(module, found)):
             g.update(cnn_p_success=round(p, 4), exact_success=exact_success)
@@ -428,7 +436,7 @@ def approximation_share(ctx: Context) -> dict:
         exact_test = ctx.dataset(f"single-exact-test-{name}", part, ctx.simulate_config(
             piles=max(4, s.single_trays // 4), seed=ctx.seed + 6, proxy="reference", **single))
         candidates = unrealistic_grips(probe_shards, {name: part[0]})
-        probes = [c for c, exact_ok in zip(candidates, replay(part[0], candidates)) if not exact_ok]
+        probes = [c for c, exact_ok in zip(candidates, replay(part[0], candidates, gripper=ctx.gripper)) if not exact_ok]
         rows = []
         for share in SHARES:
             mixed = ctx.work / f"mixed-{name}-{share:03d}-{_key([str(box), str(exact)])}.mcap"
@@ -473,7 +481,7 @@ def closed_loop_experiment(ctx: Context) -> dict:
                 PlannerPolicy(ctx.planner(boxes_model, grid), name="cnn_boxes"),
                 PlannerPolicy(ctx.planner(reference_model, grid), name="cnn_reference")]
     config = ClosedLoopConfig(piles=s.loop_trays, part_count=s.loop_parts, max_attempts=s.loop_attempts,
-                              proxy="reference", seed=ctx.seed + 4)
+                              proxy="reference", seed=ctx.seed + 4, gripper=ctx.gripper)
     ctx.say(f"closed loop: {len(policies)} policies x {s.loop_trays} trays of {s.loop_parts} parts")
     report = closed_loop(parts, policies, config, progress=ctx.progress)
     metrics = report.metrics
@@ -492,15 +500,17 @@ EXPERIMENTS: dict[str, Callable[[Context], dict]] = {
 }
 
 
-def run(names, *, out: str | Path = "out/experiments", size: str = "full", progress: bool = True) -> list[Path]:
-    """Run experiments by name (``all``: every one, in order); returns the JSON files written."""
+def run(names, *, out: str | Path = "out/experiments", size: str = "full", progress: bool = True,
+        gripper=None) -> list[Path]:
+    """Run experiments by name (``all``: every one, in order) with ``gripper`` (a
+    :class:`~warpick.gripper.Gripper`; default the default one); returns the JSON files written."""
     if size not in SIZES:
         raise WarpickError(f"unknown size {size!r}; use one of {', '.join(SIZES)}")
     names = list(EXPERIMENTS) if "all" in names else list(names)
     unknown = [n for n in names if n not in EXPERIMENTS]
     if unknown:
         raise WarpickError(f"unknown experiment {unknown[0]!r}; use one of {', '.join(EXPERIMENTS)} or all")
-    ctx = Context(out, SIZES[size], progress=progress)
+    ctx = Context(out, SIZES[size], progress=progress, gripper=gripper)
     written = []
     for name in names:
         tick = time.perf_counter()

@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from .errors import WarpickError
+from .gripper import Gripper
 
 DEPTH_REFERENCES = ("image", "crop")
 
@@ -41,8 +42,10 @@ class FeatureConfig:
     """Source-image pixel size [m] (orthographic camera)."""
     depth_scale_m: float = 0.05
     depth_clip: float = 2.0
-    finger_thickness_m: float = 0.008
-    finger_width_m: float = 0.02
+    finger_thickness_m: float = Gripper.finger_thickness_m
+    """The trained gripper's finger size along the closing axis [m] (:class:`~warpick.gripper.Gripper`)."""
+    finger_width_m: float = Gripper.finger_width_m
+    """And across it [m]."""
     line_px: float = 2.0
     depth_reference: str = "image"
     """``image`` or ``crop``: whose highest point is height 0 (module docstring)."""

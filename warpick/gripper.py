@@ -1,23 +1,154 @@
-"""The parallel-jaw gripper: two rectangular fingers that translate, yaw and open/close."""
+"""The parallel-jaw gripper, defined once: fingers, palm, opening rule, closing mode and grip force.
+
+Every stage reads its sizes from one :class:`Gripper`: the simulated trials (``kernels/gripper.py``
+drives it), the network's gripper image (:mod:`warpick.features`), the planner and the
+graspability baseline. A run records it (``Gripper.to_dict()`` and :meth:`Gripper.sha256`) in its
+MCAP metadata, the trained checkpoint and the exported planner.
+
+The simulated gripper is a kinematic **palm** (a box above the fingers, moved by the robot) that
+carries two **dynamic fingers** on prismatic joints along its closing axis. A velocity loop closes
+them at ``close_speed_m_s`` with a force that never exceeds ``grip_force_n`` per finger, so a grip
+holds what friction at that force holds and no more. ``closing = "parallel"`` couples the fingers
+(a mimic relation: both always the same distance from the centre), so the first to touch pushes
+the part until the other arrives; ``"independent"`` lets each finger stop at its own first touch
+(an adaptive gripper) before both squeeze.
+
+A gripper file (YAML or JSON) states every field of :class:`Gripper` (``data/grippers/default.yaml``
+is the default gripper), so a run's gripper is never half-implied by defaults that may change.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from .errors import WarpickError
+
+CLOSING_MODES = ("parallel", "independent")
 
 
 @dataclass(frozen=True)
 class Gripper:
-    """Parallel-jaw gripper: two rectangular fingers that translate, yaw and open/close [m]."""
+    """A parallel-jaw gripper [m, kg, N, m/s]; see the module docstring."""
 
     finger_thickness_m: float = 0.008
     """Finger size along the closing axis."""
     finger_width_m: float = 0.02
     """Finger size across the closing axis."""
     finger_length_m: float = 0.06
-    """Finger height."""
+    """Finger height, from the tip to the palm."""
     max_opening_m: float = 0.07
     """Largest gap between the fingers' inner faces."""
+    opening_m: float | None = None
+    """The gap the fingers open to before a grasp, in training trials and in the planner alike;
+    ``None``: the rule ``min(largest extent of the run's parts + opening_margin_m, max_opening_m)``
+    (:meth:`opening_for`)."""
+    opening_margin_m: float = 0.01
+    """Added to the parts' largest extent by the opening rule."""
+    close_speed_m_s: float = 0.1
+    """Closing speed of each finger until it meets resistance."""
+    grip_force_n: float = 20.0
+    """Most force each finger presses with (the gripper's force limit)."""
+    closing: str = "parallel"
+    """``parallel``: fingers coupled, the first to touch pushes the part; ``independent``: each stops
+    at its own first touch."""
+    finger_mass_kg: float = 0.1
+    """Mass of each moving finger (with its carriage)."""
+    force_rise_s: float = 0.02
+    """How long a stalled finger's drive takes to reach the force limit."""
+    palm_size_m: tuple[float, float, float] = (0.1, 0.04, 0.03)
+    """Palm (wrist) box: along the closing axis, across it, height; it sits on the fingers' tops."""
     friction: float = 1.0
+    """Coulomb friction of the finger pads (Newton averages it with the part's)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "palm_size_m", tuple(float(v) for v in self.palm_size_m))
+        problem = self._problem()
+        if problem:
+            raise WarpickError(f"gripper: {problem}")
+
+    def _problem(self) -> str | None:
+        for name in ("finger_thickness_m", "finger_width_m", "finger_length_m", "max_opening_m", "close_speed_m_s",
+                     "grip_force_n", "finger_mass_kg", "force_rise_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                return f"{name} must be a number > 0, got {value!r}"
+        for name in ("opening_margin_m", "friction"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                return f"{name} must be a number >= 0, got {value!r}"
+        if len(self.palm_size_m) != 3 or not all(math.isfinite(v) and v > 0 for v in self.palm_size_m):
+            return f"palm_size_m must be three sizes > 0 [m], got {list(self.palm_size_m)}"
+        if self.max_opening_m < self.finger_thickness_m:
+            return (f"max_opening_m ({self.max_opening_m} m) is smaller than the finger thickness "
+                    f"({self.finger_thickness_m} m)")
+        if self.opening_m is not None and not (
+                isinstance(self.opening_m, (int, float)) and self.finger_thickness_m <= self.opening_m <= self.max_opening_m):
+            return (f"opening_m must lie between the finger thickness ({self.finger_thickness_m} m) and "
+                    f"max_opening_m ({self.max_opening_m} m), got {self.opening_m!r}")
+        if self.closing not in CLOSING_MODES:
+            return f"closing must be one of {', '.join(CLOSING_MODES)}, got {self.closing!r}"
+        return None
+
+    @property
+    def reach_m(self) -> float:
+        """Half the span of the open fingers' outer faces at the widest opening [m]."""
+        return self.max_opening_m / 2 + self.finger_thickness_m
+
+    def opening_for(self, extents_m) -> float:
+        """The opening [m] for parts whose largest extents are ``extents_m`` (the opening rule)."""
+        if self.opening_m is not None:
+            return float(self.opening_m)
+        return float(min(max(float(e) for e in extents_m) + self.opening_margin_m, self.max_opening_m))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["palm_size_m"] = list(self.palm_size_m)
+        return d
+
+    def sha256(self) -> str:
+        """Hash of the gripper's fields (recorded beside them, so a run's gripper can be matched)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    @classmethod
+    def from_dict(cls, values: dict, *, source: str = "gripper") -> "Gripper":
+        """A gripper from a mapping of its fields; an unknown field or bad value raises naming it."""
+        if not isinstance(values, dict):
+            raise WarpickError(f"{source}: expected a mapping of gripper fields, got {type(values).__name__}")
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise WarpickError(f"{source}: unknown gripper field {unknown[0]!r} (known: {', '.join(known)})")
+        missing = [name for name in known if name not in values]
+        if missing:
+            raise WarpickError(f"{source}: gripper field {missing[0]!r} is missing (a gripper file states every field: "
+                               f"{', '.join(known)})")
+        try:
+            return cls(**values)
+        except WarpickError as e:
+            raise WarpickError(f"{source}: {str(e).removeprefix('gripper: ')}") from None
+        except TypeError as e:
+            raise WarpickError(f"{source}: {e}") from None
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Gripper":
+        """A gripper from a YAML or JSON file (fields as in the module docstring)."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise WarpickError(f"{path}: cannot read the gripper file ({e.strerror})") from None
+        try:
+            if path.suffix.lower() == ".json":
+                values = json.loads(text)
+            else:
+                import yaml
+
+                values = yaml.safe_load(text)
+        except Exception as e:  # noqa: BLE001 - a parse error of either format, named with the file
+            raise WarpickError(f"{path}: not a valid {'JSON' if path.suffix.lower() == '.json' else 'YAML'} "
+                               f"gripper file ({str(e).splitlines()[0]})") from None
+        return cls.from_dict(values if values is not None else {}, source=str(path))

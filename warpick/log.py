@@ -91,7 +91,7 @@ TRIAL_SCHEMA = {
         "grip_opening_m": {"type": "number"},
         "success": {"type": "boolean"},
         "lifted_count": {"type": "integer"},
-        "kind": {"enum": ["success", "miss", "slip", "multi", "blocked", "unstable"]},
+        "kind": {"enum": ["success", "miss", "slip", "multi", "blocked", "palm", "unstable"]},
         "proxy": {"type": "string"},
         "timings": {"type": "object", "description": "sim_s (simulated), wall_s [s]"},
     },

@@ -1,22 +1,24 @@
 """Parallel-jaw pick trials on settled piles (the paper's data collection).
 
-A trial starts from a settled pile with the gripper open above the grasp point ``(x, y, yaw)``,
-descends vertically, closes until both fingers touch, squeezes, lifts 10 cm, holds, and is
-judged from the parts' heights. One trial runs per world, all worlds in lockstep; the gripper's
-state machine runs on the device (``kernels/gripper.py``).
+A trial starts from a settled pile with the gripper (:mod:`warpick.gripper`) open above the grasp
+point ``(x, y, yaw)``, descends vertically, closes its force-limited fingers until both touch,
+squeezes, lifts 10 cm, holds, and is judged from the parts' heights. One trial runs per world,
+all worlds in lockstep; the gripper's state machine runs on the device (``kernels/gripper.py``).
 
 **Descent rule** (from the depth image, heights above the tray floor):
 ``z_target = max(h_centre - grasp_depth_m, min_tip_height_m)`` where ``h_centre`` is the highest
-surface within ``centre_radius_m`` of the grasp point. The fingers start ``start_clearance_m``
-above the highest surface under their open footprints: the free-space motion above that
-cannot change the outcome and is not simulated. A finger that touches something before reaching
-``z_target`` stops the descent there (``blocked``).
+surface within ``centre_radius_m`` of the grasp point. The gripper starts ``start_clearance_m``
+above everything under the open fingers' and the palm's footprints: the visible surface and,
+given the pile, the collision proxies (which can rise above the visible mesh); the free-space
+motion above that cannot change the outcome and is not simulated. A finger or the palm that
+touches something before the tips reach ``z_target`` stops the descent there (``blocked``).
 
 **Outcome**: a part is *lifted* when it ends more than ``lifted_fraction * lift_m`` above its
 settled height. ``success`` = exactly one part lifted and held. Kinds: ``success``, ``miss``
 (nothing lifted), ``slip`` (a part was up at the end of the lift but fell during the hold),
 ``multi`` (two or more lifted), ``blocked`` (a finger landed on something and nothing was
-lifted), ``unstable`` (NaN, an explosion, a part thrown out of the tray, deep penetration).
+lifted), ``palm`` (the palm landed on something and nothing was lifted), ``unstable`` (NaN, an
+explosion, a part thrown out of the tray, deep penetration).
 """
 
 from __future__ import annotations
@@ -29,9 +31,9 @@ import numpy as np
 
 from .errors import WarpickError
 from .piles import Pile, posed_bounds
-from .scene import FINGER_PARK_POSES, WAKE_SPEED_M_S, Scene, park_positions
+from .scene import FINGER_STOP_M, GRIPPER_PARK_Z_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
-KINDS = ("success", "miss", "slip", "multi", "blocked", "unstable")
+KINDS = ("success", "miss", "slip", "multi", "blocked", "palm", "unstable")
 
 
 @dataclass(frozen=True)
@@ -39,20 +41,15 @@ class TrialConfig:
     """Motion, timing and judging of a pick trial [m, s, m/s]."""
 
     descend_speed_m_s: float = 0.2
-    close_speed_m_s: float = 0.1
     lift_speed_m_s: float = 0.2
+    lift_accel_m_s2: float = 2.0
+    """The robot's acceleration and braking at the start and end of the lift."""
     lift_m: float = 0.10
     hold_s: float = 0.3
-    squeeze_m: float = 0.001
-    """Contact depth each finger keeps from first touch on (a force-limited grip)."""
-    squeeze_hold_s: float = 0.05
-    """Least time between both fingers touching and the lift [s]."""
-    squeeze_timeout_s: float = 0.3
-    """Most time for the grip to reach half its contact depth before lifting anyway [s]."""
-    grip_time_constant_s: float = 0.02
-    """Time constant of each finger's approach to its contact depth [s]."""
+    squeeze_hold_s: float = 0.06
+    """Time between both fingers touching and the lift, for the grip force to build up [s]."""
     touch_tol_m: float = 0.0005
-    """A finger touches something when its signed separation is below this."""
+    """A finger (or the palm) touches something when its signed separation is below this."""
     grasp_depth_m: float = 0.015
     """How far below the surface at the grasp point the finger tips aim."""
     min_tip_height_m: float = 0.002
@@ -66,8 +63,9 @@ class TrialConfig:
     check_every_steps: int = 25
     """Steps between checks for ended trials (a world starts its next trial at a check)."""
     near_margin_m: float | None = 0.02
-    """Simulate only the parts near the gripper: a part stays dynamic when its bounding circle
-    comes within this margin [m] of the open fingers' reach; then, following the settled pile's
+    """Simulate only the parts near the gripper: a part stays dynamic when its collision proxy
+    comes within this margin [m] of the open fingers' reach or of the palm's footprint (above its
+    underside at the target); then, following the settled pile's
     contact graph, what those parts touch (``Pile.touching``: leaning on them or they on it),
     what rests on them (``Pile.resting_on``, ``near_up_hops`` removed) and everything that holds
     them up (supports of supports, down to the floor) stays too; the rest
@@ -91,8 +89,8 @@ class TrialConfig:
         return asdict(self)
 
 
-FINGER_CONTACTS = 96
-"""Contacts a world's two fingers may add to the buffer (a trial's allowance)."""
+GRIPPER_CONTACTS = 128
+"""Contacts a world's gripper (two fingers and the palm) may add to the buffer (a trial's allowance)."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +101,8 @@ class Grasp:
     y_m: float
     yaw_rad: float
     opening_m: float | None = None
-    """Gap between the open fingers' inner faces [m]; default the gripper's maximum."""
+    """Gap between the open fingers' inner faces [m]; default the gripper's opening rule for the
+    scene's parts (:meth:`~warpick.gripper.Gripper.opening_for`)."""
 
 
 @dataclass
@@ -123,6 +122,7 @@ class TrialResult:
     lifted_count: int
     kind: str
     blocked: bool
+    """A finger or the palm landed on something during the descent."""
     grip_opening_m: float
     """Gap between the fingers when both touched (or when closing ended) [m]."""
     sim_s: float
@@ -139,11 +139,13 @@ def heights_from_depth(depth_m: np.ndarray, camera) -> np.ndarray:
     return camera.pixel_to_world(uu, vv, depth_m)
 
 
-def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: TrialConfig) -> tuple[float, float, float]:
-    """(z_start, z_target, surface height at the grasp) [m] by the module's descent rule.
+def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: TrialConfig, *,
+                 pile: Pile | None = None) -> tuple[float, float, float]:
+    """(z_start, z_target, surface height at the grasp) [m] of the finger tips by the module's descent rule.
 
     Args:
         points_m: world points of the depth image's pixels [H, W, 3] (:func:`heights_from_depth`).
+        pile: the settled pile; given, the start also clears its collision proxies.
     """
     g = scene.gripper
     opening = _opening(grasp, scene)
@@ -154,31 +156,83 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
     along, across = dx * c + dy * s, -dx * s + dy * c
     centre = dx**2 + dy**2 <= config.centre_radius_m**2
     h_centre = float(z[centre].max()) if centre.any() else 0.0
-    inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
-    under_fingers = (np.abs(across) <= g.finger_width_m / 2) & (np.abs(along) >= inner) & (np.abs(along) <= outer)
+    under_fingers, under_palm = _footprints(along, across, opening, g)
     h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
-    if not _footprint_inside_tray(grasp, opening, scene):
+    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
+    if pile is not None:
+        f, p = _proxy_tops(pile, grasp, opening, scene)
+        h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
+    fingers_inside, palm_inside = _footprint_inside_tray(grasp, opening, scene)
+    if not fingers_inside:
         h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
+    if not palm_inside:
+        h_palm = max(h_palm, scene.tray.wall_height_m)
+    palm_lo = g.finger_length_m  # the palm's underside above the finger tips [m]
     z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
-    z_start = max(h_centre, h_fingers, z_target) + config.start_clearance_m
+    z_start = max(h_centre, h_fingers, h_palm - palm_lo, z_target) + config.start_clearance_m
     return z_start, z_target, h_centre
 
 
-def _footprint_inside_tray(grasp: Grasp, opening: float, scene: Scene) -> bool:
-    """Whether both open fingers' rectangles lie over the tray interior."""
+def _footprints(along, across, opening: float, g) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the points (gripper-frame coordinates [m]) under the open fingers and under the palm."""
+    inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
+    fingers = (np.abs(across) <= g.finger_width_m / 2) & (np.abs(along) >= inner) & (np.abs(along) <= outer)
+    palm = (np.abs(along) <= g.palm_size_m[0] / 2) & (np.abs(across) <= g.palm_size_m[1] / 2)
+    return fingers, palm
+
+
+def _proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple[float, float]:
+    """Highest collision-proxy point [m] over the open fingers' and over the palm's footprints.
+
+    Each collision shape is bounded by its box in the gripper's frame (conservative: the gripper
+    may start a little higher than it needs to, never inside a proxy).
+    """
+    from scipy.spatial.transform import Rotation
+
+    g = scene.gripper
+    present = np.ones(len(pile.part_types), dtype=bool) if pile.present is None else pile.present
+    frame = Rotation.from_euler("z", grasp.yaw_rad).inv()
+    inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
+    tops = [0.0, 0.0]
+    for k in np.flatnonzero(present):
+        points, shape = scene.proxy_shapes[int(pile.part_types[k])].shape_points()
+        world = Rotation.from_quat(pile.poses[k, 3:]).apply(points) + pile.poses[k, :3]
+        local = frame.apply(world - [grasp.x_m, grasp.y_m, 0.0])
+        starts = np.flatnonzero(np.r_[True, shape[1:] != shape[:-1]])
+        lo, hi = np.minimum.reduceat(local, starts), np.maximum.reduceat(local, starts)  # per shape
+        across = (lo[:, 1] <= g.finger_width_m / 2) & (hi[:, 1] >= -g.finger_width_m / 2)
+        fingers = across & (((hi[:, 0] >= inner) & (lo[:, 0] <= outer)) | ((lo[:, 0] <= -inner) & (hi[:, 0] >= -outer)))
+        palm = ((lo[:, 0] <= g.palm_size_m[0] / 2) & (hi[:, 0] >= -g.palm_size_m[0] / 2)
+                & (lo[:, 1] <= g.palm_size_m[1] / 2) & (hi[:, 1] >= -g.palm_size_m[1] / 2))
+        if fingers.any():
+            tops[0] = max(tops[0], float(hi[fingers, 2].max()))
+        if palm.any():
+            tops[1] = max(tops[1], float(hi[palm, 2].max()))
+    return tops[0], tops[1]
+
+
+def _footprint_inside_tray(grasp: Grasp, opening: float, scene: Scene) -> tuple[bool, bool]:
+    """Whether both open fingers' rectangles, and the palm's, lie over the tray interior."""
     g = scene.gripper
     c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-    along = np.array([opening / 2, opening / 2 + g.finger_thickness_m])
-    across = np.array([-g.finger_width_m / 2, g.finger_width_m / 2])
-    a, b = np.meshgrid(np.concatenate([along, -along]), across)
-    corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
-    return bool(scene.tray.inside_xy(corners).all())
+
+    def inside(along, across) -> bool:
+        a, b = np.meshgrid(along, across)
+        corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
+        return bool(scene.tray.inside_xy(corners).all())
+
+    finger = np.array([opening / 2, opening / 2 + g.finger_thickness_m])
+    fingers = inside(np.concatenate([finger, -finger]), np.array([-1.0, 1.0]) * g.finger_width_m / 2)
+    palm = inside(np.array([-1.0, 1.0]) * g.palm_size_m[0] / 2, np.array([-1.0, 1.0]) * g.palm_size_m[1] / 2)
+    return fingers, palm
 
 
 def _opening(grasp: Grasp, scene: Scene) -> float:
-    opening = scene.gripper.max_opening_m if grasp.opening_m is None else float(grasp.opening_m)
-    if not 0.0 < opening <= scene.gripper.max_opening_m:
-        raise WarpickError(f"opening {opening} m is outside (0, {scene.gripper.max_opening_m}] m")
+    g = scene.gripper
+    opening = scene.opening_m if grasp.opening_m is None else float(grasp.opening_m)
+    if not g.finger_thickness_m <= opening <= g.max_opening_m:
+        raise WarpickError(f"opening {opening} m is outside [{g.finger_thickness_m}, {g.max_opening_m}] m "
+                           "(the gripper's finger thickness and maximum opening)")
     return opening
 
 
@@ -190,21 +244,15 @@ def sample_grasps(
     *,
     position_noise_m: float = 0.005,
     random_share: float = 0.0,
-    opening_margin_m: float | None = 0.01,
 ) -> list[Grasp]:
     """Grasps as in the paper: at the top-most part's centre plus Gaussian noise, yaw uniform.
 
-    With ``random_share`` > 0 that share of grasps is uniform over the tray interior instead.
-    The fingers open to the top part's largest extent plus ``opening_margin_m`` (capped at the
-    gripper's maximum), as one sets a gripper for a known part; ``None`` opens fully.
+    With ``random_share`` > 0 that share of grasps is uniform over the tray interior instead. The
+    fingers open by the gripper's one opening rule (``Scene.opening_m``), as the planner does.
     """
     z = pile.poses[:, 2] if pile.present is None else np.where(pile.present, pile.poses[:, 2], -np.inf)
     k = int(np.argmax(z))
     top = pile.poses[k, :2]
-    opening = None
-    if opening_margin_m is not None:
-        extent = float(scene.parts[int(pile.part_types[k])].mesh.extents.max())
-        opening = min(extent + opening_margin_m, scene.gripper.max_opening_m)
     half = np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) / 2
     grasps = []
     for _ in range(count):
@@ -212,7 +260,7 @@ def sample_grasps(
             xy = rng.uniform(-half, half)
         else:
             xy = top + rng.normal(0.0, position_noise_m, size=2)
-        grasps.append(Grasp(float(xy[0]), float(xy[1]), float(rng.uniform(0.0, np.pi)), opening))
+        grasps.append(Grasp(float(xy[0]), float(xy[1]), float(rng.uniform(0.0, np.pi)), scene.opening_m))
     return grasps
 
 
@@ -226,23 +274,27 @@ class TrialRunner:
         wp = scene.wp
         g, c = scene.gripper, config
         p = GripperParams()
-        p.finger_thickness_m, p.finger_width_m, p.finger_length_m = g.finger_thickness_m, g.finger_width_m, g.finger_length_m
-        p.descend_speed_m_s, p.close_speed_m_s, p.lift_speed_m_s = c.descend_speed_m_s, c.close_speed_m_s, c.lift_speed_m_s
-        p.touch_tol_m, p.squeeze_m, p.squeeze_hold_s = c.touch_tol_m, c.squeeze_m, c.squeeze_hold_s
-        p.grip_time_constant_s, p.squeeze_timeout_s = c.grip_time_constant_s, c.squeeze_timeout_s
+        p.finger_thickness_m, p.finger_length_m, p.max_opening_m = g.finger_thickness_m, g.finger_length_m, g.max_opening_m
+        p.palm_height_m, p.finger_mass_kg = g.palm_size_m[2], g.finger_mass_kg
+        p.grip_force_n, p.force_rise_s = g.grip_force_n, g.force_rise_s
+        p.independent = int(g.closing == "independent")
+        p.descend_speed_m_s, p.close_speed_m_s, p.lift_speed_m_s = c.descend_speed_m_s, g.close_speed_m_s, c.lift_speed_m_s
+        p.lift_accel_m_s2 = c.lift_accel_m_s2
+        p.touch_tol_m, p.squeeze_hold_s = c.touch_tol_m, c.squeeze_hold_s
+        p.closed_tol_m = FINGER_STOP_M + 0.0005
         p.lift_m, p.hold_s = c.lift_m, c.hold_s
-        p.close_timeout_s = g.max_opening_m / 2 / c.close_speed_m_s + 0.2
+        p.close_timeout_s = g.max_opening_m / 2 / g.close_speed_m_s + 0.2
         self.params = p
         n = scene.world_count
         with wp.ScopedDevice(scene.device):
             f = lambda: wp.zeros(n, dtype=float)  # noqa: E731
             self.grasp_x, self.grasp_y, self.grasp_yaw, self.z_target = f(), f(), f(), f()
             self.phase = wp.zeros(n, dtype=wp.int32)
-            self.phase_time, self.z_tip, self.z_lift_end, self.grip_opening = f(), f(), f(), f()
+            self.phase_time, self.z_tip, self.vz_palm, self.z_lift_end, self.grip_opening = f(), f(), f(), f(), f()
             self.blocked = wp.zeros(n, dtype=wp.int32)
             self.lift_end_flag = wp.zeros(n, dtype=wp.int32)
             self.z_stop = f()
-            self.half_open = wp.zeros(2 * n, dtype=float)
+            self.force_integral = wp.zeros(2 * n, dtype=float)
             self.z_at_lift_end = wp.zeros(scene.model.body_count, dtype=float)
 
     def _near_parts(self, pile: Pile, grasp: Grasp, opening: float, z_target_m: float) -> np.ndarray:
@@ -250,7 +302,9 @@ class TrialRunner:
 
         Near: a part whose collision proxy, measured in the gripper's frame, comes within the margin
         of the strip the open fingers sweep while closing (their outer faces' span along the closing
-        axis by the finger width across it) and reaches above ``z_target_m`` less the margin.
+        axis by the finger width across it) and reaches above ``z_target_m`` less the margin, or
+        comes within the margin of the palm's footprint and reaches above the palm's underside at
+        the target less the margin.
         """
         from scipy.spatial.transform import Rotation
 
@@ -267,6 +321,11 @@ class TrialRunner:
         gap_across = np.maximum(0.0, np.maximum(lo[:, 1] - half_width, -half_width - hi[:, 1]))
         margin = cfg.near_margin_m
         kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
+        palm_x, palm_y = g.palm_size_m[0] / 2, g.palm_size_m[1] / 2  # and what the palm can come down on
+        palm_along = np.maximum(0.0, np.maximum(lo[:, 0] - palm_x, -palm_x - hi[:, 0]))
+        palm_across = np.maximum(0.0, np.maximum(lo[:, 1] - palm_y, -palm_y - hi[:, 1]))
+        kept |= present & (np.hypot(palm_along, palm_across) <= margin) & (
+            hi[:, 2] >= z_target_m + g.finger_length_m - margin)
         above, touching = pile.resting_on, pile.touching  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
             wlo, whi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses)
@@ -290,8 +349,8 @@ class TrialRunner:
         t = (
             z_drop_m / c.descend_speed_m_s
             + self.params.close_timeout_s
-            + c.squeeze_timeout_s
-            + c.lift_m / c.lift_speed_m_s
+            + c.squeeze_hold_s
+            + c.lift_m / c.lift_speed_m_s + 2 * c.lift_speed_m_s / c.lift_accel_m_s2
             + c.hold_s
             + 0.05
         )
@@ -327,12 +386,14 @@ class TrialRunner:
             raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
         queues = [[self._prepare(p, g, pts) for g in gs] if p.ok else [] for p, gs, pts in zip(piles, grasps, points)]
         trials = [None] * n  # per world: dict of the running trial, or None
-        inputs = [self.params, scene.solver_config.dt_s, scene.finger_sep, scene.finger_body, self.grasp_x, self.grasp_y,
-                  self.grasp_yaw, self.z_target, self.phase, self.phase_time, self.z_tip, self.half_open,
-                  self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop]
+        inputs = [self.params, scene.solver_config.dt_s, scene.gripper_sep, scene.palm_body, scene.finger_body,
+                  self.grasp_x, self.grasp_y, self.grasp_yaw, self.z_target, self.phase, self.phase_time, self.z_tip,
+                  self.vz_palm, self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop,
+                  self.force_integral]
 
         def drive(state):
-            wp.launch(gripper_step, dim=n, inputs=inputs, outputs=[state.body_q, state.body_qd], device=scene.device)
+            wp.launch(gripper_step, dim=n, inputs=inputs, outputs=[state.body_q, state.body_qd, state.body_f],
+                      device=scene.device)
             wp.launch(record_lift_heights, dim=scene.model.body_count,
                       inputs=[self.lift_end_flag, scene.body_world, state.body_q], outputs=[self.z_at_lift_end],
                       device=scene.device)
@@ -351,7 +412,7 @@ class TrialRunner:
     def _prepare(self, pile: Pile, grasp: Grasp, points: np.ndarray) -> tuple:
         """A queued trial: the grasp, its descent plan, its opening and which parts it simulates."""
         cfg = self.config
-        plan = plan_descent(points, grasp, self.scene, cfg)
+        plan = plan_descent(points, grasp, self.scene, cfg, pile=pile)
         opening = _opening(grasp, self.scene)
         kept = np.ones(len(pile.part_types), dtype=bool)
         if cfg.near_margin_m is not None:
@@ -373,7 +434,7 @@ class TrialRunner:
             for _, _, _, kept in queue:
                 counted = (pile.contact_count[kept].sum() if pile.contact_count is not None
                            else scene.contacts_per_body * kept.sum())
-                need = max(need, cfg.contact_headroom * counted + FINGER_CONTACTS)
+                need = max(need, cfg.contact_headroom * counted + GRIPPER_CONTACTS)
             total += need
         capacity = 1024  # in steps of a quarter, so that few buffers are ever made and none is much too large
         while capacity < total:
@@ -421,9 +482,9 @@ class TrialRunner:
         scene, cfg = self.scene, self.config
         wp = scene.wp
         arrays = {name: getattr(self, name).numpy().copy() for name in (
-            "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "phase", "phase_time", "blocked", "grip_opening",
-            "z_stop", "half_open", "z_at_lift_end")}
-        finger_sep = scene.finger_sep.numpy().copy()
+            "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "vz_palm", "phase", "phase_time", "blocked",
+            "grip_opening", "z_stop", "force_integral", "z_at_lift_end")}
+        gripper_sep = scene.gripper_sep.numpy().copy()
         asleep = scene.asleep.numpy().copy()
         world_sep = scene.world_part_sep.numpy().copy()
         q = scene.state.body_q.numpy().copy()
@@ -432,13 +493,16 @@ class TrialRunner:
             previous = trials[w]
             trials[w] = None
             bodies = scene.part_bodies[w]
-            fingers = scene.finger_bodies[w]
+            gripper = scene.gripper_bodies[w]
             asleep[bodies] = 0
+            arrays["vz_palm"][w] = 0.0
+            arrays["force_integral"][2 * w : 2 * w + 2] = 0.0
+            qd[gripper] = 0.0
             if not queues[w]:
                 arrays["phase"][w] = int(PHASE_DONE)
                 q[bodies, :3] = park_positions(w, np.arange(len(bodies)))
                 qd[bodies] = 0.0
-                q[fingers], qd[fingers] = FINGER_PARK_POSES, 0.0
+                q[gripper] = gripper_poses(scene.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, scene.gripper.max_opening_m)
                 continue
             grasp, (z_start, z_target, h_centre), opening, kept = queues[w].pop(0)
             index = 0 if previous is None else previous["index"] + 1
@@ -452,16 +516,16 @@ class TrialRunner:
             arrays["z_target"][w], arrays["z_tip"][w], arrays["z_stop"][w] = z_target, z_start, z_start
             arrays["phase"][w], arrays["phase_time"][w] = int(PHASE_DESCEND), 0.0
             arrays["blocked"][w], arrays["grip_opening"][w] = 0, 0.0
-            arrays["half_open"][2 * w : 2 * w + 2] = opening / 2
+            q[gripper] = gripper_poses(scene.gripper, grasp.x_m, grasp.y_m, grasp.yaw_rad, z_start, opening)
             arrays["z_at_lift_end"][bodies] = poses[:, 2]
-            finger_sep[2 * w : 2 * w + 2] = 1.0e6  # the gripper reads the last step's: none yet
+            gripper_sep[3 * w : 3 * w + 3] = 1.0e6  # the gripper reads the last step's: none yet
             world_sep[w] = 1.0e6
             trials[w] = {"index": index, "grasp": grasp, "plan": (z_start, z_target, h_centre), "opening": opening,
                          "kept": kept, "start_step": step, "budget": self.max_steps(z_start - z_target),
                          "exploded": False, "wall_s": 0.0}
         for name, values in arrays.items():
             getattr(self, name).assign(values)
-        scene.finger_sep.assign(finger_sep)
+        scene.gripper_sep.assign(gripper_sep)
         scene.world_part_sep.assign(world_sep)
         scene.asleep.assign(asleep)
         scene.state.body_q.assign(wp.array(q, dtype=wp.transform, device=scene.device))
@@ -480,6 +544,8 @@ class TrialRunner:
 
     def _judge(self, w: int, pile: Pile, t: dict, state: dict, sim_s: float) -> TrialResult:
         """The outcome of world ``w``'s trial ``t`` from the parts' heights (module docstring)."""
+        from .kernels.gripper import BLOCKED_PALM
+
         scene, cfg = self.scene, self.config
         kept = t["kept"]
         bodies = scene.part_bodies[w][kept]  # parked parts took no part in the trial
@@ -493,12 +559,15 @@ class TrialRunner:
         unstable = bool(t["exploded"] or not np.isfinite(q[bodies]).all() or stray.any()
                         or state["sep"][w] < -cfg.penetration_m)
         blocked = bool(state["blocked"][w])
+        palm = int(state["blocked"][w]) == int(BLOCKED_PALM)
         if unstable:
             kind = "unstable"
         elif count == 1:
             kind = "success"
         elif count >= 2:
             kind = "multi"
+        elif palm:
+            kind = "palm"
         elif blocked:
             kind = "blocked"
         elif lifted_at_lift.any():

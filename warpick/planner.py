@@ -180,8 +180,12 @@ class PlannerModule(nn.Module):
 
 
 def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
-                  opening_m: float = 0.05, depth_range_m: tuple[float, float] = (0.3, 0.7)) -> tuple[PlannerModule, dict]:
-    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint."""
+                  depth_range_m: tuple[float, float] = (0.3, 0.7)) -> tuple[PlannerModule, dict]:
+    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint.
+
+    The gripper image is drawn at the opening the training trials used, with the trained gripper's
+    fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata).
+    """
     path = Path(checkpoint)
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
@@ -191,6 +195,11 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         raise WarpickError(f"{path}: not a checkpoint torch can read ({type(exc).__name__})") from None
     if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
         raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
+    gripper = saved.get("warpick_gripper")
+    if not isinstance(gripper, dict) or "opening_m" not in gripper:
+        raise WarpickError(f"{path}: the checkpoint records no gripper (trained before grippers were recorded); "
+                           "train it again")
+    opening_m = float(gripper["opening_m"])
     net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
     features = FeatureConfig.from_dict(saved["warpick_features"])
     net = GraspCNN(net_config)
@@ -201,6 +210,7 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
         "pixel_size_m": features.pixel_size_m, "camera": "orthographic, top-down (u along world x, v along world -y)",
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
+        "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
         "depth_range_m": list(depth_range_m),
         "scoring": "whole_image" if planner.whole_image else "per_position", "lattice_px": planner.lattice_px,
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",

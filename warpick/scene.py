@@ -1,10 +1,11 @@
-"""The stepped scene: a Newton model (XPBD on Warp) of many worlds, each a tray, a pile's parts and two fingers.
+"""The stepped scene: a Newton model (XPBD on Warp) of many worlds, each a tray, a pile's parts and a gripper.
 
 Each part is ONE rigid body: its exact mesh is visible, does not collide and carries the mass
 and inertia (density on the watertight mesh only); its collision proxy (``boxes`` from
 :func:`warpick.approximate`, ``hulls``, or the ``reference`` geometry) collides and is invisible.
-Every world also holds the tray (static) and the gripper's two kinematic fingers, parked above
-the tray until a pick trial (:mod:`warpick.pick`) moves them.
+Every world also holds the tray (static) and the gripper (:mod:`warpick.gripper`: a kinematic
+palm carrying two dynamic fingers on prismatic joints), parked above the tray until a pick trial
+(:mod:`warpick.pick`) moves it.
 
 World frame: the tray interior is centred on the origin, its floor's top face at z = 0, z up.
 Poses are ``[x, y, z, qx, qy, qz, qw]`` (metres; scalar-last quaternion, Newton's order).
@@ -23,13 +24,28 @@ from .mesh import Part
 from .proxy import Proxy, proxy_shapes
 from .tray import Tray
 
-FINGER_PARK_Z_M = 1.0
-"""Height [m] at which idle fingers wait, far above any pile."""
-FINGER_PARK_POSES = np.array([[0.0, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1], [0.1, 0.0, FINGER_PARK_Z_M, 0, 0, 0, 1]])
-"""Poses of a world's two idle fingers [m, xyzw]."""
+GRIPPER_PARK_Z_M = 1.0
+"""Height [m] of the finger tips of an idle gripper, far above any pile."""
+
+FINGER_STOP_M = 0.0005
+"""Where a closing finger stops: this far short of the closing axis's centre [m]."""
 
 WAKE_SPEED_M_S = 0.02
 """A sleeping part wakes when something touches it faster than this [m/s] (``kernels/sleep.py``)."""
+
+
+def gripper_poses(gripper: Gripper, x_m: float, y_m: float, yaw_rad: float, z_tip_m: float,
+                  opening_m: float) -> np.ndarray:
+    """Poses [m, xyzw] of the palm and the two fingers (sides +1, -1 along the closing axis) [3, 7]
+    for finger tips at ``z_tip_m`` and the fingers' inner faces ``opening_m`` apart."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    quat = [0.0, 0.0, np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)]
+    palm_z = z_tip_m + gripper.finger_length_m + gripper.palm_size_m[2] / 2
+    out = [[x_m, y_m, palm_z, *quat]]
+    for side in (1.0, -1.0):
+        r = side * (opening_m / 2 + gripper.finger_thickness_m / 2)
+        out.append([x_m + r * c, y_m + r * s, z_tip_m + gripper.finger_length_m / 2, *quat])
+    return np.array(out)
 
 
 def park_positions(world: int, part_index: np.ndarray) -> np.ndarray:
@@ -90,7 +106,7 @@ def expand_counts(parts: Sequence[Part], counts: Sequence[int] | None, total: in
 
 
 class Scene:
-    """A Newton model of ``worlds`` identical-layout worlds: tray, a pile's parts, two fingers.
+    """A Newton model of ``worlds`` identical-layout worlds: tray, a pile's parts, a gripper.
 
     Args:
         parts: the part types.
@@ -139,6 +155,8 @@ class Scene:
         """The collision shapes of each part type (:class:`~warpick.proxy.ProxyShapes`)."""
         self.proxy_points = [shapes.points() for shapes in self.proxy_shapes]
         """Each part type's collision-shape vertices in the part frame [P, 3] [m]."""
+        self.opening_m = self.gripper.opening_for([p.mesh.extents.max() for p in self.parts])
+        """The gap the fingers open to before a grasp on these parts [m] (the gripper's opening rule)."""
         with wp.ScopedDevice(self.device):
             self._build()
 
@@ -152,7 +170,6 @@ class Scene:
         s = self.solver_config
         tray_cfg = cfg(density=0.0, mu=s.friction, has_particle_collision=False)
         proxy_cfg = cfg(density=0.0, mu=s.friction, is_visible=False, has_particle_collision=False)
-        finger_cfg = cfg(density=0.0, mu=self.gripper.friction, is_visible=False, has_particle_collision=False)
         world = newton.ModelBuilder()
         world.rigid_gap = s.rigid_gap_m
         for centre, half in self.tray.boxes():
@@ -175,14 +192,7 @@ class Scene:
                 for vertices, faces in shapes.hulls:
                     hull = newton.Mesh(vertices.astype(np.float32), faces.astype(np.int32).ravel(), compute_inertia=False)
                     world.add_shape_convex_hull(body, mesh=hull, cfg=proxy_cfg)
-        g = self.gripper
-        for side in range(2):
-            body = world.add_link(
-                xform=wp.transform(tuple(FINGER_PARK_POSES[side, :3]), wp.quat_identity()), is_kinematic=True,
-                label=f"finger{side}",
-            )
-            world.add_shape_box(body, hx=g.finger_thickness_m / 2, hy=g.finger_width_m / 2, hz=g.finger_length_m / 2,
-                                cfg=finger_cfg)
+        self._add_gripper(world, newton, cfg)
         top = newton.ModelBuilder()
         top.rigid_gap = s.rigid_gap_m
         top.replicate(world, self.world_count)
@@ -191,7 +201,10 @@ class Scene:
         n = len(self.part_types)
         base = np.arange(self.world_count)[:, None] * self.bodies_per_world
         self.part_bodies = base + np.arange(n)[None, :]
-        self.finger_bodies = base + np.array([n, n + 1])[None, :]
+        self.gripper_bodies = base + np.array([n, n + 1, n + 2])[None, :]
+        """Each world's palm and two fingers (sides +1, -1) [W, 3]."""
+        self.palm_bodies = self.gripper_bodies[:, 0]
+        self.finger_bodies = self.gripper_bodies[:, 1:]
         if not (model.body_world.numpy()[self.part_bodies] == np.arange(self.world_count)[:, None]).all():
             raise RuntimeError("Newton laid out the worlds' bodies in an unexpected order")
 
@@ -211,18 +224,20 @@ class Scene:
 
         shape_body = model.shape_body.numpy()
         body_slot = np.full(model.body_count + 1, -1, dtype=np.int32)
-        body_slot[self.finger_bodies.ravel()] = np.arange(self.finger_bodies.size)
+        body_slot[self.finger_bodies.ravel()] = (3 * np.arange(self.world_count)[:, None] + [0, 1]).ravel()
+        body_slot[self.palm_bodies] = 3 * np.arange(self.world_count) + 2
         is_part_body = np.zeros(model.body_count + 1, dtype=np.int32)
         is_part_body[self.part_bodies.ravel()] = 1
         self.shape_finger = wp.array(body_slot[shape_body], dtype=wp.int32)
         self.shape_part = wp.array(is_part_body[shape_body], dtype=wp.int32)
-        self.finger_sep = wp.zeros(self.finger_bodies.size, dtype=float)
+        self.gripper_sep = wp.zeros(3 * self.world_count, dtype=float)
+        """Least separation [m] of each gripper slot (``kernels/gripper.py``) to anything, this step."""
         self.world_part_sep = wp.zeros(self.world_count, dtype=float)
         self.body_world = model.body_world
         self._build_sleep()
 
     def _build_sleep(self) -> None:
-        """Arrays for sleeping parts (``kernels/sleep.py``) and the fingers' tray touches."""
+        """Arrays for sleeping parts (``kernels/sleep.py``) and the gripper's tray touches."""
         wp = self.wp
         model, g = self.model, self.gripper
         sleeps = np.zeros(model.body_count, dtype=np.int32)
@@ -231,8 +246,9 @@ class Scene:
         radius[self.part_bodies] = [float(np.linalg.norm(pts, axis=1).max()) for pts in
                                     (self.proxy_points[t] for t in self.part_types)]
         first_box = np.full(model.body_count, -1, dtype=np.int32)
-        first_box[self.part_bodies] = self.finger_bodies[:, :1]
-        half = np.array([g.finger_thickness_m, g.finger_width_m, g.finger_length_m], dtype=np.float32) / 2
+        first_box[self.part_bodies] = self.palm_bodies[:, None]
+        finger_half = np.array([g.finger_thickness_m, g.finger_width_m, g.finger_length_m], dtype=np.float32) / 2
+        palm_half = np.array(g.palm_size_m, dtype=np.float32) / 2
         self._sleeps = wp.array(sleeps, dtype=wp.int32)
         self.asleep = wp.zeros(model.body_count, dtype=wp.int32)
         """1 for a part held at rest until disturbed (:meth:`sleep_parts`)."""
@@ -241,12 +257,45 @@ class Scene:
         """What wakes a sleeping part [m/s] (:meth:`sleep_parts`)."""
         self._body_radius = wp.array(radius, dtype=float)
         self._first_box = wp.array(first_box, dtype=wp.int32)
-        self._box_half = wp.array(np.stack([half, half]), dtype=wp.vec3)
-        fingers = self.finger_bodies.ravel().astype(np.int32)
-        self.finger_body = wp.array(fingers, dtype=wp.int32)
-        """Body index of each finger slot (world * 2 + side), on the device."""
-        self._finger_half = wp.array(np.tile(half, (len(fingers), 1)), dtype=wp.vec3)
-        self._finger_slot = wp.array(np.arange(len(fingers), dtype=np.int32), dtype=wp.int32)
+        self._box_half = wp.array(np.stack([palm_half, finger_half, finger_half]), dtype=wp.vec3)
+        self.finger_body = wp.array(self.finger_bodies.ravel().astype(np.int32), dtype=wp.int32)
+        """Body index of each finger slot (world * 2 + side index), on the device."""
+        self.palm_body = wp.array(self.palm_bodies.astype(np.int32), dtype=wp.int32)
+        """Body index of each world's palm, on the device."""
+        slots = self.world_count * 3
+        box_body = np.column_stack([self.finger_bodies, self.palm_bodies]).ravel()  # slot order
+        self._slot_body = wp.array(box_body.astype(np.int32), dtype=wp.int32)
+        self._slot_half = wp.array(np.tile(np.stack([finger_half, finger_half, palm_half]), (self.world_count, 1)),
+                                   dtype=wp.vec3)
+        self._slot = wp.array(np.arange(slots, dtype=np.int32), dtype=wp.int32)
+
+    def _add_gripper(self, world, newton, cfg) -> None:
+        """The palm (kinematic) and two dynamic fingers on prismatic joints along its x axis."""
+        wp = self.wp
+        g = self.gripper
+        park = gripper_poses(g, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, g.max_opening_m)
+        palm_cfg = cfg(density=0.0, mu=g.friction, is_visible=False, has_particle_collision=False)
+        finger_volume = g.finger_thickness_m * g.finger_width_m * g.finger_length_m
+        finger_cfg = cfg(density=g.finger_mass_kg / finger_volume, mu=g.friction, is_visible=False,
+                         has_particle_collision=False)
+        palm = world.add_link(xform=wp.transform(tuple(park[0, :3]), wp.quat_identity()), is_kinematic=True,
+                              label="palm")
+        world.add_shape_box(palm, hx=g.palm_size_m[0] / 2, hy=g.palm_size_m[1] / 2, hz=g.palm_size_m[2] / 2,
+                            cfg=palm_cfg)
+        joints = []
+        for k, side in enumerate((1.0, -1.0)):
+            finger = world.add_link(xform=wp.transform(tuple(park[1 + k, :3]), wp.quat_identity()), label=f"finger{k}")
+            world.add_shape_box(finger, hx=g.finger_thickness_m / 2, hy=g.finger_width_m / 2, hz=g.finger_length_m / 2,
+                                cfg=finger_cfg)
+            # The joint coordinate is how far the finger has closed from the widest opening [m].
+            anchor = (park[1 + k, :3] - park[0, :3]).tolist()
+            joints.append(world.add_joint_prismatic(
+                palm, finger, parent_xform=wp.transform(anchor, wp.quat_identity()), axis=(-side, 0.0, 0.0),
+                limit_lower=0.0, limit_upper=g.max_opening_m / 2 - FINGER_STOP_M, collision_filter_parent=True,
+                label=f"finger{k}_slide"))
+        if g.closing == "parallel":
+            world.set_joint_mimic(joints[1], joints[0])
+        world.add_articulation(joints, label="gripper")
 
     # --- stepping ----------------------------------------------------------------------------
 
@@ -261,8 +310,8 @@ class Scene:
 
         capacity = int(capacity)
         if capacity not in self._buffers:
-            # Pairs of immovable bodies (sleeping parts, the tray, the kinematic fingers) are not
-            # collided; the fingers' touches of the tray are found by ``kernels/sleep.py``.
+            # Pairs of immovable bodies (sleeping parts, the tray, the kinematic palm) are not
+            # collided; the palm's touches of the tray are found by ``kernels/sleep.py``.
             pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=capacity,
                                                 broad_phase=self.solver_config.broad_phase,
                                                 include_static_kinematic_pairs=False)
@@ -273,7 +322,7 @@ class Scene:
     def reset_separations(self, *, fingers: bool = True, worlds: bool = False) -> None:
         """Refill the running-minimum separation arrays with a large value."""
         if fingers:
-            self.finger_sep.fill_(1.0e6)
+            self.gripper_sep.fill_(1.0e6)
         if worlds:
             self.world_part_sep.fill_(1.0e6)
 
@@ -290,7 +339,7 @@ class Scene:
             before_collide(state)
         if self.sleeping:
             wp.launch(wake_near_boxes, dim=self.model.body_count,
-                      inputs=[state.body_q, self._body_radius, self._first_box, 2, self._box_half,
+                      inputs=[state.body_q, self._body_radius, self._first_box, 3, self._box_half,
                               self.solver_config.rigid_gap_m], outputs=[self.asleep], device=self.device)
             self._apply_sleep(state)
         self.pipeline.collide(state, self.contacts)
@@ -302,13 +351,13 @@ class Scene:
             inputs=[c.rigid_contact_count, c.rigid_contact_shape0, c.rigid_contact_shape1, c.rigid_contact_point0,
                     c.rigid_contact_point1, c.rigid_contact_normal, c.rigid_contact_margin0, c.rigid_contact_margin1,
                     self.model.shape_body, state.body_q, self.shape_finger, self.shape_part, self.model.shape_world],
-            outputs=[self.finger_sep, self.world_part_sep],
+            outputs=[self.gripper_sep, self.world_part_sep],
             device=self.device,
         )
         t = self.tray
-        wp.launch(box_tray_separations, dim=len(self.finger_bodies.ravel()),
-                  inputs=[state.body_q, self.finger_body, self._finger_half, self._finger_slot, t.inner_x_m / 2,
-                          t.inner_y_m / 2, t.wall_height_m], outputs=[self.finger_sep], device=self.device)
+        wp.launch(box_tray_separations, dim=3 * self.world_count,
+                  inputs=[state.body_q, self._slot_body, self._slot_half, self._slot, t.inner_x_m / 2,
+                          t.inner_y_m / 2, t.wall_height_m], outputs=[self.gripper_sep], device=self.device)
         self.solver.step(state, self._next, self.control, self.contacts, self.solver_config.dt_s)
         self.state, self._next = self._next, state
         if self.sleeping:
@@ -404,7 +453,7 @@ class Scene:
     # --- poses -------------------------------------------------------------------------------
 
     def set_part_poses(self, poses_per_world: np.ndarray, *, parked: np.ndarray | None = None) -> None:
-        """Place every world's parts ([W, N, 7]) at rest; park the fingers.
+        """Place every world's parts ([W, N, 7]) at rest; park the gripper.
 
         ``parked`` ([W, N] bool) moves those parts out of the scene instead: far below the tray,
         apart from each other, where they fall freely and touch nothing.
@@ -419,9 +468,9 @@ class Scene:
                 poses[w, k, :3] = park_positions(w, k)
         q[self.part_bodies.ravel()] = poses.reshape(-1, 7)
         qd[self.part_bodies.ravel()] = 0.0
-        for w in range(self.world_count):
-            q[self.finger_bodies[w]] = FINGER_PARK_POSES
-            qd[self.finger_bodies[w]] = 0.0
+        park = gripper_poses(self.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, self.gripper.max_opening_m)
+        q[self.gripper_bodies] = park
+        qd[self.gripper_bodies] = 0.0
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
 

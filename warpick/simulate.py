@@ -244,6 +244,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     statistics = PileStatistics(scene, config=config.pile)
     metadata = {
         "config": config.to_dict(),
+        "gripper_sha256": config.gripper.sha256(),
+        "opening_m": scene.opening_m,
         "parts": [{"name": p.name, "mesh_sha256": p.sha256, "density_kg_m3": p.density_kg_m3, "source": str(p.source)}
                   for p in parts],
         "pile_indices": [int(i) for i in pile_indices],

@@ -78,6 +78,8 @@ class GraspModule(L.LightningModule):
         self.test_metrics = _metrics("test/")
         self.test_confusion = torchmetrics.classification.BinaryConfusionMatrix()
         self.features: FeatureConfig | None = None
+        self.gripper: dict | None = None
+        """The trials' gripper and opening (:func:`warpick.data.gripper_record`)."""
 
     def forward(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
         return self.net(depth, gripper)
@@ -86,6 +88,7 @@ class GraspModule(L.LightningModule):
         datamodule = getattr(self.trainer, "datamodule", None)
         if datamodule is not None and getattr(datamodule, "features", None) is not None:
             self.features = datamodule.features
+            self.gripper = datamodule.gripper
             if datamodule.class_weights is not None:
                 self.loss = nn.CrossEntropyLoss(weight=datamodule.class_weights.to(self.device))
 
@@ -151,10 +154,13 @@ class GraspModule(L.LightningModule):
         if self.features is not None:
             checkpoint["warpick_features"] = self.features.to_dict()
         checkpoint["warpick_net"] = self.net_config.to_dict()
+        if self.gripper is not None:
+            checkpoint["warpick_gripper"] = self.gripper
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if "warpick_features" in checkpoint:
             self.features = FeatureConfig.from_dict(checkpoint["warpick_features"])
+        self.gripper = checkpoint.get("warpick_gripper")
 
 
 def confusion_table(cm: torch.Tensor) -> dict:

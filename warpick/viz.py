@@ -88,7 +88,7 @@ def save_trials_picture(path: str | Path, depth_m: np.ndarray, info: dict, trial
     image = ax.imshow(depth_m, cmap="viridis_r")
     fig.colorbar(image, ax=ax, label="depth [m]")
     for t in trials:
-        half = t.get("opening_m", 0.05) / 2
+        half = t["opening_m"] / 2
         c, s = np.cos(t["yaw_rad"]), np.sin(t["yaw_rad"])
         z = t.get("z_stop_m", 0.0) + t.get("descent_depth_m", 0.0)
         ends = np.array([[t["x_m"] - half * c, t["y_m"] - half * s, z], [t["x_m"] + half * c, t["y_m"] + half * s, z]])
