@@ -31,6 +31,7 @@ class GripperParams:
     finger_length_m: float  # vertical
     max_opening_m: float
     palm_height_m: float
+    palm_offset_m: wp.vec3  # the palm box centre from its place centred on the fingers' tops
     finger_mass_kg: float
     grip_force_n: float  # per finger, the force limit
     force_rise_s: float  # time for a stalled finger's force to rise to the limit
@@ -49,9 +50,10 @@ class GripperParams:
 
 @wp.func
 def palm_pose(x: float, y: float, yaw: float, z_tip: float, p: GripperParams):
-    """The palm's pose [m] for finger tips at ``z_tip``: its box sits on the fingers' tops."""
-    pos = wp.vec3(x, y, z_tip + p.finger_length_m + 0.5 * p.palm_height_m)
-    return wp.transform(pos, wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw))
+    """The palm's pose [m] for finger tips at ``z_tip`` below the gripper centre ``(x, y)``."""
+    q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    centre = wp.vec3(x, y, z_tip + p.finger_length_m + 0.5 * p.palm_height_m)
+    return wp.transform(centre + wp.quat_rotate(q, p.palm_offset_m), q)
 
 
 @wp.func
@@ -101,7 +103,8 @@ def gripper_step(
     yaw = grasp_yaw[w]
     axis = wp.vec3(wp.cos(yaw), wp.sin(yaw), 0.0)
     pb = palm_body[w]
-    palm_pos = wp.transform_get_translation(body_q[pb])
+    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    palm_pos = wp.transform_get_translation(body_q[pb]) - wp.quat_rotate(rot, params.palm_offset_m)  # the centre
     palm_v = wp.spatial_top(body_qd[pb])
     b0 = finger_body[2 * w]
     b1 = finger_body[2 * w + 1]

@@ -97,6 +97,7 @@ def test_a_gripper_file_round_trips_in_yaml_and_json(tmp_path):
     ({"max_opening_m": 0.005}, "max_opening_m"),  # smaller than the 8 mm finger thickness
     ({"closing": "sideways"}, "closing"),
     ({"palm_size_m": [0.1, 0.04]}, "palm_size_m"),
+    ({"palm_offset_m": [0.0, 0.0, -0.01]}, "palm_offset_m"),
 ])
 def test_a_bad_gripper_file_is_refused_naming_the_file_and_field(tmp_path, change, field):
     path = tmp_path / "bad.yaml"
@@ -123,9 +124,11 @@ def test_a_gripper_file_missing_a_field_or_unreadable_is_refused(tmp_path):
         Gripper.from_file(tmp_path / "absent.yaml")
 
 
-def test_the_palm_stops_a_descent_into_a_deep_pile():
-    """A post beside the grasp, under the palm but clear of the fingers, stops the descent."""
-    g = Gripper(opening_m=0.05)  # the rule would open to the post's 8 cm (capped at 7 cm)
+@pytest.mark.parametrize("palm_offset_m", [(0.0, 0.0, 0.0), (-0.03, 0.0, 0.0)])
+def test_the_palm_stops_a_descent_into_a_deep_pile(palm_offset_m):
+    """A post beside the grasp, under the palm but clear of the fingers, stops the descent; with
+    the palm moved 3 cm the other way it clears the post and the block is picked."""
+    g = Gripper(opening_m=0.05, palm_offset_m=palm_offset_m)  # the rule would open to the post's 8 cm
     post_m = (0.02, 0.02, 0.08)
     scene = Scene([_block(ALUMINIUM), Part("post", trimesh.creation.box(post_m), ALUMINIUM)], counts=[1, 1], gripper=g)
     post_x = g.opening_m / 2 + g.finger_thickness_m + 0.004 + post_m[0] / 2  # 4 mm beyond a finger
@@ -134,6 +137,9 @@ def test_the_palm_stops_a_descent_into_a_deep_pile():
     camera = OrthoCamera(125, 125, 0.002)
     points = heights_from_depth(scene.depth_renderer(camera).render(pile.poses), camera)
     result = TrialRunner(scene).run([pile], [Grasp(0.0, 0.0, 0.0)], [points])[0]
+    if palm_offset_m[0] < 0:
+        assert result.kind == "success" and not result.blocked
+        return
     assert result.blocked and result.kind == "palm"
     assert result.z_stop_m == pytest.approx(post_m[2] - g.finger_length_m, abs=0.002)
     assert result.z_start_m >= post_m[2] - g.finger_length_m, "the palm starts above the post"

@@ -60,12 +60,18 @@ class Gripper:
     force_rise_s: float = 0.02
     """How long a stalled finger's drive takes to reach the force limit."""
     palm_size_m: tuple[float, float, float] = (0.1, 0.04, 0.03)
-    """Palm (wrist) box: along the closing axis, across it, height; it sits on the fingers' tops."""
+    """Palm (wrist) box: along the closing axis, across it, height."""
+    palm_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The palm box's centre moved from its place centred on the fingers' tops: along the closing
+    axis, across it, up (>= 0: a gap between the fingers' tops and the palm)."""
     friction: float = 1.0
     """Coulomb friction of the finger pads (Newton averages it with the part's)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "palm_size_m", tuple(float(v) for v in self.palm_size_m))
+        for name in ("palm_size_m", "palm_offset_m"):
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) for v in value):
+                object.__setattr__(self, name, tuple(float(v) for v in value))
         problem = self._problem()
         if problem:
             raise WarpickError(f"gripper: {problem}")
@@ -80,8 +86,12 @@ class Gripper:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 return f"{name} must be a number >= 0, got {value!r}"
-        if len(self.palm_size_m) != 3 or not all(math.isfinite(v) and v > 0 for v in self.palm_size_m):
-            return f"palm_size_m must be three sizes > 0 [m], got {list(self.palm_size_m)}"
+        if not (isinstance(self.palm_size_m, tuple) and len(self.palm_size_m) == 3
+                and all(math.isfinite(v) and v > 0 for v in self.palm_size_m)):
+            return f"palm_size_m must be three sizes > 0 [m], got {self.palm_size_m!r}"
+        if not (isinstance(self.palm_offset_m, tuple) and len(self.palm_offset_m) == 3
+                and all(math.isfinite(v) for v in self.palm_offset_m) and self.palm_offset_m[2] >= 0):
+            return f"palm_offset_m must be three numbers [m], the last >= 0, got {self.palm_offset_m!r}"
         if self.max_opening_m < self.finger_thickness_m:
             return (f"max_opening_m ({self.max_opening_m} m) is smaller than the finger thickness "
                     f"({self.finger_thickness_m} m)")
@@ -94,9 +104,15 @@ class Gripper:
         return None
 
     @property
-    def reach_m(self) -> float:
-        """Half the span of the open fingers' outer faces at the widest opening [m]."""
-        return self.max_opening_m / 2 + self.finger_thickness_m
+    def palm_rect_m(self) -> tuple[float, float, float, float]:
+        """The palm's footprint in the gripper frame [m]: (along lo, along hi, across lo, across hi)."""
+        (sx, sy, _), (ox, oy, _) = self.palm_size_m, self.palm_offset_m
+        return ox - sx / 2, ox + sx / 2, oy - sy / 2, oy + sy / 2
+
+    @property
+    def palm_underside_m(self) -> float:
+        """Height of the palm's underside above the finger tips [m]."""
+        return self.finger_length_m + self.palm_offset_m[2]
 
     def opening_for(self, extents_m) -> float:
         """The opening [m] for parts whose largest extents are ``extents_m`` (the opening rule)."""
@@ -106,7 +122,7 @@ class Gripper:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["palm_size_m"] = list(self.palm_size_m)
+        d["palm_size_m"], d["palm_offset_m"] = list(self.palm_size_m), list(self.palm_offset_m)
         return d
 
     def sha256(self) -> str:

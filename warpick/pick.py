@@ -167,7 +167,7 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
         h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
     if not palm_inside:
         h_palm = max(h_palm, scene.tray.wall_height_m)
-    palm_lo = g.finger_length_m  # the palm's underside above the finger tips [m]
+    palm_lo = g.palm_underside_m
     z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
     z_start = max(h_centre, h_fingers, h_palm - palm_lo, z_target) + config.start_clearance_m
     return z_start, z_target, h_centre
@@ -177,7 +177,8 @@ def _footprints(along, across, opening: float, g) -> tuple[np.ndarray, np.ndarra
     """Masks of the points (gripper-frame coordinates [m]) under the open fingers and under the palm."""
     inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
     fingers = (np.abs(across) <= g.finger_width_m / 2) & (np.abs(along) >= inner) & (np.abs(along) <= outer)
-    palm = (np.abs(along) <= g.palm_size_m[0] / 2) & (np.abs(across) <= g.palm_size_m[1] / 2)
+    a0, a1, c0, c1 = g.palm_rect_m
+    palm = (along >= a0) & (along <= a1) & (across >= c0) & (across <= c1)
     return fingers, palm
 
 
@@ -202,8 +203,8 @@ def _proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple
         lo, hi = np.minimum.reduceat(local, starts), np.maximum.reduceat(local, starts)  # per shape
         across = (lo[:, 1] <= g.finger_width_m / 2) & (hi[:, 1] >= -g.finger_width_m / 2)
         fingers = across & (((hi[:, 0] >= inner) & (lo[:, 0] <= outer)) | ((lo[:, 0] <= -inner) & (hi[:, 0] >= -outer)))
-        palm = ((lo[:, 0] <= g.palm_size_m[0] / 2) & (hi[:, 0] >= -g.palm_size_m[0] / 2)
-                & (lo[:, 1] <= g.palm_size_m[1] / 2) & (hi[:, 1] >= -g.palm_size_m[1] / 2))
+        a0, a1, c0, c1 = g.palm_rect_m
+        palm = (lo[:, 0] <= a1) & (hi[:, 0] >= a0) & (lo[:, 1] <= c1) & (hi[:, 1] >= c0)
         if fingers.any():
             tops[0] = max(tops[0], float(hi[fingers, 2].max()))
         if palm.any():
@@ -223,7 +224,8 @@ def _footprint_inside_tray(grasp: Grasp, opening: float, scene: Scene) -> tuple[
 
     finger = np.array([opening / 2, opening / 2 + g.finger_thickness_m])
     fingers = inside(np.concatenate([finger, -finger]), np.array([-1.0, 1.0]) * g.finger_width_m / 2)
-    palm = inside(np.array([-1.0, 1.0]) * g.palm_size_m[0] / 2, np.array([-1.0, 1.0]) * g.palm_size_m[1] / 2)
+    a0, a1, c0, c1 = g.palm_rect_m
+    palm = inside(np.array([a0, a1]), np.array([c0, c1]))
     return fingers, palm
 
 
@@ -276,6 +278,7 @@ class TrialRunner:
         p = GripperParams()
         p.finger_thickness_m, p.finger_length_m, p.max_opening_m = g.finger_thickness_m, g.finger_length_m, g.max_opening_m
         p.palm_height_m, p.finger_mass_kg = g.palm_size_m[2], g.finger_mass_kg
+        p.palm_offset_m = wp.vec3(*g.palm_offset_m)
         p.grip_force_n, p.force_rise_s = g.grip_force_n, g.force_rise_s
         p.independent = int(g.closing == "independent")
         p.descend_speed_m_s, p.close_speed_m_s, p.lift_speed_m_s = c.descend_speed_m_s, g.close_speed_m_s, c.lift_speed_m_s
@@ -321,11 +324,11 @@ class TrialRunner:
         gap_across = np.maximum(0.0, np.maximum(lo[:, 1] - half_width, -half_width - hi[:, 1]))
         margin = cfg.near_margin_m
         kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
-        palm_x, palm_y = g.palm_size_m[0] / 2, g.palm_size_m[1] / 2  # and what the palm can come down on
-        palm_along = np.maximum(0.0, np.maximum(lo[:, 0] - palm_x, -palm_x - hi[:, 0]))
-        palm_across = np.maximum(0.0, np.maximum(lo[:, 1] - palm_y, -palm_y - hi[:, 1]))
+        a0, a1, c0, c1 = g.palm_rect_m  # and what the palm can come down on
+        palm_along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
+        palm_across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
         kept |= present & (np.hypot(palm_along, palm_across) <= margin) & (
-            hi[:, 2] >= z_target_m + g.finger_length_m - margin)
+            hi[:, 2] >= z_target_m + g.palm_underside_m - margin)
         above, touching = pile.resting_on, pile.touching  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
             wlo, whi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses)

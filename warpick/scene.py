@@ -40,8 +40,9 @@ def gripper_poses(gripper: Gripper, x_m: float, y_m: float, yaw_rad: float, z_ti
     for finger tips at ``z_tip_m`` and the fingers' inner faces ``opening_m`` apart."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     quat = [0.0, 0.0, np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)]
-    palm_z = z_tip_m + gripper.finger_length_m + gripper.palm_size_m[2] / 2
-    out = [[x_m, y_m, palm_z, *quat]]
+    ox, oy, _ = gripper.palm_offset_m
+    palm_z = z_tip_m + gripper.palm_underside_m + gripper.palm_size_m[2] / 2
+    out = [[x_m + ox * c - oy * s, y_m + ox * s + oy * c, palm_z, *quat]]
     for side in (1.0, -1.0):
         r = side * (opening_m / 2 + gripper.finger_thickness_m / 2)
         out.append([x_m + r * c, y_m + r * s, z_tip_m + gripper.finger_length_m / 2, *quat])

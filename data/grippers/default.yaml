@@ -11,4 +11,5 @@ closing: parallel
 finger_mass_kg: 0.1
 force_rise_s: 0.02
 palm_size_m: [0.1, 0.04, 0.03]
+palm_offset_m: [0.0, 0.0, 0.0]
 friction: 1.0

@@ -11,4 +11,5 @@ closing: parallel          # or independent (each finger stops at its own first 
 finger_mass_kg: 0.12
 force_rise_s: 0.02
 palm_size_m: [0.11, 0.05, 0.04]
+palm_offset_m: [0.0, 0.0, 0.0]
 friction: 1.0
