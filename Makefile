@@ -27,7 +27,7 @@ DEMO       := out/demo
 # fresh trays it never saw (against the baselines) and plan on one of them.
 demo: $(VENV)/.installed
 	$(WARPICK) decompose data/parts/*.obj --out $(DEMO)/decomposition.json --preview $(DEMO)/preview.png
-	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 48 --trials-per-pile 16 --workers 2 \
+	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 40 --trials-per-pile 16 --workers 2 \
 		--random-share 0.2 --seed 1 --out $(DEMO)/train.mcap --overwrite
 	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 8 --trials-per-pile 16 --workers 2 \
 		--seed 2 --out $(DEMO)/test.mcap --overwrite
@@ -37,7 +37,7 @@ demo: $(VENV)/.installed
 		--data.test_paths '[$(DEMO)/test-w*.mcap]'
 	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner.pt
 	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner_dense.pt --rows 24 --cols 24
-	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 8 --planner cnn=$(DEMO)/planner_dense.pt \
+	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 4 --planner cnn=$(DEMO)/planner_dense.pt \
 		--out $(DEMO)/closed_loop.json --png $(DEMO)/closed_loop.png --save-depth $(DEMO)/fresh_tray.npy
 	$(WARPICK) plan $(DEMO)/planner.pt $(DEMO)/fresh_tray.npy --out $(DEMO)/plan.png
 	@echo

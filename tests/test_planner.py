@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,6 +191,10 @@ def test_cpp_example_builds_and_agrees(checkpoint, tmp_path):
     bad = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "missing.npy")],
                          capture_output=True, text=True)
     assert bad.returncode == 1 and "missing.npy: cannot open" in bad.stderr
+    _flip_bytes_in(tmp_path / "p.pt", "/data/")
+    corrupted = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
+                               capture_output=True, text=True)
+    assert corrupted.returncode == 1 and "the weights do not match their checksum" in corrupted.stderr
 
 
 def test_a_checkpoint_without_its_gripper_is_refused(tmp_path):
@@ -206,3 +211,47 @@ def test_the_closed_loop_refuses_a_planner_trained_with_another_gripper(checkpoi
     assert policy.opening_m == 0.05
     with pytest.raises(WarpickError, match="trained with gripper .* simulates gripper"):
         policy.check_gripper(Gripper(grip_force_n=40.0))
+
+
+def _flip_bytes_in(path, member_suffix: str, count: int = 4096) -> str:
+    """Invert ``count`` bytes (at most the member's size) in the middle of the largest zip member
+    whose name ends with ``member_suffix``, in place, as a disk or a copy would corrupt them."""
+    import struct
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        info = max((i for i in z.infolist() if i.filename.endswith(member_suffix) or member_suffix in i.filename),
+                   key=lambda i: i.file_size)
+    data = bytearray(Path(path).read_bytes())
+    name_len, extra_len = struct.unpack("<HH", data[info.header_offset + 26 : info.header_offset + 30])
+    start = info.header_offset + 30 + name_len + extra_len
+    n = min(count, info.file_size)
+    first = start + (info.file_size - n) // 2
+    data[first : first + n] = bytes(b ^ 0xFF for b in data[first : first + n])
+    Path(path).write_bytes(bytes(data))
+    return info.filename
+
+
+def test_a_corrupted_planner_is_refused_not_answered(checkpoint, tmp_path):
+    path = tmp_path / "p.pt"
+    export_planner(checkpoint, path, image_hw=(64, 64))
+    assert Planner.load(path).metadata["weights_checksum"] >= 0
+    _flip_bytes_in(path, "/data/")
+    with pytest.raises(WarpickError, match="weights do not match their checksum: the file is corrupted"):
+        Planner.load(path)
+    raw = torch.jit.load(str(path))  # an app without warpick: the module itself refuses to answer
+    with pytest.raises(torch.jit.Error, match="warpick planner: the weights do not match their checksum"):
+        raw(_depth())
+
+
+def test_export_refuses_a_checkpoint_whose_weights_do_not_match_its_hash(tmp_path):
+    from warpick.planner import checkpoint_weights, weights_sha256
+
+    path = _save_checkpoint(tmp_path / "m.ckpt")
+    saved = torch.load(path, weights_only=False)
+    saved["warpick_weights_sha256"] = weights_sha256(checkpoint_weights(saved["state_dict"]))
+    torch.save(saved, path)
+    build_planner(path, image_hw=(64, 64))  # intact: exports
+    _flip_bytes_in(path, "/data/")
+    with pytest.raises(WarpickError, match="do not match the hash it recorded"):
+        build_planner(path, image_hw=(64, 64))

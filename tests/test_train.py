@@ -204,6 +204,9 @@ def test_cli_fit_one_step(tmp_path):
     saved = torch.load(ckpt, weights_only=False)
     assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
     assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
+    from warpick.planner import checkpoint_weights, weights_sha256
+
+    assert saved["warpick_weights_sha256"] == weights_sha256(checkpoint_weights(saved["state_dict"]))
     module = GraspModule.load_from_checkpoint(ckpt)
     assert module.features.crop_px == 250
 

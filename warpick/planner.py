@@ -32,7 +32,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict
+from typing import Dict, List
 
 import torch
 import torch.nn.functional as F
@@ -43,6 +43,45 @@ from .features import FeatureConfig, crop_and_normalise, crop_corners_px, draw_g
 from .model import GraspCNN, NetConfig
 
 METADATA_FILE = "warpick.json"
+
+
+def weights_checksum(tensors: List[torch.Tensor]) -> int:
+    """An exact, order-fixed checksum of tensors' values (scriptable; -1 when a float is not finite).
+
+    Floats are split into their exact mantissa and exponent (``frexp``), so the sum is integer
+    arithmetic modulo a prime: the same on every machine, in Python and in C++, and changed by
+    any flipped bit of a weight (but for one chance in two billion).
+    """
+    p = 2147483647  # a prime
+    total = 0
+    offset = 0
+    for t in tensors:
+        x = t.detach().flatten()
+        if x.is_floating_point():
+            if not bool(torch.isfinite(x).all()):
+                return -1
+            m, e = torch.frexp(x.double())
+            w = (m * 9007199254740992.0).to(torch.int64) * 64 + e.to(torch.int64)  # mantissa * 2^53, exponent
+        else:
+            w = x.to(torch.int64)
+        i = torch.arange(w.numel(), dtype=torch.int64) + offset
+        term = ((w % p) * ((i * 2654435761) % 1000003 + 1)) % p
+        total = (total + int(term.sum())) % p
+        offset += w.numel()
+    return total
+
+
+def weights_sha256(tensors) -> str:
+    """SHA-256 of tensors' raw bytes, in order (for checkpoints and the planner's metadata)."""
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def checkpoint_weights(state_dict: dict) -> list:
+    """The network's tensors of a checkpoint's ``state_dict``, in name order (what its hash covers)."""
+    return [state_dict[k] for k in sorted(state_dict) if k.startswith("net.")]
 FORMAT = "warpick.planner"
 FORMAT_VERSION = 1
 
@@ -126,8 +165,25 @@ class PlannerModule(nn.Module):
                                  self.line_px)  # [Y, 1, N, N]
         with torch.no_grad():
             self.register_buffer("gripper_conv3", net.conv3_gripper(net.gripper_branch(grippers)))
+        # Integrity: every tensor the answer depends on, sharing storage with the module's own
+        # (a saved planner stores each once), and their checksum; checked before the first answer.
+        self.weights: List[torch.Tensor] = [p.detach() for p in self.net.parameters()] + list(self.buffers())
+        self.expected_checksum = int(weights_checksum(self.weights))
+        self.verified = False
+
+    @torch.jit.export
+    def verify(self) -> int:
+        """Recompute the weights' checksum; raise when it differs from the one saved (a corrupted file)."""
+        found = weights_checksum(self.weights)
+        if found != self.expected_checksum:
+            raise ValueError("warpick planner: the weights do not match their checksum (found " + str(found)
+                             + ", saved " + str(self.expected_checksum) + "): the file is corrupted")
+        self.verified = True
+        return found
 
     def forward(self, depth: torch.Tensor) -> Dict[str, torch.Tensor]:
+        if not self.verified:
+            self.verify()
         if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
             raise ValueError("warpick planner: depth must be [" + str(self.height_px) + ", " + str(self.width_px)
                              + "] (rows, columns), got " + str(list(depth.shape)))
@@ -203,6 +259,10 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
     net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
     features = FeatureConfig.from_dict(saved["warpick_features"])
     net = GraspCNN(net_config)
+    recorded = saved.get("warpick_weights_sha256")
+    if recorded is not None and weights_sha256(checkpoint_weights(saved["state_dict"])) != recorded:
+        raise WarpickError(f"{path}: the checkpoint's weights do not match the hash it recorded when saved: "
+                           "the file is corrupted")
     state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
     net.load_state_dict(state)
     planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m)
@@ -216,6 +276,7 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",
                                                          "scores": "[yaws, rows, cols]", "grasps": "[N, 4] u, v, yaw, p"},
         "checkpoint": path.name,
+        "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,
     }
     metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
     return planner, metadata
@@ -246,7 +307,20 @@ class Planner:
             raise WarpickError(f"{path}: not a planner TorchScript file ({str(exc).splitlines()[0][:120]})") from None
         if not extra[METADATA_FILE]:
             raise WarpickError(f"{path}: no {METADATA_FILE} metadata; not a warpick planner")
-        return cls(module, json.loads(extra[METADATA_FILE]))
+        try:
+            metadata = json.loads(extra[METADATA_FILE])
+        except json.JSONDecodeError:
+            raise WarpickError(f"{path}: its {METADATA_FILE} metadata is not JSON: the file is corrupted") from None
+        if not hasattr(module, "verify") or "weights_sha256" not in metadata:
+            raise WarpickError(f"{path}: a planner without a weights checksum (exported before they existed); "
+                               "export it again")
+        try:
+            module.verify()
+        except torch.jit.Error:
+            raise WarpickError(f"{path}: the weights do not match their checksum: the file is corrupted") from None
+        if weights_sha256(module.weights) != metadata["weights_sha256"]:
+            raise WarpickError(f"{path}: the weights do not match the metadata's weights_sha256: the file is corrupted")
+        return cls(module, metadata)
 
     def __call__(self, depth_m) -> Dict[str, torch.Tensor]:
         depth = torch.as_tensor(depth_m)

@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   try {
     torch::jit::ExtraFilesMap extra{{"warpick.json", ""}};
     torch::jit::script::Module planner = torch::jit::load(argv[1], torch::kCPU, extra);
+    planner.run_method("verify");  // the weights against their saved checksum: refuse a corrupted file
     torch::Tensor depth = read_npy_float32(argv[2]);
     torch::NoGradGuard no_grad;
     auto out = planner.forward({depth}).toGenericDict();
