@@ -103,3 +103,36 @@ def test_a_bad_gripper_file_is_one_line_and_nothing_is_written(tmp_path, capsys,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"warpick: error: {bad}: ") and "grip_force_n must be a number > 0" in err[0]
     assert list(tmp_path.iterdir()) == [bad]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--random-share", "5"], "random share must lie between 0 and 1"),
+    (["--random-share", "-1"], "random share must lie between 0 and 1"),
+    (["--piles", "1", "--workers", "2"], "2 workers for 1 piles: .* use at most 1 workers"),
+])
+def test_simulate_refuses_shares_and_workers_that_make_no_sense(tmp_path, capsys, flags, message):
+    import re
+
+    args = ["simulate", "--parts", str(PARTS / "hex_prism.obj"), "--out", str(tmp_path / "run.mcap"), "--piles", "2"]
+    assert main(args + flags) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(message, err[0])
+    assert not list(tmp_path.iterdir()), "nothing written"
+
+
+def test_a_part_wider_than_the_gripper_opens_is_warned_about():
+    import trimesh
+
+    from warpick.errors import UngraspableWarning
+    from warpick.gripper import Gripper
+    from warpick.mesh import Part
+    from warpick.simulate import _warn_ungraspable
+
+    crate = Part("crate", trimesh.creation.box((0.08, 0.09, 0.1)))
+    with pytest.warns(UngraspableWarning, match=r"crate: its narrowest side \(80 mm\) is wider than the gripper opens \(70 mm\)"):
+        _warn_ungraspable([crate], Gripper())
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _warn_ungraspable([crate], Gripper(max_opening_m=0.085))  # opens wider: no warning

@@ -11,3 +11,7 @@ class MeshError(WarpickError, ValueError):
 
 class MeshRepairWarning(UserWarning):
     """A mesh was changed on load (degenerate faces dropped, holes closed, normals fixed)."""
+
+
+class UngraspableWarning(UserWarning):
+    """A part whose narrowest side is wider than the gripper opens: no trial can lift it."""

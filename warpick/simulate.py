@@ -138,6 +138,12 @@ def simulate(
         raise WarpickError("piles, trials per pile, worlds and workers must all be >= 1")
     if config.seed < 0:
         raise WarpickError(f"seed must be >= 0, got {config.seed}")
+    if not 0.0 <= config.random_share <= 1.0:
+        raise WarpickError(f"random share must lie between 0 and 1 (a share of the trials), got {config.random_share}")
+    if config.workers > config.piles:
+        raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
+                           f"use at most {config.piles} workers")
+    _warn_ungraspable(parts, config.gripper)
     config = config.for_parts(parts)
     check_fits(parts, expand_counts(parts, config.counts, config.part_count or 1), proxy=config.proxy,
                max_boxes=config.max_boxes, tray=config.tray, config=config.pile, seed=pile_seed(config.seed, 0))
@@ -158,6 +164,20 @@ def simulate(
         bar.close()
     report.wall_s = time.perf_counter() - start
     return report
+
+
+def _warn_ungraspable(parts: Sequence[Part], gripper) -> None:
+    """Warn about a part whose narrowest side is wider than the gripper opens: no trial can lift it."""
+    import warnings
+
+    from .errors import UngraspableWarning
+
+    for part in parts:
+        narrow = float(min(part.mesh.bounding_box_oriented.primitive.extents))
+        if narrow >= gripper.max_opening_m:
+            warnings.warn(f"{part.name}: its narrowest side ({narrow * 1000:.0f} mm) is wider than the gripper opens "
+                          f"({gripper.max_opening_m * 1000:.0f} mm): every trial on it will fail (a gripper file with a "
+                          "larger max_opening_m: --gripper)", UngraspableWarning, stacklevel=3)
 
 
 def _run_workers(parts, paths, piles, config, bar, device=None) -> SimulateReport:
