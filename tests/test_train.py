@@ -290,3 +290,21 @@ def test_fit_without_a_best_checkpoint_tests_the_last_weights(tmp_path, monkeypa
     out = capsys.readouterr().out
     assert "no best checkpoint" in out and "0 validation samples" in out
     assert "precision" in out  # Table II on the test piles, from the last weights
+
+
+@pytest.mark.parametrize("case", ["no files", "no match", "not mcap", "one class", "missing checkpoint"])
+def test_warpick_train_bad_input_is_one_line_and_status_2(tmp_path, capsys, case):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap")
+    paths = {"no files": "[]", "no match": f"[{tmp_path / 'none-*.mcap'}]", "not mcap": f"[{junk}]",
+             "one class": f"[{write_shard(tmp_path / 'ones.mcap', labels=True)}]",
+             "missing checkpoint": f"[{write_shard(tmp_path / 'good.mcap')}]"}[case]
+    command = ["test", f"--ckpt_path={tmp_path / 'absent.ckpt'}"] if case == "missing checkpoint" else ["fit"]
+    with pytest.raises(SystemExit) as exc:
+        main([*command, "--config", str(ROOT / "configs" / "cpu-small.yaml"), f"--data.paths={paths}",
+              "--trainer.logger=false", f"--trainer.default_root_dir={tmp_path / 'run'}"])
+    assert exc.value.code == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if line.startswith("warpick-train")]
+    expected = {"no files": "no MCAP files given", "no match": "no files match", "not mcap": "junk.mcap: not a warpick",
+                "one class": "only successes", "missing checkpoint": "absent.ckpt: file not found"}[case]
+    assert len(err) == 1 and err[0].startswith("warpick-train: error: ") and expected in err[0]

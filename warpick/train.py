@@ -19,6 +19,7 @@ import torch
 import torchmetrics
 from torch import nn
 
+from .errors import WarpickError
 from .features import FeatureConfig
 from .model import GraspCNN, NetConfig
 
@@ -189,8 +190,21 @@ def format_table_ii(ours: dict, paper: dict = PAPER_TABLE_II) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    """``warpick-train``: LightningCLI over :class:`GraspModule` and :class:`GraspDataModule`."""
-    run_cli(args)
+    """``warpick-train``: LightningCLI over :class:`GraspModule` and :class:`GraspDataModule`.
+
+    Bad input (no or unreadable shards, one class only, a checkpoint that is not there) prints
+    one line ``warpick-train: error: ...`` and exits with status 2.
+    """
+    import sys
+
+    try:
+        run_cli(args)
+    except WarpickError as exc:
+        print(f"warpick-train: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except FileNotFoundError as exc:  # e.g. test --ckpt_path of a missing file
+        print(f"warpick-train: error: {exc.filename or str(exc).splitlines()[0]}: file not found", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def run_cli(args: list[str] | None = None):
