@@ -136,3 +136,11 @@ def test_a_part_wider_than_the_gripper_opens_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _warn_ungraspable([crate], Gripper(max_opening_m=0.085))  # opens wider: no warning
+
+
+def test_a_full_contact_buffer_names_the_command_line_option(tmp_path, capsys):
+    out = tmp_path / "run.mcap"
+    assert main(["simulate", "--parts", str(PARTS / "hex_nut.obj"), "--part-count", "3", "--piles", "1",
+                 "--trials-per-pile", "1", "--worlds", "1", "--contacts-per-body", "1", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("warpick: error: the contact buffer is full") and "--contacts-per-body N" in err[-1]

@@ -111,7 +111,8 @@ def test_full_contact_buffer_is_an_error(parts):
     from warpick.scene import SolverConfig
 
     scene = Scene([parts["hex_nut"]], part_count=3, worlds=1, solver=SolverConfig(contacts_per_body=1))
-    with pytest.raises(WarpickError, match=r"contact buffer is full .* raise SolverConfig.contacts_per_body"):
+    with pytest.raises(WarpickError, match=r"contact buffer is full .* raise SolverConfig.contacts_per_body "
+                                           r"\(warpick simulate --contacts-per-body N\)"):
         settle(scene, [0])
 
 

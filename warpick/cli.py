@@ -61,7 +61,9 @@ def _decompose(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    from .pick import TrialConfig
     from .piles import PileConfig, summarize
+    from .scene import SolverConfig
     from .proxy import Proxy
     from .simulate import SimulateConfig, shard_paths, simulate
 
@@ -74,7 +76,8 @@ def _simulate(args: argparse.Namespace) -> int:
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
-        gripper=_load_gripper(args),
+        gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
+        trial=TrialConfig(contact_headroom=args.contact_headroom),
     ).for_parts(parts)
     if args.ray is not None:
         from .cluster import simulate_on_ray
@@ -447,6 +450,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
+    sim.add_argument("--contacts-per-body", type=_positive_int, metavar="N",
+                     help="contact buffer per body while settling (default: from the parts' collision shapes)")
+    sim.add_argument("--contact-headroom", type=_positive_float, default=1.5, metavar="X",
+                     help="trial contact buffer: X times the settled contacts of the parts a trial simulates (1.5)")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
     sim.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
                      help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "

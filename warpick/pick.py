@@ -456,7 +456,7 @@ class TrialRunner:
             for _ in range(cfg.check_every_steps):
                 scene.step(before_collide=drive)
             step += cfg.check_every_steps
-            scene.check_contact_capacity(setting="TrialConfig.contact_headroom")
+            scene.check_contact_capacity(setting="TrialConfig.contact_headroom (warpick simulate --contact-headroom X)")
             running = [w for w in range(n) if trials[w] is not None]
             share = (time.perf_counter() - tick) / len(running)
             qd = scene.state.body_qd.numpy()[scene.part_bodies]

@@ -490,7 +490,8 @@ class Scene:
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
 
-    def check_contact_capacity(self, *, setting: str = "SolverConfig.contacts_per_body") -> None:
+    def check_contact_capacity(self, *, setting: str = "SolverConfig.contacts_per_body "
+                                                       "(warpick simulate --contacts-per-body N)") -> None:
         """Raise when the last step filled the contact buffer (contacts would be dropped), naming
         the ``setting`` that sizes it."""
         count = int(self.contacts.rigid_contact_count.numpy()[0])
