@@ -176,11 +176,11 @@ def gripper_step(
         if t > params.hold_s:
             next_ph = PHASE_DONE
 
-    s0 = _servo(cmd0, v0, force_integral[2 * w], params, dt)
-    s1 = _servo(cmd1, v1, force_integral[2 * w + 1], params, dt)
-    if ph == PHASE_DESCEND:  # fingers held open in free space
-        s0 = wp.vec2(0.0, 0.0)
-        s1 = wp.vec2(0.0, 0.0)
+    s0 = wp.vec2(0.0, 0.0)  # (integral, force) of each finger's drive: none while descending
+    s1 = wp.vec2(0.0, 0.0)
+    if ph != PHASE_DESCEND:
+        s0 = _servo(cmd0, v0, force_integral[2 * w], params, dt)
+        s1 = _servo(cmd1, v1, force_integral[2 * w + 1], params, dt)
     force_integral[2 * w] = s0[0]
     force_integral[2 * w + 1] = s1[0]
     zero = wp.vec3(0.0, 0.0, 0.0)

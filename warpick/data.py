@@ -63,8 +63,10 @@ def load_trials(paths) -> TrialTable:
         if gripper is None:
             gripper = shard_gripper
         elif shard_gripper != gripper:
-            raise WarpickError(f"{path}: simulated with another gripper ({_gripper_hash(shard_gripper)}) than the "
-                               f"other shards ({_gripper_hash(gripper)}); train on the shards of one gripper")
+            from .gripper import fields_sha256
+
+            raise WarpickError(f"{path}: simulated with another gripper (sha256 {fields_sha256(shard_gripper)[:12]}) "
+                               f"than the other shards (sha256 {fields_sha256(gripper)[:12]}); train on the shards of one gripper")
         index = {}
         for pile_id, pile in shard.piles.items():
             info = pile.get("info")
@@ -94,13 +96,6 @@ def load_trials(paths) -> TrialTable:
         raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
     return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
                       float(pixel_size), gripper or {})
-
-
-def _gripper_hash(values: dict) -> str:
-    """Short hash of a shard's gripper record, for messages."""
-    import hashlib
-
-    return "sha256 " + hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def gripper_record(table: TrialTable) -> dict:

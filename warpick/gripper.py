@@ -30,6 +30,11 @@ from .errors import WarpickError
 CLOSING_MODES = ("parallel", "independent")
 
 
+def fields_sha256(values: dict) -> str:
+    """SHA-256 of a gripper's fields as a mapping (:meth:`Gripper.to_dict`, or a shard's record)."""
+    return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()
+
+
 @dataclass(frozen=True)
 class Gripper:
     """A parallel-jaw gripper [m, kg, N, m/s]; see the module docstring."""
@@ -127,7 +132,7 @@ class Gripper:
 
     def sha256(self) -> str:
         """Hash of the gripper's fields (recorded beside them, so a run's gripper can be matched)."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+        return fields_sha256(self.to_dict())
 
     @classmethod
     def from_dict(cls, values: dict, *, source: str = "gripper") -> "Gripper":

@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import WarpickError
 from .piles import Pile, posed_bounds
-from .scene import FINGER_STOP_M, GRIPPER_PARK_Z_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
+from .scene import FINGER_STOP_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "palm", "unstable")
 
@@ -156,16 +156,18 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
     along, across = dx * c + dy * s, -dx * s + dy * c
     centre = dx**2 + dy**2 <= config.centre_radius_m**2
     h_centre = float(z[centre].max()) if centre.any() else 0.0
-    under_fingers, under_palm = _footprints(along, across, opening, g)
+    points = np.stack([along.ravel(), across.ravel()], axis=1)  # each pixel as a box of no size
+    fingers_rects, palm_rect = _gripper_rects(g, opening)
+    under_fingers = _overlaps(points, points, fingers_rects).reshape(z.shape)
+    under_palm = _overlaps(points, points, [palm_rect]).reshape(z.shape)
     h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
     h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
     if pile is not None:
         f, p = _proxy_tops(pile, grasp, opening, scene)
         h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
-    fingers_inside, palm_inside = _footprint_inside_tray(grasp, opening, scene)
-    if not fingers_inside:
+    if not _inside_tray(grasp, fingers_rects, scene):
         h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
-    if not palm_inside:
+    if not _inside_tray(grasp, [palm_rect], scene):
         h_palm = max(h_palm, scene.tray.wall_height_m)
     palm_lo = g.palm_underside_m
     z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
@@ -173,13 +175,25 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
     return z_start, z_target, h_centre
 
 
-def _footprints(along, across, opening: float, g) -> tuple[np.ndarray, np.ndarray]:
-    """Masks of the points (gripper-frame coordinates [m]) under the open fingers and under the palm."""
-    inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
-    fingers = (np.abs(across) <= g.finger_width_m / 2) & (np.abs(along) >= inner) & (np.abs(along) <= outer)
-    a0, a1, c0, c1 = g.palm_rect_m
-    palm = (along >= a0) & (along <= a1) & (across >= c0) & (across <= c1)
-    return fingers, palm
+def _gripper_rects(g, opening: float) -> tuple[list[tuple], tuple]:
+    """The open fingers' footprints (two rectangles) and the palm's, in the gripper frame [m]:
+    each ``(along lo, along hi, across lo, across hi)``."""
+    inner, outer, half = opening / 2, opening / 2 + g.finger_thickness_m, g.finger_width_m / 2
+    return [(inner, outer, -half, half), (-outer, -inner, -half, half)], g.palm_rect_m
+
+
+def _rect_gap(lo: np.ndarray, hi: np.ndarray, rect: tuple) -> np.ndarray:
+    """Distance [m] in the plane from each box (``lo``, ``hi`` [K, >=2], gripper frame) to a
+    rectangle ``(along lo, along hi, across lo, across hi)``; 0 where they overlap or touch."""
+    a0, a1, c0, c1 = rect
+    along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
+    across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
+    return np.hypot(along, across)
+
+
+def _overlaps(lo: np.ndarray, hi: np.ndarray, rects) -> np.ndarray:
+    """Which boxes (``lo``, ``hi`` [K, >=2]) overlap or touch any of the rectangles (bool [K])."""
+    return np.any([_rect_gap(lo, hi, rect) == 0.0 for rect in rects], axis=0)
 
 
 def _proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple[float, float]:
@@ -190,43 +204,25 @@ def _proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple
     """
     from scipy.spatial.transform import Rotation
 
-    g = scene.gripper
-    present = np.ones(len(pile.part_types), dtype=bool) if pile.present is None else pile.present
-    frame = Rotation.from_euler("z", grasp.yaw_rad).inv()
-    inner, outer = opening / 2, opening / 2 + g.finger_thickness_m
-    tops = [0.0, 0.0]
-    for k in np.flatnonzero(present):
-        points, shape = scene.proxy_shapes[int(pile.part_types[k])].shape_points()
-        world = Rotation.from_quat(pile.poses[k, 3:]).apply(points) + pile.poses[k, :3]
-        local = frame.apply(world - [grasp.x_m, grasp.y_m, 0.0])
-        starts = np.flatnonzero(np.r_[True, shape[1:] != shape[:-1]])
-        lo, hi = np.minimum.reduceat(local, starts), np.maximum.reduceat(local, starts)  # per shape
-        across = (lo[:, 1] <= g.finger_width_m / 2) & (hi[:, 1] >= -g.finger_width_m / 2)
-        fingers = across & (((hi[:, 0] >= inner) & (lo[:, 0] <= outer)) | ((lo[:, 0] <= -inner) & (hi[:, 0] >= -outer)))
-        a0, a1, c0, c1 = g.palm_rect_m
-        palm = (lo[:, 0] <= a1) & (hi[:, 0] >= a0) & (lo[:, 1] <= c1) & (hi[:, 1] >= c0)
-        if fingers.any():
-            tops[0] = max(tops[0], float(hi[fingers, 2].max()))
-        if palm.any():
-            tops[1] = max(tops[1], float(hi[palm, 2].max()))
-    return tops[0], tops[1]
+    present = np.flatnonzero(np.ones(len(pile.part_types), dtype=bool) if pile.present is None else pile.present)
+    if len(present) == 0:
+        return 0.0, 0.0
+    shapes = [scene.type_shapes[int(pile.part_types[k])] for k in present]
+    owner = np.repeat(present, [len(s) for s in shapes])
+    lo, hi = posed_bounds(scene.shape_points, np.concatenate(shapes), pile.poses[owner],
+                          frame=Rotation.from_euler("z", grasp.yaw_rad), origin_m=(grasp.x_m, grasp.y_m, 0.0))
+    fingers_rects, palm_rect = _gripper_rects(scene.gripper, opening)
+    fingers, palm = _overlaps(lo, hi, fingers_rects), _overlaps(lo, hi, [palm_rect])
+    return float(hi[fingers, 2].max(initial=0.0)), float(hi[palm, 2].max(initial=0.0))
 
 
-def _footprint_inside_tray(grasp: Grasp, opening: float, scene: Scene) -> tuple[bool, bool]:
-    """Whether both open fingers' rectangles, and the palm's, lie over the tray interior."""
-    g = scene.gripper
+def _inside_tray(grasp: Grasp, rects, scene: Scene) -> bool:
+    """Whether every rectangle (gripper frame, :func:`_gripper_rects`) lies over the tray interior."""
     c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-
-    def inside(along, across) -> bool:
-        a, b = np.meshgrid(along, across)
-        corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
-        return bool(scene.tray.inside_xy(corners).all())
-
-    finger = np.array([opening / 2, opening / 2 + g.finger_thickness_m])
-    fingers = inside(np.concatenate([finger, -finger]), np.array([-1.0, 1.0]) * g.finger_width_m / 2)
-    a0, a1, c0, c1 = g.palm_rect_m
-    palm = inside(np.array([a0, a1]), np.array([c0, c1]))
-    return fingers, palm
+    a = np.array([x for r in rects for x in (r[0], r[0], r[1], r[1])])
+    b = np.array([x for r in rects for x in (r[2], r[3], r[2], r[3])])
+    corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
+    return bool(scene.tray.inside_xy(corners).all())
 
 
 def _opening(grasp: Grasp, scene: Scene) -> float:
@@ -318,16 +314,11 @@ class TrialRunner:
         gripper_frame = Rotation.from_euler("z", grasp.yaw_rad)  # axes: along the closing axis, across, up
         lo, hi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses, frame=gripper_frame,
                               origin_m=(grasp.x_m, grasp.y_m, 0.0))
-        reach = opening / 2 + g.finger_thickness_m
-        half_width = g.finger_width_m / 2
-        gap_along = np.maximum(0.0, np.maximum(lo[:, 0] - reach, -reach - hi[:, 0]))
-        gap_across = np.maximum(0.0, np.maximum(lo[:, 1] - half_width, -half_width - hi[:, 1]))
+        (finger, other), palm_rect = _gripper_rects(g, opening)
+        strip = (other[0], finger[1], finger[2], finger[3])  # what the closing fingers sweep
         margin = cfg.near_margin_m
-        kept = present & (np.hypot(gap_along, gap_across) <= margin) & (hi[:, 2] >= z_target_m - margin)
-        a0, a1, c0, c1 = g.palm_rect_m  # and what the palm can come down on
-        palm_along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
-        palm_across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
-        kept |= present & (np.hypot(palm_along, palm_across) <= margin) & (
+        kept = present & (_rect_gap(lo, hi, strip) <= margin) & (hi[:, 2] >= z_target_m - margin)
+        kept |= present & (_rect_gap(lo, hi, palm_rect) <= margin) & (  # and what the palm can come down on
             hi[:, 2] >= z_target_m + g.palm_underside_m - margin)
         above, touching = pile.resting_on, pile.touching  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
@@ -505,7 +496,7 @@ class TrialRunner:
                 arrays["phase"][w] = int(PHASE_DONE)
                 q[bodies, :3] = park_positions(w, np.arange(len(bodies)))
                 qd[bodies] = 0.0
-                q[gripper] = gripper_poses(scene.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, scene.gripper.max_opening_m)
+                q[gripper] = scene.gripper_park_poses
                 continue
             grasp, (z_start, z_target, h_centre), opening, kept = queues[w].pop(0)
             index = 0 if previous is None else previous["index"] + 1

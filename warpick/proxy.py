@@ -58,20 +58,18 @@ class ProxyShapes:
 
     def points(self) -> np.ndarray:
         """Every vertex of the collision shapes [P, 3] (box corners or hull vertices) in the part frame [m]."""
-        return self.shape_points()[0]
+        return np.vstack(self.points_by_shape())
 
-    def shape_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """(every vertex [P, 3] in the part frame [m], the index of the shape it belongs to [P]),
-        vertices grouped by shape in order."""
+    def points_by_shape(self) -> list[np.ndarray]:
+        """Each collision shape's vertices [P_i, 3] (box corners or hull vertices) in the part frame [m]."""
         if self.kind == "hull":
-            vertices = [np.asarray(v, dtype=float) for v, _ in self.hulls]
-            return np.vstack(vertices), np.repeat(np.arange(len(vertices)), [len(v) for v in vertices])
+            return [np.asarray(v, dtype=float) for v, _ in self.hulls]
         from scipy.spatial.transform import Rotation
 
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
         rot = Rotation.from_quat(self.quats_xyzw).as_matrix()  # [B, 3, 3]
         corners = np.einsum("bij,bkj->bki", rot, signs[None] * self.half_extents_m[:, None, :])
-        return (corners + self.centers_m[:, None, :]).reshape(-1, 3), np.repeat(np.arange(len(corners)), 8)
+        return list(corners + self.centers_m[:, None, :])
 
 
 def proxy_approximation(mesh, proxy: Proxy | str, *, max_boxes: int = 10, seed: int = 0):

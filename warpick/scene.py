@@ -156,6 +156,14 @@ class Scene:
         """The collision shapes of each part type (:class:`~warpick.proxy.ProxyShapes`)."""
         self.proxy_points = [shapes.points() for shapes in self.proxy_shapes]
         """Each part type's collision-shape vertices in the part frame [P, 3] [m]."""
+        by_shape = [shapes.points_by_shape() for shapes in self.proxy_shapes]
+        self.shape_points = [points for shapes in by_shape for points in shapes]
+        """Every part type's collision shapes, one after the other: each shape's vertices [P_i, 3] [m]."""
+        first = np.cumsum([0] + [len(shapes) for shapes in by_shape])
+        self.type_shapes = [np.arange(first[t], first[t + 1]) for t in range(len(by_shape))]
+        """The indices into :attr:`shape_points` of each part type's shapes."""
+        self.gripper_park_poses = gripper_poses(self.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, self.gripper.max_opening_m)
+        """Poses of an idle gripper's palm and fingers [3, 7] ([m], xyzw), far above the tray."""
         self.opening_m = self.gripper.opening_for([p.mesh.extents.max() for p in self.parts])
         """The gap the fingers open to before a grasp on these parts [m] (the gripper's opening rule)."""
         with wp.ScopedDevice(self.device):
@@ -274,7 +282,7 @@ class Scene:
         """The palm (kinematic) and two dynamic fingers on prismatic joints along its x axis."""
         wp = self.wp
         g = self.gripper
-        park = gripper_poses(g, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, g.max_opening_m)
+        park = self.gripper_park_poses
         palm_cfg = cfg(density=0.0, mu=g.friction, is_visible=False, has_particle_collision=False)
         finger_volume = g.finger_thickness_m * g.finger_width_m * g.finger_length_m
         finger_cfg = cfg(density=g.finger_mass_kg / finger_volume, mu=g.friction, is_visible=False,
@@ -469,8 +477,7 @@ class Scene:
                 poses[w, k, :3] = park_positions(w, k)
         q[self.part_bodies.ravel()] = poses.reshape(-1, 7)
         qd[self.part_bodies.ravel()] = 0.0
-        park = gripper_poses(self.gripper, 0.0, 0.0, 0.0, GRIPPER_PARK_Z_M, self.gripper.max_opening_m)
-        q[self.gripper_bodies] = park
+        q[self.gripper_bodies] = self.gripper_park_poses
         qd[self.gripper_bodies] = 0.0
         self.state.body_q.assign(wp.array(q, dtype=wp.transform, device=self.device))
         self.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=self.device))
