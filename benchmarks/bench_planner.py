@@ -31,6 +31,7 @@ def main() -> None:
     import torch
 
     from warpick.features import FeatureConfig
+    from warpick.gripper import Gripper
     from warpick.model import CPU_SMALL, PAPER, GraspCNN
     from warpick.planner import CandidateGrid, build_planner
 
@@ -45,8 +46,10 @@ def main() -> None:
             net = GraspCNN(net_config)
             features = FeatureConfig(crop_px=250, input_px=input_px, depth_reference=reference)
             path = Path(tmp) / f"{name}.ckpt"
+            gripper = {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.05}
             torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
-                        "warpick_features": features.to_dict(), "warpick_net": net_config.to_dict()}, path)
+                        "warpick_features": features.to_dict(), "warpick_net": net_config.to_dict(),
+                        "warpick_gripper": gripper}, path)
             grids = (("288", CandidateGrid()), ("dense_2304", CandidateGrid(16, 12, 12)))
             for grid_name, grid in grids[:1] if reference == "crop" else grids:
                 planner, _ = build_planner(path, grid=grid)
@@ -74,8 +77,10 @@ def _naive(planner, depth):
     """Every candidate's own crop and gripper image through the CNN, in one batch."""
     import torch
 
-    from warpick.features import crop_and_normalise, draw_grippers
+    from warpick.features import crop_and_normalise, despeckled_m, draw_grippers
 
+    if planner.despeckle:
+        depth = despeckled_m(depth)
     positions = planner.u_px.shape[0]
     u, v = planner.u_px.repeat(planner.yaws), planner.v_px.repeat(planner.yaws)
     yaw = planner.yaw_rad.repeat_interleave(positions)

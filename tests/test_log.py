@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from warpick import WarpickError
-from warpick.log import SCHEMA_VERSION, ShardWriter, iter_trials, read_shard
+from warpick.log import SCHEMA_VERSION, ShardWriter, iter_trials, partial_path, read_shard
 
 
 def _write(path, piles=3, trials=40, size=64):
@@ -23,12 +23,12 @@ def _write(path, piles=3, trials=40, size=64):
             depth = rng.uniform(0.4, 0.5, (size, size)).astype(np.float32)
             depth[0, 0] = np.nan
             depths[pile_id] = depth
-            writer.write_pile(pile_id, depth, {"camera": {"kind": "orthographic"}, "tray": {}, "parts": []}, time_ns=p)
-            for k in range(trials):
-                record = {"pile_id": pile_id, "trial_index": k, "x_m": float(rng.normal()), "y_m": 0.0,
-                          "yaw_rad": 1.0, "success": bool(k % 2), "kind": "success" if k % 2 else "miss"}
-                writer.write_trial(record, time_ns=p)
-                records.append(record)
+            pile = [{"pile_id": pile_id, "trial_index": k, "x_m": float(rng.normal()), "y_m": 0.0,
+                     "yaw_rad": 1.0, "success": bool(k % 2), "kind": "success" if k % 2 else "miss"}
+                    for k in range(trials)]
+            writer.write_pile(pile_id, depth, {"camera": {"kind": "orthographic"}, "tray": {}, "parts": []},
+                              trials=pile, time_ns=p)
+            records += pile
     return depths, records
 
 
@@ -63,7 +63,9 @@ def test_foxglove_image_message(tmp_path):
     assert image["encoding"] == "32FC1" and image["step"] == 8 * 4 and image["width"] == 8
 
 
-def test_truncated_copy_reads_up_to_its_last_chunk(tmp_path):
+def test_a_cut_copy_keeps_whole_piles_for_our_reader_and_the_standard_one(tmp_path):
+    from mcap.reader import NonSeekingReader
+
     path = tmp_path / "run.mcap"
     _, records = _write(path, piles=4, trials=400)
     data = path.read_bytes()
@@ -74,9 +76,20 @@ def test_truncated_copy_reads_up_to_its_last_chunk(tmp_path):
         shard = read_shard(cut)
         assert shard.truncated
         assert shard.trials == [t for t in read_shard(path).trials[: len(shard.trials)]]
+        for pile_id, pile in shard.piles.items():  # every pile it has, whole: depth, info, all 400 trials
+            assert "depth" in pile and pile["info"] is not None
+            assert sum(t["pile_id"] == pile_id for t in shard.trials) == 400
         counts.append(len(shard.trials))
         with pytest.warns(UserWarning, match="truncated"):
             list(iter_trials([cut]))
+        standard = []
+        with open(cut, "rb") as f:
+            try:
+                for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                    standard.append(channel.topic)
+            except Exception:  # the cut chunk: everything before it was read
+                pass
+        assert standard.count("/trial") == len(shard.trials) and standard.count("/pile/depth") == len(shard.piles)
     assert 0 < counts[0] < counts[1] < counts[2] < len(records)
 
 
@@ -107,8 +120,8 @@ import signal, sys, time, numpy as np
 # As in a terminal: a shell that starts this in the background may have set SIGINT to be ignored.
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from warpick.log import ShardWriter
-from warpick.simulate import _terminate_as_interrupt
-with _terminate_as_interrupt(), ShardWriter(sys.argv[1], metadata={}) as w:
+from warpick.simulate import _stop_on_signals
+with _stop_on_signals(), ShardWriter(sys.argv[1], metadata={}) as w:
     w.write_pile("p", np.zeros((4, 4), np.float32), {"camera": {}, "tray": {}, "parts": []}, time_ns=0)
     try:
         for k in range(10**9):
@@ -129,6 +142,7 @@ def test_signals(tmp_path, sig, finished):
     assert proc.stdout.readline().strip() == "ready"
     proc.send_signal(sig)
     proc.wait(timeout=30)
-    shard = read_shard(path)
+    assert path.exists() is finished  # a killed writer's file keeps its .partial name
+    shard = read_shard(path if finished else partial_path(path))
     assert shard.truncated is (not finished)
     assert len(shard.trials) >= 1000 and "p" in shard.piles

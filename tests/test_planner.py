@@ -17,7 +17,7 @@ from warpick.cli import main
 from warpick.features import FeatureConfig, depth_crops, gripper_images
 from warpick.gripper import Gripper
 from warpick.model import GraspCNN, NetConfig
-from warpick.planner import CandidateGrid, Planner, build_planner, export_planner
+from warpick.planner import STATUS, CandidateGrid, Planner, build_planner, export_planner
 
 NET = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddings=(0, 0, 1, 1),
                 channels=(4, 8, 8, 8), fc=16, dropout=0.0)
@@ -255,3 +255,93 @@ def test_export_refuses_a_checkpoint_whose_weights_do_not_match_its_hash(tmp_pat
     _flip_bytes_in(path, "/data/")
     with pytest.raises(WarpickError, match="do not match the hash it recorded"):
         build_planner(path, image_hw=(64, 64))
+
+
+def _spiked(depth: torch.Tensor, share: float, seed: int = 3, depth_m: float = 0.35) -> torch.Tensor:
+    """``depth`` with ``share`` of its pixels, drawn at random, replaced by flying pixels at ``depth_m``."""
+    rng = np.random.default_rng(seed)
+    out = depth.clone().reshape(-1)
+    out[torch.from_numpy(rng.choice(out.numel(), max(1, int(share * out.numel())), replace=False))] = depth_m
+    return out.reshape(depth.shape)
+
+
+@pytest.mark.parametrize("reference", ["image", "crop"])
+def test_outlier_pixels_move_neither_the_reference_nor_the_best_grasp(tmp_path, reference):
+    features = FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, depth_reference=reference)
+    depth = _depth(size=192)
+    spiked = _spiked(depth, 0.001)  # 0.1 %: 36 pixels at 0.35 m, inside the accepted depth range
+    planner, _ = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, features), image_hw=(192, 192))
+    clean, noisy = planner(depth), planner(spiked)
+    assert int(clean["scores"].argmax()) == int(noisy["scores"].argmax())
+    r = np.corrcoef(clean["scores"].flatten().numpy(), noisy["scores"].flatten().numpy())[0, 1]
+    assert r > 0.99
+    # The same network without the despeckle (as trained before it): the spikes set the reference.
+    old, _ = build_planner(_save_checkpoint(tmp_path / "old.ckpt", LATTICE_NET, features, drop=("despeckle",)),
+                           image_hw=(192, 192))
+    assert not old.despeckle
+    r_old = np.corrcoef(old(depth)["scores"].flatten().numpy(), old(spiked)["scores"].flatten().numpy())[0, 1]
+    assert r_old < 0.9
+
+
+def test_an_empty_tray_or_a_low_best_score_is_nothing_to_pick(tmp_path, capsys):
+    floor = 0.5
+    features = FeatureConfig(crop_px=32, input_px=32, pixel_size_m=0.004, floor_depth_m=floor)
+    export_planner(_save_checkpoint(tmp_path / "m.ckpt", NET, features), tmp_path / "p.pt", image_hw=(64, 64))
+    planner = Planner.load(tmp_path / "p.pt")
+    assert planner.metadata["floor_depth_m"] == floor and planner.metadata["empty_height_m"] == 0.005
+    assert planner.metadata["camera"]["v_axis_world"] == [0.0, -1.0, 0.0]
+    empty = torch.full((64, 64), floor)
+    noise = torch.from_numpy(np.random.default_rng(0).normal(0.0, 0.0005, (64, 64)).astype(np.float32))
+    for tray in (empty, _spiked(empty + noise, 0.002)):  # flat, or sensor noise and flying pixels
+        out = planner(tray)
+        assert STATUS[int(out["status"])] == "empty" and float(out["top_height_m"]) < 0.005
+    parts = _depth()
+    out = planner(parts)
+    assert STATUS[int(out["status"])] == "grasp" and float(out["top_height_m"]) == pytest.approx(floor - float(parts.min()))
+    best_p = float(out["best"][3])
+    assert STATUS[int(planner(parts, min_p=min(1.0, best_p + 1e-3))["status"])] == "below_min_p"
+    assert STATUS[int(planner(parts, min_p=best_p)["status"])] == "grasp"
+    with pytest.raises(WarpickError, match="min_p must be a probability in \\[0, 1\\], got 1.5"):
+        planner(parts, min_p=1.5)
+    np.save(tmp_path / "empty.npy", empty.numpy())
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "empty.npy")]) == 0
+    assert "nothing to pick: the tray is empty" in capsys.readouterr().out
+    np.save(tmp_path / "parts.npy", parts.numpy())
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "parts.npy"), "--json", "--min-p", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == ("grasp" if best_p >= 1.0 else "below_min_p")
+    (tmp_path / "flipped.json").write_text(json.dumps({**planner.metadata["camera"], "v_axis_world": [0, 1, 0]}))
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "parts.npy"), "--camera", str(tmp_path / "flipped.json")]) == 2
+    assert "flipped.json: image axes" in capsys.readouterr().err
+    # A planner whose training images did not record the floor cannot call a tray empty.
+    unknown, _ = build_planner(_save_checkpoint(tmp_path / "u.ckpt"), image_hw=(64, 64))
+    out = unknown(empty)
+    assert STATUS[int(out["status"])] == "grasp" and bool(torch.isnan(out["top_height_m"]))
+
+
+def test_a_camera_description_that_differs_from_the_planners_is_refused(checkpoint, tmp_path):
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
+    planner = Planner.load(tmp_path / "p.pt")
+    ours = dict(planner.metadata["camera"])
+    depth = _depth()
+    assert STATUS[int(planner(depth, camera=ours)["status"])] == "grasp"
+    (tmp_path / "camera.yaml").write_text("".join(f"{k}: {v}\n" for k, v in ours.items()))
+    planner(depth, camera=tmp_path / "camera.yaml")  # the same, from a file
+    x, y = [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+    minus_x, minus_y = [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]
+    for change, message in [
+        ({"pixel_size_m": 0.002}, "pixel size 2 mm; the planner was trained on 4 mm pixels"),
+        ({"width_px": 640}, "the image is 640 x 64 px; the planner reads 64 x 64 px"),
+        ({"v_axis_world": y}, "flipped upside down"),
+        ({"u_axis_world": minus_x}, "flipped left-right"),
+        ({"u_axis_world": minus_y, "v_axis_world": x}, "transposed"),
+        ({"kind": "pinhole"}, "a pinhole camera; the planner reads orthographic"),
+        ({"u_axis_world": [0.0, 0.0, 0.0]}, "u_axis_world must be a nonzero direction"),
+    ]:
+        with pytest.raises(WarpickError, match=message):
+            planner(depth, camera={**ours, **change})
+    del ours["v_axis_world"]
+    with pytest.raises(WarpickError, match="missing v_axis_world"):
+        planner(depth, camera=ours)
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(WarpickError, match="bad.json: not a valid JSON camera description"):
+        planner(depth, camera=tmp_path / "bad.json")

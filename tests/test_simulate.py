@@ -124,3 +124,116 @@ def test_an_overflowing_bin_stops_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "the bin overflows: 3000 parts stack higher than 0.6 m" in err and "fit" in err
     assert not out.exists()
+
+
+def test_overwrite_removes_every_shard_of_the_old_run_and_a_second_run_is_refused(tmp_path, parts):
+    from warpick.simulate import _run_lock
+
+    out = tmp_path / "run.mcap"
+    for name in ("run-w0.mcap", "run-w1.mcap", "run-w1.mcap.partial", "run-w1-notes.mcap", "other.mcap"):
+        (tmp_path / name).write_bytes(b"old")
+    with pytest.raises(warpick.WarpickError, match="run-w0.mcap: exists; .* --overwrite \\(which removes every shard"):
+        simulate(parts, out, TINY, progress=False)
+    for name in ("run-w0.mcap", "run-w1.mcap"):
+        (tmp_path / name).unlink()
+    with pytest.raises(warpick.WarpickError, match="run-w1.mcap.partial: left by a run that did not finish"):
+        simulate(parts, out, TINY, progress=False)
+    with _run_lock(out):  # another run holds the lock: refused before anything is touched
+        with pytest.raises(warpick.WarpickError, match="run.mcap.lock: another warpick run is writing these shards"):
+            simulate(parts, out, TINY, progress=False, overwrite=True)
+    assert (tmp_path / "run-w1.mcap.partial").read_bytes() == b"old"
+    report = simulate(parts, out, TINY, progress=False, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.mcap", "run-w1-notes.mcap", "run.mcap"]
+    assert report.paths == [out] and len(read_shard(out).trials) == report.trials
+
+
+def _simulate_process(out, *flags):
+    import subprocess
+    import sys
+
+    prism = str(ROOT / "data" / "parts" / "hex_prism.obj")
+    return subprocess.Popen([sys.executable, "-m", "warpick.cli", "simulate", "--parts", prism, "--part-count", "2",
+                             "--piles", "60", "--trials-per-pile", "2", "--worlds", "1", "--image-px", "48",
+                             "--out", str(out), "--quiet", *flags], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _wait_for_piles(paths, proc, count=1, timeout_s=240.0):
+    """Until every shard (read while being written) holds ``count`` piles."""
+    import time
+
+    start = time.monotonic()
+    while time.monotonic() - start < timeout_s:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            if all(len(read_shard(p).piles) >= count for p in paths):
+                return
+        except warpick.WarpickError:  # nothing written yet
+            pass
+        time.sleep(0.5)
+    raise AssertionError(f"no {count} piles in {paths} after {timeout_s} s")
+
+
+def _whole_piles(shard, trials_per_pile):
+    counts = {pid: sum(t["pile_id"] == pid for t in shard.trials) for pid in shard.piles}
+    return all("depth" in p and p["info"] is not None for p in shard.piles.values()), counts
+
+
+def test_a_killed_run_keeps_whole_piles_and_refuses_a_concurrent_writer(tmp_path, capsys):
+    import signal
+
+    from mcap.reader import NonSeekingReader
+
+    from warpick.log import partial_path
+
+    out = tmp_path / "run.mcap"
+    proc = _simulate_process(out)
+    try:
+        _wait_for_piles([partial_path(out)], proc)
+        # A second run to the same --out, even with --overwrite, is refused and harms nothing.
+        prism = str(ROOT / "data" / "parts" / "hex_prism.obj")
+        assert main(["simulate", "--parts", prism, "--part-count", "2", "--piles", "1", "--out", str(out),
+                     "--overwrite", "--quiet"]) == 2
+        assert "another warpick run is writing these shards now" in capsys.readouterr().err
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    assert not out.exists()  # never renamed: no glob of complete shards picks it up
+    shard = read_shard(partial_path(out))
+    whole, counts = _whole_piles(shard, 2)
+    assert shard.truncated and whole and len(shard.piles) >= 1 and set(counts.values()) == {2}
+    topics = []
+    with open(partial_path(out), "rb") as f:  # the standard reader, up to the last whole chunk
+        try:
+            for _, channel, _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                topics.append(channel.topic)
+        except Exception:
+            pass
+    assert topics.count("/trial") == len(shard.trials) and topics.count("/pile/depth") == len(shard.piles)
+    assert main(["simulate", "--parts", str(ROOT / "data" / "parts" / "hex_prism.obj"), "--piles", "1",
+                 "--out", str(out), "--quiet"]) == 2
+    assert "run.mcap.partial: left by a run that did not finish" in capsys.readouterr().err
+
+
+def test_sigterm_reaches_every_worker_which_finishes_its_shard(tmp_path):
+    import signal
+
+    from warpick.log import partial_path
+
+    out = tmp_path / "run.mcap"
+    proc = _simulate_process(out, "--workers", "2")
+    shards = [partial_path(p) for p in shard_paths(out, 2)]
+    try:
+        _wait_for_piles(shards, proc)
+        proc.send_signal(signal.SIGTERM)  # to the parent only, as a scheduler does
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err
+    for path in shards:  # each worker stopped early and finished its file, which keeps its .partial name
+        shard = read_shard(path)
+        whole, counts = _whole_piles(shard, 2)
+        assert not shard.truncated and whole and 1 <= len(shard.piles) < 30
+        assert sorted(counts.values())[1:] == [2] * (len(counts) - 1)  # at most the pile in progress is short

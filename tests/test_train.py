@@ -13,7 +13,7 @@ import trimesh
 from warpick import WarpickError
 from warpick.camera import DepthRenderer, OrthoCamera
 from warpick.data import DIHEDRAL, GraspDataModule, balance, load_trials, split_by_pile
-from warpick.features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
+from warpick.features import FeatureConfig, augment_images, depth_crops, despeckled_m, gripper_images, rotate_yaw
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
@@ -135,6 +135,7 @@ def test_datamodule_batches(tmp_path):
     depth, gripper, label = next(iter(dm.train_dataloader()))
     assert depth.shape == gripper.shape == (4, 1, 32, 32) and label.dtype == torch.int64
     assert 0.0 <= depth.min() and depth.max() <= dm.features.depth_clip
+    assert dm.features.floor_depth_m == OrthoCamera().position_m[2] and dm.features.despeckle
     assert len(dm.train_dataloader().dataset) == 8 * len(dm.train_indices)
     assert dm.pile_keys(dm.train_indices).isdisjoint(dm.pile_keys(dm.val_indices))
 
@@ -211,16 +212,39 @@ def test_cli_fit_one_step(tmp_path):
     assert module.features.crop_px == 250
 
 
+def numpy_median_3x3(image: np.ndarray) -> np.ndarray:
+    """Brute force: each pixel's 3 × 3 window (edges replicated) sorted, NaN as the farthest, the 5th."""
+    far = np.where(np.isnan(image), np.inf, image)
+    padded = np.pad(far, 1, mode="edge")
+    h, w = image.shape
+    windows = np.stack([padded[i : i + h, j : j + w] for i in range(3) for j in range(3)], axis=-1)
+    median = np.sort(windows, axis=-1)[..., 4]
+    return np.where(np.isinf(median), np.nan, median).astype(np.float32)
+
+
+def test_despeckle_is_the_3x3_median_with_no_return_as_farthest():
+    rng = np.random.default_rng(5)
+    image = rng.uniform(0.4, 0.5, (23, 31)).astype(np.float32)
+    image[rng.random(image.shape) < 0.3] = np.nan
+    image[0, :] = np.nan  # an edge of holes
+    ours = despeckled_m(torch.from_numpy(image)).numpy()
+    np.testing.assert_array_equal(np.isnan(ours), np.isnan(numpy_median_3x3(image)))
+    np.testing.assert_array_equal(np.nan_to_num(ours), np.nan_to_num(numpy_median_3x3(image)))
+
+
 @pytest.mark.parametrize("reference", ["image", "crop"])
-def test_depth_crop_matches_numpy_slicing(reference):
+@pytest.mark.parametrize("despeckle", [False, True])
+def test_depth_crop_matches_numpy_slicing(reference, despeckle):
     rng = np.random.default_rng(2)
-    image = rng.uniform(0.4, 0.5, (40, 50)).astype(np.float32)
-    image[3, 7] = 0.35  # the image's highest point, far from most crops
-    image[30:33, 20:24] = np.nan
-    cfg = FeatureConfig(crop_px=16, input_px=16, pixel_size_m=0.001, depth_scale_m=0.04, depth_reference=reference)
+    raw = rng.uniform(0.4, 0.5, (40, 50)).astype(np.float32)
+    raw[3, 7] = 0.35  # the image's highest point, far from most crops (a speckle the median removes)
+    raw[30:33, 20:24] = np.nan
+    cfg = FeatureConfig(crop_px=16, input_px=16, pixel_size_m=0.001, depth_scale_m=0.04, depth_reference=reference,
+                        despeckle=despeckle)
     u = np.array([25.2, 0.0, 49.0, -3.0, 10.6])
     v = np.array([20.0, 0.4, 39.0, 5.0, 44.0])
-    ours = depth_crops(torch.from_numpy(image), torch.from_numpy(u), torch.from_numpy(v), cfg)
+    ours = depth_crops(torch.from_numpy(raw), torch.from_numpy(u), torch.from_numpy(v), cfg)
+    image = numpy_median_3x3(raw) if despeckle else raw
     padded = np.pad(image, 16, constant_values=np.nan)
     for k in range(len(u)):
         top, left = int(round(v[k] - 7.5)), int(round(u[k] - 7.5))

@@ -102,7 +102,8 @@ def _simulate(args: argparse.Namespace) -> int:
     for path in report.paths:
         print(f"wrote {path}")
     if report.interrupted:
-        print("warpick: interrupted; the shards hold every trial finished so far", file=sys.stderr)
+        print("warpick: interrupted; the .partial shards hold every pile written so far with its finished trials "
+              "(read them by name; rename them to drop .partial)", file=sys.stderr)
         return 130
     return 0
 
@@ -164,7 +165,7 @@ def _export(args: argparse.Namespace) -> int:
     _check_writable(args.out)
     grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)
     meta = export_planner(args.checkpoint, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
-                          depth_range_m=(args.depth_min_m, args.depth_max_m))
+                          depth_range_m=(args.depth_min_m, args.depth_max_m), empty_height_m=args.empty_height_m)
     print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
           f"depth, config {meta['config_sha256'][:12]}")
     return 0
@@ -175,25 +176,34 @@ def _plan(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .planner import Planner
+    from .planner import STATUS, Planner
 
     planner = Planner.load(args.planner)
     depth = _read_depth(args.depth, args.depth_scale)
     tick = time.perf_counter()
-    out = planner(depth)
+    out = planner(depth, min_p=args.min_p, camera=args.camera)
     ms = (time.perf_counter() - tick) * 1000
     u, v, yaw, p = (float(x) for x in out["best"])
+    status = STATUS[int(out["status"])]
+    top_mm = float(out["top_height_m"]) * 1000
     from .camera import OrthoCamera
 
     size = planner.metadata["pixel_size_m"]
     h, w = planner.metadata["image_hw_px"]
     x_m, y_m, _ = (float(c) for c in OrthoCamera(w, h, size, position_m=(0.0, 0.0, 0.0)).pixel_to_world(u, v, 0.0))
-    result = {"u_px": u, "v_px": v, "x_m": x_m, "y_m": y_m, "yaw_rad": yaw, "p_success": p,
+    result = {"status": status, "u_px": u, "v_px": v, "x_m": x_m, "y_m": y_m, "yaw_rad": yaw, "p_success": p,
+              "top_height_m": None if np.isnan(top_mm) else round(top_mm / 1000, 6),
               "candidates": int(out["grasps"].shape[0]), "ms": round(ms, 1)}
     if args.json:
         import json
 
         print(json.dumps(result))
+    elif status == "empty":
+        print(f"nothing to pick: the tray is empty (the highest surface is {top_mm:.1f} mm above the floor, "
+              f"under the planner's {planner.metadata['empty_height_m'] * 1000:g} mm)  [{ms:.0f} ms]")
+    elif status == "below_min_p":
+        print(f"nothing to pick: the best grasp's p(success) {p:.3f} is below --min-p {args.min_p:g} "
+              f"(u {u:.1f} px, v {v:.1f} px, yaw {yaw:.3f} rad)  [{ms:.0f} ms]")
     else:
         print(f"best grasp: u {u:.1f} px, v {v:.1f} px (x {x_m:+.4f} m, y {y_m:+.4f} m from the image centre), "
               f"yaw {yaw:.3f} rad, p(success) {p:.3f}  [{result['candidates']} candidates, {ms:.0f} ms]")
@@ -482,14 +492,24 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--width-px", type=_positive_int, default=500)
     exp.add_argument("--depth-min-m", type=float, default=0.3, help="smallest valid depth [m] (0.3)")
     exp.add_argument("--depth-max-m", type=float, default=0.7, help="largest valid depth [m] (0.7)")
+    exp.add_argument("--empty-height-m", type=float, default=0.005,
+                     help="a tray with no surface this high above the floor is empty [m] (0.005)")
     exp.set_defaults(run=_export)
 
-    pln = sub.add_parser("plan", help="plan a grasp on a depth image with an exported planner")
+    pln = sub.add_parser("plan", help="plan a grasp on a depth image with an exported planner",
+                         description="Print the best grasp, or 'nothing to pick' when the tray is empty (no surface "
+                         "the planner's empty height above the floor) or the best p(success) is below --min-p; "
+                         "with --json the answer's status is grasp, empty or below_min_p.")
     pln.add_argument("planner", type=Path, help="planner.pt from warpick export")
     pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png")
     pln.add_argument("--depth-scale", type=float, default=0.001, help="metres per PNG unit (0.001)")
     pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the candidates and the best grasp")
     pln.add_argument("--json", action="store_true", help="print the best grasp as JSON")
+    pln.add_argument("--camera", type=Path, metavar="camera.json",
+                     help="the image's camera (kind, size, pixel size, u/v axes in the world; JSON or YAML): "
+                     "refused unless it is the planner's")
+    pln.add_argument("--min-p", type=float, default=0.0, metavar="P",
+                     help="below this best p(success) answer 'nothing to pick' (0-1; default 0: always a grasp)")
     pln.set_defaults(run=_plan)
 
     evl = sub.add_parser(

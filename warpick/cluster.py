@@ -179,20 +179,18 @@ def simulate_on_ray(
 
 
 def _shard_task(parts, path: str, first: int, end: int, config: SimulateConfig, queue, fail_first: bool) -> dict:
-    """One shard: the local worker over piles [first, end), written to a partial file, renamed when whole."""
+    """One shard: the local worker over piles [first, end) (its writer renames the file when whole)."""
     from .simulate import _worker
 
     final = Path(path)
-    partial = final.with_name(final.name + ".partial")
     marker = final.with_name(final.name + ".failed-once")
     if fail_first and not marker.exists():
         marker.write_text("the first try of this shard failed on purpose (fail_once)")
         raise RuntimeError(f"{final.name}: failing the first try on purpose")
     tick = time.perf_counter()
-    report = _worker(list(parts), partial, list(range(first, end)), config, queue, None)
+    report = _worker(list(parts), final, list(range(first, end)), config, queue, None)
     if report.interrupted:
         raise RuntimeError(f"{final.name}: interrupted")
-    partial.replace(final)
     return {"path": final.name, "piles": [first, end], "trials": report.trials, "successes": report.successes,
             "sha256": file_sha256(final), "wall_s": round(time.perf_counter() - tick, 2), "kinds": dict(report.kinds)}
 

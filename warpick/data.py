@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from .errors import WarpickError
-from .features import FeatureConfig, augment_images, depth_crops, gripper_images, rotate_yaw
+from .features import FeatureConfig, augment_images, depth_crops, gripper_images, prepare_depth, rotate_yaw
 from .log import expand_paths, read_shards
 
 DIHEDRAL = [(k, flip) for flip in (False, True) for k in range(4)]
@@ -48,13 +48,15 @@ class TrialTable:
     opening_m: np.ndarray
     label: np.ndarray
     pixel_size_m: float
+    floor_depth_m: float
+    """The tray floor's depth in the images [m] (the camera's height above it)."""
     gripper: dict
     """The gripper the trials were run with (``Gripper.to_dict()`` of the run's config)."""
 
 
 def load_trials(paths) -> TrialTable:
     """Read every trial with its pile's depth from the shards; errors name the file."""
-    depths, keys, rows, pixel_size, gripper = [], [], [], None, None
+    depths, keys, rows, pixel_size, floor_depth, gripper = [], [], [], None, None, None
     files = expand_paths(paths)
     for shard in read_shards(files):
         path = shard.path
@@ -81,6 +83,12 @@ def load_trials(paths) -> TrialTable:
                 pixel_size = size
             elif abs(size - pixel_size) > 1e-12:
                 raise WarpickError(f"{path}: pixel size {size} m differs from the other shards' {pixel_size} m")
+            floor = float(camera["position_m"][2])  # the floor's top face is z = 0
+            if floor_depth is None:
+                floor_depth = floor
+            elif abs(floor - floor_depth) > 1e-9:
+                raise WarpickError(f"{path}: pile {pile_id}'s camera is {floor} m above the floor, the other piles' "
+                                   f"{floor_depth} m; train on images from one camera height")
             index[pile_id] = len(depths)
             depths.append(torch.from_numpy(pile["depth"]))
             keys.append(f"{path}:{pile_id}")
@@ -95,7 +103,7 @@ def load_trials(paths) -> TrialTable:
         only = "successes" if labels[0] else "failures"
         raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
     return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
-                      float(pixel_size), gripper or {})
+                      float(pixel_size), float(floor_depth), gripper or {})
 
 
 def gripper_record(table: TrialTable) -> dict:
@@ -146,6 +154,8 @@ class GraspDataset(Dataset):
     def __init__(self, table: TrialTable, indices: np.ndarray, features: FeatureConfig, *, augment: int = 1):
         self.table, self.indices, self.features = table, np.asarray(indices), features
         self.symmetries = DIHEDRAL[: max(1, min(int(augment), len(DIHEDRAL)))]
+        self._prepared: dict[int, torch.Tensor] = {}
+        """Each pile's image as crops are cut from it (despeckled once, on first use)."""
 
     def __len__(self) -> int:
         return len(self.indices) * len(self.symmetries)
@@ -154,7 +164,11 @@ class GraspDataset(Dataset):
         i = int(self.indices[item // len(self.symmetries)])
         turns, flip = self.symmetries[item % len(self.symmetries)]
         t = self.table
-        depth = depth_crops(t.depths[t.pile[i]], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), self.features)[0]
+        pile = int(t.pile[i])
+        if pile not in self._prepared:
+            self._prepared[pile] = prepare_depth(t.depths[pile], self.features)
+        depth = depth_crops(self._prepared[pile], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), self.features,
+                            prepared=True)[0]
         yaw = torch.tensor([t.yaw_rad[i]], dtype=torch.float32)
         gripper = gripper_images(rotate_yaw(yaw, turns, flip), torch.tensor([t.opening_m[i]]), self.features)[0]
         return augment_images(depth, turns, flip), gripper, torch.tensor(t.label[i])
@@ -217,7 +231,8 @@ class GraspDataModule(L.LightningDataModule):
         self.gripper = gripper_record(self.table)
         fingers = {k: self.gripper["gripper"][k] for k in ("finger_thickness_m", "finger_width_m")}
         self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
-                                      depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference, **fingers)
+                                      depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference,
+                                      floor_depth_m=self.table.floor_depth_m, **fingers)
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
         if h.balance == "subsample":
             train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)

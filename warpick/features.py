@@ -1,5 +1,9 @@
 """The CNN's two input channels, in one place for training and the planner (vectorised torch).
 
+- **Despeckling**: the whole depth image first goes through a 3 × 3 median (``despeckle``, the
+  default), NaN counted as farther than anything: a stray pixel, or any cluster of fewer than five
+  in a 3 × 3 window, cannot move a height, a crop or the reference, the way real sensors' flying
+  pixels would. Training and the planner run the same :func:`despeckled_m`.
 - **Depth channel**: a ``crop_px`` square of the depth image centred on the grasp point (to the
   nearest pixel; NaN outside the image), normalised as ``h = (d - d_ref) / depth_scale_m``,
   clipped to ``[0, depth_clip]``, NaN (no return) as ``depth_clip``, then resized to
@@ -49,6 +53,11 @@ class FeatureConfig:
     line_px: float = 2.0
     depth_reference: str = "image"
     """``image`` or ``crop``: whose highest point is height 0 (module docstring)."""
+    despeckle: bool = True
+    """Run the 3 × 3 median over the depth image first (module docstring)."""
+    floor_depth_m: float | None = None
+    """The tray floor's depth in the training images [m] (the camera's height above it), when known:
+    the planner calls a tray with nothing above it empty."""
 
     def __post_init__(self):
         if self.depth_reference not in DEPTH_REFERENCES:
@@ -56,8 +65,9 @@ class FeatureConfig:
 
     @classmethod
     def from_dict(cls, saved: dict) -> FeatureConfig:
-        """From :meth:`to_dict`; settings saved before ``depth_reference`` existed used ``crop``."""
-        return cls(**{"depth_reference": "crop", **saved})
+        """From :meth:`to_dict`; settings saved before ``depth_reference`` existed used ``crop``, before
+        ``despeckle`` none."""
+        return cls(**{"depth_reference": "crop", "despeckle": False, **saved})
 
     @property
     def input_pixel_size_m(self) -> float:
@@ -68,15 +78,23 @@ class FeatureConfig:
         return asdict(self)
 
 
-def depth_crops(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
+def depth_crops(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, config: FeatureConfig, *,
+                prepared: bool = False) -> torch.Tensor:
     """Normalised depth channels [B, 1, input_px, input_px] around pixels (u, v) of one image [H, W] [m].
 
     The crop's centre (``(crop_px - 1) / 2``, between pixels for an even size, as in the gripper
     image) is placed on the grasp point to the nearest pixel, within half a pixel; parts outside
-    the image are NaN (then ``depth_clip``).
+    the image are NaN (then ``depth_clip``). ``prepared``: the image already went through
+    :func:`prepare_depth` (so many crops of one image despeckle it once).
     """
-    return crop_and_normalise(depth_m, u_px, v_px, config.crop_px, config.input_px, config.depth_scale_m,
+    image = depth_m if prepared else prepare_depth(depth_m, config)
+    return crop_and_normalise(image, u_px, v_px, config.crop_px, config.input_px, config.depth_scale_m,
                               config.depth_clip, config.depth_reference == "image")
+
+
+def prepare_depth(depth_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
+    """The depth image [H, W] [m] as crops are cut from it: despeckled when ``config.despeckle``."""
+    return despeckled_m(depth_m) if config.despeckle else depth_m.float()
 
 
 def normalise_depth(crops_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
@@ -93,6 +111,25 @@ def gripper_images(yaw_rad: torch.Tensor, opening_m: torch.Tensor, config: Featu
 
 # The scriptable kernels of the functions above (plain arguments, so the planner's TorchScript
 # artefact runs the very same code).
+
+
+@torch.jit.script
+def despeckled_m(depth_m: torch.Tensor) -> torch.Tensor:
+    """The 3 × 3 median of a depth image [H, W] [m], edges replicated, NaN (no return) counted as
+    farther than any depth: NaN where five or more of the nine are NaN."""
+    h, w = depth_m.shape[0], depth_m.shape[1]
+    x = depth_m.float()
+    x = torch.where(torch.isnan(x), torch.full_like(x, float("inf")), x)
+    padded = F.pad(x[None, None], [1, 1, 1, 1], mode="replicate")[0, 0]
+    v = [padded[k // 3:k // 3 + h, k % 3:k % 3 + w] for k in range(9)]
+    # Paeth's 19 exchanges: the median of the nine ends in v[4].
+    for a, b in [(1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3), (5, 8), (4, 7),
+                 (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2)]:
+        lo, hi = torch.minimum(v[a], v[b]), torch.maximum(v[a], v[b])
+        v[a] = lo
+        v[b] = hi
+    m = v[4]
+    return torch.where(torch.isinf(m), torch.full_like(m, float("nan")), m)
 
 
 @torch.jit.script

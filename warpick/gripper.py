@@ -157,19 +157,6 @@ class Gripper:
     @classmethod
     def from_file(cls, path: str | Path) -> "Gripper":
         """A gripper from a YAML or JSON file (fields as in the module docstring)."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise WarpickError(f"{path}: cannot read the gripper file ({e.strerror})") from None
-        try:
-            if path.suffix.lower() == ".json":
-                values = json.loads(text)
-            else:
-                import yaml
+        from ._files import read_mapping
 
-                values = yaml.safe_load(text)
-        except Exception as e:  # noqa: BLE001 - a parse error of either format, named with the file
-            raise WarpickError(f"{path}: not a valid {'JSON' if path.suffix.lower() == '.json' else 'YAML'} "
-                               f"gripper file ({str(e).splitlines()[0]})") from None
-        return cls.from_dict(values if values is not None else {}, source=str(path))
+        return cls.from_dict(read_mapping(path, what="gripper file"), source=str(path))

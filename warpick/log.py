@@ -1,4 +1,4 @@
-"""MCAP logs of piles and pick trials, written as trials finish; the reader training uses.
+"""MCAP logs of piles and pick trials, written pile by pile as trials finish; the reader training uses.
 
 One shard file per worker. Topics (JSON messages described by JSON schemas, zstd chunks):
 
@@ -11,8 +11,20 @@ One shard file per worker. Topics (JSON messages described by JSON schemas, zstd
   descent depth [m], success, lifted_count, kind, proxy mode, timings.
 
 A metadata record ``warpick`` holds the full config, the versions, the seeds and the schema
-version. Chunks are small and the file is flushed after every message, so after a crash (even
-SIGKILL) the file reads up to its last finished chunk; the reader says it was truncated.
+version.
+
+Safety (what a crash, a kill or a second writer can do):
+
+- A shard is written as ``NAME.partial`` and renamed to ``NAME`` when it is complete, so a file
+  with the final name is always a whole run's; globs such as ``runs/*.mcap`` never pick up a
+  run in progress or one that was stopped.
+- The writer holds an exclusive lock on its ``.partial`` file: a second writer of the same shard
+  is refused with a message, before it writes anything (the lock dies with its process, even
+  under SIGKILL).
+- :meth:`ShardWriter.write_pile` writes a pile's depth, info and trials together and closes the
+  chunk after them, so a killed writer loses only the piles it had not written yet, and a cut or
+  killed file reads, with the standard ``mcap`` reader too, up to its last whole chunk: whole
+  piles. :func:`read_shard` says it was truncated.
 """
 
 from __future__ import annotations
@@ -20,6 +32,7 @@ from __future__ import annotations
 import base64
 import glob
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -99,12 +112,56 @@ TRIAL_SCHEMA = {
 }
 
 
+PARTIAL_SUFFIX = ".partial"
+
+
+def partial_path(path: str | Path) -> Path:
+    """Where a shard is written until it is complete: ``NAME.partial`` beside ``NAME``."""
+    path = Path(path)
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+def lock_file(path: Path, *, busy: str) -> int:
+    """Open ``path`` (created if missing, never truncated) and hold an exclusive lock on it.
+
+    Returns the descriptor (closing it releases the lock; so does the process's death). A lock
+    held elsewhere raises ``WarpickError(f"{path}: {busy}")``. A file renamed or removed by its
+    holder between our open and our lock is opened again, so the lock is always on the file that
+    has the name now. Without ``fcntl`` (Windows) nothing is locked.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        fcntl = None
+    for _ in range(10):
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise WarpickError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        if fcntl is None:
+            return fd
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise WarpickError(f"{path}: {busy}") from None
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+    raise WarpickError(f"{path}: cannot lock it (it keeps being replaced)")
+
+
 class ShardWriter:
     """Writes one MCAP shard; use as a context manager so the file is always finished.
 
     Args:
-        path: the ``.mcap`` file to create (its folder is created); written in place, so that a
-            killed run leaves a readable, truncated shard.
+        path: the ``.mcap`` file to create (its folder is created). It is written as
+            ``path.partial`` (locked against a second writer) and renamed to ``path`` when
+            closed complete (module docstring).
         metadata: the run's config, versions and seeds (stored as the ``warpick`` record).
     """
 
@@ -112,12 +169,18 @@ class ShardWriter:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
+        self.partial_path = partial_path(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
         except OSError as exc:
             raise WarpickError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        fd = lock_file(self.partial_path, busy="another run is writing this shard now (the file is locked); "
+                       "wait for it to finish or choose another --out")
+        os.ftruncate(fd, 0)
+        self._file = os.fdopen(fd, "wb")
+        # Chunks are closed here, not by size inside the writer: a pile's records share one chunk.
+        self._writer = Writer(self._file, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        self._unflushed = 0
         self._writer.start(profile="", library="warpick")
         schema = lambda name, doc: self._writer.register_schema(name, "jsonschema", json.dumps(doc).encode())  # noqa: E731
         self._depth = self._writer.register_channel(TOPIC_DEPTH, "json", schema("foxglove.RawImage", RAW_IMAGE_SCHEMA))
@@ -131,11 +194,16 @@ class ShardWriter:
 
     def _add(self, channel: int, doc: dict, time_ns: int) -> None:
         self._sequence += 1
-        self._writer.add_message(channel, time_ns, json.dumps(doc).encode(), time_ns, self._sequence)
-        self._file.flush()
+        data = json.dumps(doc).encode()
+        self._writer.add_message(channel, time_ns, data, time_ns, self._sequence)
+        self._unflushed += len(data)
 
-    def write_pile(self, pile_id: str, depth_m: np.ndarray, info: dict, *, time_ns: int) -> None:
-        """Log a pile's depth image (float32 metres [H, W]) and its info (``warpick.PileInfo``)."""
+    def write_pile(self, pile_id: str, depth_m: np.ndarray, info: dict, *, trials: Iterable[dict] = (),
+                   time_ns: int) -> None:
+        """Log a pile: its depth image (float32 metres [H, W]), its info (``warpick.PileInfo``) and
+        its ``trials`` (``warpick.Trial``), together, then close the chunk (module docstring)."""
+        if self._unflushed:
+            self.flush()  # trials logged on their own so far keep a chunk of their own
         depth = np.ascontiguousarray(depth_m, dtype="<f4")
         image = {
             "timestamp": {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000},
@@ -148,33 +216,54 @@ class ShardWriter:
         }
         self._add(self._depth, image, time_ns)
         self._write_info(pile_id, info, time_ns)
+        for trial in trials:
+            self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
+            self.trial_count += 1
+        self.flush()
 
     def write_pile_discarded(self, pile_id: str, info: dict, *, time_ns: int) -> None:
         """Log a pile that blew up: its info (with ``ok`` false and the ``reason``), no depth."""
         self._write_info(pile_id, info, time_ns)
+        self.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything written to the operating system."""
+        self._writer.flush()
+        self._file.flush()
+        self._unflushed = 0
 
     def _write_info(self, pile_id: str, info: dict, time_ns: int) -> None:
         self._add(self._info, {"schema_version": SCHEMA_VERSION, "pile_id": pile_id, "quaternion_order": "xyzw", **info},
                   time_ns)
 
     def write_trial(self, trial: dict, *, time_ns: int) -> None:
-        """Log one finished trial (``warpick.Trial``)."""
+        """Log one finished trial (``warpick.Trial``) on its own; its chunk closes at ``CHUNK_SIZE``
+        bytes or at :meth:`flush`."""
         self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
         self.trial_count += 1
+        if self._unflushed >= CHUNK_SIZE:
+            self.flush()
 
-    def close(self) -> None:
-        """Finish the file (summary, footer)."""
+    def close(self, *, complete: bool = True) -> None:
+        """Finish the file (summary, footer); ``complete``: rename it to its final name (else it
+        stays ``.partial``: a run that was stopped or failed), then release the lock."""
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
-        self._file.close()
+        try:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            if complete:
+                os.replace(self.partial_path, self.path)
+        finally:
+            self._file.close()
 
     def __enter__(self) -> ShardWriter:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(complete=exc_type is None)
 
 
 @dataclass

@@ -6,11 +6,18 @@ and gripper image (:mod:`warpick.features`, the code training used) go through t
 best p(success) is the grasp.
 
 :class:`PlannerModule` is an ``nn.Module`` that scripts to a self-contained TorchScript
-artefact: ``forward(depth [H, W] float32 metres) -> Dict[str, Tensor]`` with ``best``
-``[u_px, v_px, yaw_rad, p_success]``, ``scores`` ``[yaws, rows, cols]`` and ``grasps``
-``[yaws * rows * cols, 4]`` (u, v, yaw, p). It refuses input it was not made for. Its metadata
-(image size, pixel size, gripper, normalisation, grid, a config hash) is the ``warpick.json``
-extra file, readable from Python (``torch.jit.load(path, _extra_files=...)``) and C++.
+artefact: ``forward(depth [H, W] float32 metres, min_p=0.0) -> Dict[str, Tensor]`` with ``best``
+``[u_px, v_px, yaw_rad, p_success]``, ``scores`` ``[yaws, rows, cols]``, ``grasps``
+``[yaws * rows * cols, 4]`` (u, v, yaw, p), ``status`` (0: pick ``best``; 1: nothing to pick,
+the tray is empty: no surface ``empty_height_m`` above the floor; 2: nothing to pick, the best
+p is below the caller's ``min_p``; :data:`STATUS`) and ``top_height_m`` (the highest surface
+above the floor [m], NaN when the floor's depth is unknown). It refuses input it was not made
+for. Its metadata (image size, camera and axes, gripper, normalisation, grid, a config hash) is
+the ``warpick.json`` extra file, readable from Python (``torch.jit.load(path,
+_extra_files=...)``) and C++.
+
+The image is despeckled (a 3 × 3 median, :func:`warpick.features.despeckled_m`) before anything
+else when the network was trained so: a stray pixel moves neither a crop nor the height reference.
 
 Scoring shares what candidates share. Conv 3 is split into its depth and gripper halves (its
 input is the two branches' concatenation). The gripper channel depends on the yaw only, so its
@@ -34,12 +41,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, List
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .errors import WarpickError
-from .features import FeatureConfig, crop_and_normalise, crop_corners_px, draw_grippers, heights
+from .features import FeatureConfig, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers, heights, surface_m
 from .model import GraspCNN, NetConfig
 
 METADATA_FILE = "warpick.json"
@@ -84,6 +92,8 @@ def checkpoint_weights(state_dict: dict) -> list:
     return [state_dict[k] for k in sorted(state_dict) if k.startswith("net.")]
 FORMAT = "warpick.planner"
 FORMAT_VERSION = 1
+STATUS = ("grasp", "empty", "below_min_p")
+"""The planner's ``status`` codes, in order: pick ``best``; the tray is empty; the best p is below ``min_p``."""
 
 
 @dataclass(frozen=True)
@@ -129,10 +139,13 @@ class PlannerModule(nn.Module):
         image_hw: the depth image size it accepts [px]. opening_m: the gripper opening drawn.
         depth_range_m: valid depth values [m]; more than ``max_invalid_share`` of pixels outside
             it (or NaN) is refused.
+        empty_height_m: a tray whose highest (despeckled) surface is less than this above the
+            floor (``features.floor_depth_m``) is empty [m].
     """
 
     def __init__(self, net: GraspCNN, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
-                 opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05):
+                 opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05,
+                 empty_height_m: float = 0.005):
         super().__init__()
         self.net = net.eval()
         self.height_px, self.width_px = int(image_hw[0]), int(image_hw[1])
@@ -145,6 +158,10 @@ class PlannerModule(nn.Module):
         self.opening_m = float(opening_m)
         self.depth_min_m, self.depth_max_m = float(depth_range_m[0]), float(depth_range_m[1])
         self.max_invalid_share = float(max_invalid_share)
+        self.despeckle = bool(features.despeckle)
+        self.floor_known = features.floor_depth_m is not None
+        self.floor_depth_m = float(features.floor_depth_m) if features.floor_depth_m is not None else 0.0
+        self.empty_height_m = float(empty_height_m)
         self.yaws, self.rows, self.cols = grid.yaws, grid.rows, grid.cols
         # The whole-image path: crops on the lattice are slices of one run over the image.
         self.resize = features.crop_px // features.input_px
@@ -181,7 +198,7 @@ class PlannerModule(nn.Module):
         self.verified = True
         return found
 
-    def forward(self, depth: torch.Tensor) -> Dict[str, torch.Tensor]:
+    def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
         if not self.verified:
             self.verify()
         if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
@@ -197,6 +214,11 @@ class PlannerModule(nn.Module):
                              + str(int(self.depth_max_m * 1000.0 + 0.5)) + " mm (at most "
                              + str(int(self.max_invalid_share * 100.0 + 0.5)) + " % may be)")
         depth = torch.where(valid, depth, torch.full_like(depth, float("nan")))
+        if self.despeckle:
+            depth = despeckled_m(depth)
+        top_height = self.floor_depth_m - surface_m(depth).reshape([])
+        if not self.floor_known:
+            top_height = torch.full_like(top_height, float("nan"))
         with torch.no_grad():
             if self.whole_image:
                 za = self.depth_conv3_whole_image(depth)
@@ -210,7 +232,13 @@ class PlannerModule(nn.Module):
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
                               self.yaw_rad.repeat_interleave(positions), p], dim=1)
         best = grasps[int(torch.argmax(p))]
-        return {"best": best, "scores": scores, "grasps": grasps}
+        status = 0
+        if self.floor_known and float(top_height) < self.empty_height_m:
+            status = 1
+        elif float(best[3]) < min_p:
+            status = 2
+        return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
+                "top_height_m": top_height}
 
     def depth_conv3_whole_image(self, depth: torch.Tensor) -> torch.Tensor:
         """Conv 3's depth half [P, C, S, S] of every position's crop, from one run of the depth
@@ -236,7 +264,8 @@ class PlannerModule(nn.Module):
 
 
 def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
-                  depth_range_m: tuple[float, float] = (0.3, 0.7)) -> tuple[PlannerModule, dict]:
+                  depth_range_m: tuple[float, float] = (0.3, 0.7),
+                  empty_height_m: float = 0.005) -> tuple[PlannerModule, dict]:
     """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint.
 
     The gripper image is drawn at the opening the training trials used, with the trained gripper's
@@ -265,21 +294,33 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
                            "the file is corrupted")
     state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
     net.load_state_dict(state)
-    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m)
+    if not empty_height_m > 0:
+        raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
+    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m)
     metadata = {
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
-        "pixel_size_m": features.pixel_size_m, "camera": "orthographic, top-down (u along world x, v along world -y)",
+        "pixel_size_m": features.pixel_size_m, "camera": planner_camera(image_hw, features.pixel_size_m),
+        "floor_depth_m": features.floor_depth_m, "empty_height_m": empty_height_m, "despeckle": features.despeckle,
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
         "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
         "depth_range_m": list(depth_range_m),
         "scoring": "whole_image" if planner.whole_image else "per_position", "lattice_px": planner.lattice_px,
-        "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]",
-                                                         "scores": "[yaws, rows, cols]", "grasps": "[N, 4] u, v, yaw, p"},
+        "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
+                    "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
+                    "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},
         "checkpoint": path.name,
         "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,
     }
     metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
     return planner, metadata
+
+
+def planner_camera(image_hw: tuple[int, int], pixel_size_m: float) -> dict:
+    """The camera a planner reads, machine-readably: an orthographic top-down view, its size and
+    pixel size, and the world directions of the image axes (``u`` columns, ``v`` rows) and of the view."""
+    return {"kind": "orthographic", "height_px": int(image_hw[0]), "width_px": int(image_hw[1]),
+            "pixel_size_m": pixel_size_m, "u_axis_world": [1.0, 0.0, 0.0], "v_axis_world": [0.0, -1.0, 0.0],
+            "view_axis_world": [0.0, 0.0, -1.0]}
 
 
 def export_planner(checkpoint: str | Path, out: str | Path, **kwargs) -> dict:
@@ -322,13 +363,80 @@ class Planner:
             raise WarpickError(f"{path}: the weights do not match the metadata's weights_sha256: the file is corrupted")
         return cls(module, metadata)
 
-    def __call__(self, depth_m) -> Dict[str, torch.Tensor]:
+    def __call__(self, depth_m, *, min_p: float = 0.0, camera: dict | str | Path | None = None) -> Dict[str, torch.Tensor]:
+        """The planner's answer for a depth image [m] (module docstring); ``status`` says whether to
+        pick ``best`` (:data:`STATUS`); below ``min_p`` (0-1) there is nothing to pick. ``camera``:
+        the image's camera description (a dict, or a JSON / YAML file; :meth:`check_camera`),
+        refused unless it is the camera the planner reads."""
+        if not 0.0 <= float(min_p) <= 1.0:
+            raise WarpickError(f"min_p must be a probability in [0, 1], got {min_p}")
+        if camera is not None:
+            self.check_camera(camera)
         depth = torch.as_tensor(depth_m)
         try:
-            return self.module(depth)
+            return self.module(depth, float(min_p))
         except torch.jit.Error as exc:  # TorchScript re-raises the module's ValueError like this
             message = str(exc)
             start = message.rfind("warpick planner: ")  # the raised message, after the source listing
             raise WarpickError(message[start:].splitlines()[0] if start >= 0 else message.splitlines()[0]) from None
         except ValueError as exc:
             raise WarpickError(str(exc)) from None
+
+    def check_camera(self, camera: dict | str | Path) -> None:
+        """Refuse an image whose camera description differs from the one the planner reads.
+
+        The description (a dict, or a JSON / YAML file of one) states ``kind`` (``orthographic``),
+        ``width_px``, ``height_px``, ``pixel_size_m`` and the world directions of the image axes,
+        ``u_axis_world`` (columns) and ``v_axis_world`` (rows): what the pixels themselves cannot
+        tell (an image flipped, transposed or of another pixel size scores, wrongly). The error
+        names the field and, for the axes, the fix.
+        """
+        source = "the camera description"
+        if not isinstance(camera, dict):
+            source = str(camera)
+            from ._files import read_mapping
+
+            camera = read_mapping(camera, what="camera description")
+        expected = self.metadata.get("camera")
+        if not isinstance(expected, dict):
+            raise WarpickError(f"{source}: this planner states no camera (exported before cameras were recorded); "
+                               "export it again")
+        missing = [k for k in ("kind", "width_px", "height_px", "pixel_size_m", "u_axis_world", "v_axis_world")
+                   if k not in camera]
+        if missing:
+            raise WarpickError(f"{source}: missing {', '.join(missing)}")
+        if camera["kind"] != expected["kind"]:
+            raise WarpickError(f"{source}: a {camera['kind']} camera; the planner reads {expected['kind']} top-down "
+                               "height maps (reproject the image into one first)")
+        size, want = (camera["width_px"], camera["height_px"]), (expected["width_px"], expected["height_px"])
+        if tuple(size) != tuple(want):
+            raise WarpickError(f"{source}: the image is {size[0]} x {size[1]} px; the planner reads {want[0]} x {want[1]} px")
+        pixel, want_pixel = float(camera["pixel_size_m"]), float(expected["pixel_size_m"])
+        if not abs(pixel - want_pixel) <= 1e-6 * want_pixel:
+            raise WarpickError(f"{source}: pixel size {pixel * 1000:g} mm; the planner was trained on "
+                               f"{want_pixel * 1000:g} mm pixels (resample the image)")
+        u, v = (_unit(camera[k], f"{source}: {k}") for k in ("u_axis_world", "v_axis_world"))
+        eu, ev = np.asarray(expected["u_axis_world"], float), np.asarray(expected["v_axis_world"], float)
+        if u @ eu > 0.999 and v @ ev > 0.999:
+            return
+        if u @ ev > 0.999 and v @ eu > 0.999:
+            fix = "the image is transposed (use depth.T)"
+        elif u @ eu < -0.999 and v @ ev > 0.999:
+            fix = "the image is flipped left-right (use numpy.fliplr)"
+        elif u @ eu > 0.999 and v @ ev < -0.999:
+            fix = "the image is flipped upside down (use numpy.flipud)"
+        else:
+            fix = "turn the image so that they do"
+        raise WarpickError(f"{source}: image axes u {u.round(3).tolist()}, v {v.round(3).tolist()} in the world; the "
+                           f"planner reads u along {eu.tolist()} and v along {ev.tolist()}: {fix}")
+
+
+def _unit(value, name: str) -> np.ndarray:
+    try:
+        vector = np.asarray(value, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise WarpickError(f"{name} must be three numbers (a world direction), got {value!r}") from None
+    norm = float(np.linalg.norm(vector))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise WarpickError(f"{name} must be a nonzero direction, got {value!r}")
+    return vector / norm

@@ -1,8 +1,13 @@
 """Trial generation: piles -> depth -> pick trials -> MCAP, in worker processes.
 
 Each worker owns one shard and one :class:`~warpick.scene.Scene` of ``worlds`` worlds: it settles
-``worlds`` piles at once, renders and logs each pile's depth, then runs ``trials_per_pile``
-trials on every pile (one per world, in lockstep), logging each trial as it finishes.
+``worlds`` piles at once, renders each pile's depth, then runs ``trials_per_pile`` trials on every
+pile (one per world, in lockstep); when a pile's last trial ends, its depth, info and trials are
+logged together (one chunk: :mod:`warpick.log`).
+
+Stopping: the first SIGTERM or SIGINT finishes the shards (the piles in progress keep the trials
+they finished) and passes the signal on to every worker process; later signals are ignored until
+the files are finished.
 
 Pile ``i`` of a run always gets the seed ``SeedSequence([seed, i])`` and its trials their own
 stream, so the same seed and config give the same trial records on the CPU.
@@ -21,6 +26,7 @@ import numpy as np
 
 from .camera import DepthNoise, OrthoCamera
 from .errors import WarpickError
+from .log import PARTIAL_SUFFIX, partial_path
 from .mesh import Part
 from .pick import TrialConfig, TrialResult
 from .gripper import Gripper
@@ -148,22 +154,74 @@ def simulate(
     check_fits(parts, expand_counts(parts, config.counts, config.part_count or 1), proxy=config.proxy,
                max_boxes=config.max_boxes, tray=config.tray, config=config.pile, seed=pile_seed(config.seed, 0))
     paths = shard_paths(out, config.workers)
-    existing = [p for p in paths if p.exists()]
-    if existing and not overwrite:
-        raise WarpickError(f"{existing[0]}: exists; choose another --out or pass --overwrite")
     piles = np.array_split(np.arange(config.piles), config.workers)
-    start = time.perf_counter()
-    report = SimulateReport(paths)
-    bar = _progress_bar(config.piles * config.trials_per_pile, progress)
-    with _terminate_as_interrupt():
-        if config.workers == 1:
-            report.merge(_worker(list(parts), paths[0], piles[0].tolist(), config, bar, device))
-        else:
-            report.merge(_run_workers(list(parts), paths, piles, config, bar, device))
-    if bar is not None:
-        bar.close()
+    with _run_lock(Path(out)):
+        old = run_shards(out)
+        if old and not overwrite:
+            if old[0].name.endswith(PARTIAL_SUFFIX):
+                raise WarpickError(f"{old[0]}: left by a run that did not finish (stopped or killed; its whole piles "
+                                   f"are readable: warpick inspect {old[0]}); move it away or pass --overwrite")
+            raise WarpickError(f"{old[0]}: exists; choose another --out or pass --overwrite "
+                               "(which removes every shard of the old run)")
+        for path in old:
+            path.unlink(missing_ok=True)
+        start = time.perf_counter()
+        report = SimulateReport(paths)
+        bar = _progress_bar(config.piles * config.trials_per_pile, progress)
+        with _stop_on_signals():
+            if config.workers == 1:
+                report.merge(_worker(list(parts), paths[0], piles[0].tolist(), config, bar, device))
+            else:
+                report.merge(_run_workers(list(parts), paths, piles, config, bar, device))
+        if bar is not None:
+            bar.close()
+    report.paths = [p if p.exists() else partial_path(p) for p in paths]  # a stopped run's shards stay partial
     report.wall_s = time.perf_counter() - start
     return report
+
+
+def run_shards(out: str | Path) -> list[Path]:
+    """Every shard on disk of a run written to ``out`` with any number of workers, complete or
+    partial: ``out``, ``STEM-wK.SUFFIX`` and their ``.partial`` files."""
+    import re
+
+    out = Path(out)
+    suffix = out.suffix or ".mcap"
+    pattern = re.compile(re.escape(out.name) + "|" + re.escape(out.stem) + r"-w\d+" + re.escape(suffix))
+    folder = out.parent
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir()
+                  if pattern.fullmatch(p.name[: -len(PARTIAL_SUFFIX)] if p.name.endswith(PARTIAL_SUFFIX) else p.name))
+
+
+class _run_lock:
+    """Holds ``OUT.lock`` for a run, so a second run with the same ``--out`` is refused before it
+    touches anything (the lock dies with the process; the file is removed at the end)."""
+
+    def __init__(self, out: Path):
+        self.path = out.with_name(out.name + ".lock")
+
+    def __enter__(self):
+        import os
+
+        from .log import lock_file
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise WarpickError(f"{self.path.parent}: cannot write ({exc.strerror or exc})") from None
+        self.fd = lock_file(self.path, busy="another warpick run is writing these shards now (it holds this "
+                            "lock); wait for it to finish or choose another --out")
+        os.write(self.fd, f"{os.getpid()}\n".encode())
+        return self
+
+    def __exit__(self, *exc):
+        import os
+
+        self.path.unlink(missing_ok=True)  # while held: a run that opens it now fails or relocks a new file
+        os.close(self.fd)
+        return False
 
 
 def _warn_ungraspable(parts: Sequence[Part], gripper) -> None:
@@ -181,31 +239,85 @@ def _warn_ungraspable(parts: Sequence[Part], gripper) -> None:
 
 
 def _run_workers(parts, paths, piles, config, bar, device=None) -> SimulateReport:
+    """One process per shard; SIGTERM or SIGINT here is passed on to every worker, each of which
+    finishes its file (the piles done so far) and stops."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    import os
 
     ctx = mp.get_context("spawn")  # Warp and Newton hold threads and device state: never fork them
-    queue = ctx.Manager().Queue()
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_worker_entry, args=(parts, p, idx.tolist(), config, queue, device, k))
+             for k, (p, idx) in enumerate(zip(paths, piles))]
+    for proc in procs:
+        proc.start()
+    results: dict[int, tuple[str, object]] = {}
+    try:
+        try:
+            _collect(procs, queue, bar, results)
+        except KeyboardInterrupt:
+            for proc in procs:
+                if proc.is_alive():
+                    os.kill(proc.pid, signal.SIGTERM)
+            _collect(procs, queue, bar, results)  # further signals are ignored (_stop_on_signals)
+    finally:
+        for proc in procs:
+            proc.join()
     total = SimulateReport([])
-    with ProcessPoolExecutor(max_workers=len(paths), mp_context=ctx) as pool:
-        futures = [pool.submit(_worker_entry, parts, p, idx.tolist(), config, queue, device)
-                   for p, idx in zip(paths, piles)]
-        pending = set(futures)
-        while pending:
-            while not queue.empty():
-                _tick(bar, queue.get())
-            pending = {f for f in pending if not f.done()}
-            time.sleep(0.2)
-        while not queue.empty():
-            _tick(bar, queue.get())
-        for f in futures:
-            total.merge(f.result())
+    errors = [value for kind, value in results.values() if kind == "error"]
+    for kind, value in results.values():
+        if kind == "done":
+            total.merge(value)
+    if errors:
+        raise errors[0]
     return total
 
 
-def _worker_entry(parts, path, pile_indices, config, queue, device=None) -> SimulateReport:
-    with _terminate_as_interrupt():
-        return _worker(parts, path, pile_indices, config, queue, device)
+def _collect(procs, queue, bar, results: dict) -> None:
+    """Progress and results from the workers until each has answered or died."""
+    import queue as queues
+
+    dead_since: dict[int, float] = {}
+    while len(results) < len(procs):
+        try:
+            kind, k, value = queue.get(timeout=0.2)
+        except queues.Empty:
+            now = time.monotonic()
+            for k, proc in enumerate(procs):
+                if k in results or proc.exitcode is None:
+                    continue
+                if now - dead_since.setdefault(k, now) > 2.0:  # its last words had time to arrive
+                    results[k] = ("error", WarpickError(f"simulate worker {k} died (exit code {proc.exitcode}) "
+                                                        "before it answered; its shard stays .partial"))
+            continue
+        if kind == "trial":
+            _tick(bar, value)
+        else:
+            results[k] = (kind, value)
+
+
+def _worker_entry(parts, path, pile_indices, config, queue, device=None, k: int = 0) -> None:
+    """A worker process: its shard's report (or error) goes back through ``queue`` as ``(kind, k, value)``."""
+    try:
+        with _stop_on_signals():
+            report = _worker(parts, path, pile_indices, config, _QueueSink(queue), device)
+        queue.put(("done", k, report))
+    except KeyboardInterrupt:  # stopped before the shard was opened
+        queue.put(("done", k, SimulateReport([Path(path)], interrupted=True)))
+    except BaseException as exc:  # noqa: BLE001 - every failure is reported to the parent
+        try:
+            queue.put(("error", k, exc))
+        except Exception:  # an exception that does not pickle
+            queue.put(("error", k, WarpickError(f"simulate worker {k}: {type(exc).__name__}: {exc}")))
+
+
+class _QueueSink:
+    """Progress of a worker process: each finished trial's success, to the parent."""
+
+    def __init__(self, queue):
+        self.queue = queue
+
+    def put(self, success: bool) -> None:
+        self.queue.put(("trial", -1, success))
 
 
 def _tick(bar, success: bool) -> None:
@@ -273,6 +385,18 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
         "warpick": __version__,
     }
     t0 = time.time_ns()
+    unwritten: dict[int, dict] = {}
+    """World -> a settled pile's records (depth, info, trials so far, trials expected), until all its
+    trials are done: then the pile is written together (:meth:`ShardWriter.write_pile`)."""
+
+    def write(w: int) -> None:
+        tick = time.perf_counter()
+        with _deferred_signals():
+            rec = unwritten[w]
+            writer.write_pile(rec["pile_id"], rec["depth"], rec["info"], trials=rec["trials"], time_ns=t0)
+            del unwritten[w]
+        report.timings_s["write"] += time.perf_counter() - tick
+
     with ShardWriter(path, metadata=metadata) as writer:
         try:
             for batch_start in range(0, len(pile_indices), worlds):
@@ -293,7 +417,9 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                         if logged:
                             report.discarded[pile.reason] = report.discarded.get(pile.reason, 0) + 1
                             tick = time.perf_counter()
-                            writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config), time_ns=t0)
+                            with _deferred_signals():
+                                writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config),
+                                                            time_ns=t0)
                             report.timings_s["write"] += time.perf_counter() - tick
                         points.append(np.zeros((1, 1, 3)))
                         grasps.append([])
@@ -309,30 +435,38 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                         stats = statistics(pile.poses, pile.present, pile.resting_on).to_dict()
                         report.pile_stats.append(stats)
                         report.timings_s["stats"] += time.perf_counter() - tick
-                        tick = time.perf_counter()
-                        info = _pile_info(pile, scene, camera, config, stats)
-                        writer.write_pile(pile_id, depth, info, time_ns=t0)
-                        report.timings_s["write"] += time.perf_counter() - tick
                         rng = np.random.default_rng([config.seed, batch[w], 1])
                         grasps.append(sample_grasps(pile, scene, config.trials_per_pile, rng,
                                                     position_noise_m=config.position_noise_m,
                                                     random_share=config.random_share))
+                        unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
+                                        "info": _pile_info(pile, scene, camera, config, stats)}
+                        if not grasps[w]:
+                            write(w)
                     else:
                         grasps.append([])  # an idle world: parked
                 tick = time.perf_counter()
                 for w, k, result in runner.run_queues(piles, grasps, points):
-                    picked = time.perf_counter()
-                    report.timings_s["pick"] += picked - tick
-                    writer.write_trial(_trial_record(pile_ids[w], k, result, camera, config), time_ns=t0)
+                    report.timings_s["pick"] += time.perf_counter() - tick
+                    rec = unwritten[w]
+                    rec["trials"].append(_trial_record(pile_ids[w], k, result, camera, config))
                     report.trials += 1
                     report.successes += int(result.success)
                     report.kinds[result.kind] += 1
                     progress(result.success)
+                    if len(rec["trials"]) == rec["expected"]:
+                        write(w)
                     tick = time.perf_counter()
-                    report.timings_s["write"] += tick - picked
                 report.timings_s["pick"] += time.perf_counter() - tick
+                for w in sorted(unwritten):
+                    write(w)
         except KeyboardInterrupt:
-            report.interrupted = True  # the writer still finishes the file
+            # Stopped (further signals are ignored now): the piles in progress keep their finished
+            # trials, and the file stays .partial.
+            report.interrupted = True
+            for w in sorted(unwritten):
+                write(w)
+            writer.close(complete=False)
     return report
 
 
@@ -391,20 +525,62 @@ def _versions() -> dict:
     return {name: version(name) for name in ("warp-lang", "newton", "coacd", "trimesh", "numpy", "mcap")}
 
 
-class _terminate_as_interrupt:
-    """Within the block, SIGTERM raises KeyboardInterrupt (as SIGINT does), so files get finished."""
+class _stop_on_signals:
+    """Within the block the first SIGTERM or SIGINT raises KeyboardInterrupt, so files get finished;
+    later ones are ignored, so that finishing is not cut short. Inside :func:`_deferred_signals`
+    (a write) the signal waits until the write is done. A SIGINT that the process was started
+    ignoring stays ignored."""
+
+    active: _stop_on_signals | None = None
+
+    def __init__(self):
+        self.raised = self.pending = False
+        self.deferring = 0
+
+    def _handler(self, signum, frame):
+        if self.raised:
+            return
+        if self.deferring:
+            self.pending = True
+            return
+        self.raised = True
+        raise KeyboardInterrupt
 
     def __enter__(self):
-        def handler(signum, frame):
-            raise KeyboardInterrupt
-
-        try:
-            self._old = signal.signal(signal.SIGTERM, handler)
-        except ValueError:  # not the main thread
-            self._old = None
+        self._old = {}
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                if sig == signal.SIGINT and signal.getsignal(sig) is not signal.default_int_handler:
+                    continue
+                self._old[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread
+                pass
+        self._outer, _stop_on_signals.active = _stop_on_signals.active, self
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        _stop_on_signals.active = self._outer
+        return False
+
+
+class _deferred_signals:
+    """A block that a stop signal must not cut in half (a pile's records); the signal acts after it."""
+
+    def __enter__(self):
+        self.stop = _stop_on_signals.active
+        if self.stop is not None:
+            self.stop.deferring += 1
+        return self
+
+    def __exit__(self, exc_type, *exc):
+        stop = self.stop
+        if stop is None:
+            return False
+        stop.deferring -= 1
+        if exc_type is None and stop.pending and not stop.deferring and not stop.raised:
+            stop.pending = False
+            stop.raised = True
+            raise KeyboardInterrupt
         return False

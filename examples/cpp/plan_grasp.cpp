@@ -1,9 +1,10 @@
 // Plan a grasp with a warpick planner from C++ (libtorch only; warpick is not needed).
 //
-//   plan_grasp planner.pt depth.npy
+//   plan_grasp planner.pt depth.npy [min_p]
 //
 // depth.npy: float32 metres, shape [H, W], C order (numpy.save of a float32 array). Prints the
-// planner's metadata (warpick.json) summary and the best grasp as one JSON line.
+// best grasp as one JSON line with the planner's status: "grasp" (pick it), "empty" (nothing
+// stands above the tray floor) or "below_min_p" (no candidate scores min_p).
 #include <torch/script.h>
 
 #include <cstdint>
@@ -57,19 +58,22 @@ torch::Tensor read_npy_float32(const std::string& path) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc != 3) {
-    std::cerr << "usage: plan_grasp planner.pt depth.npy\n";
+  if (argc != 3 && argc != 4) {
+    std::cerr << "usage: plan_grasp planner.pt depth.npy [min_p]\n";
     return 2;
   }
+  static const char* kStatus[] = {"grasp", "empty", "below_min_p"};
   try {
     torch::jit::ExtraFilesMap extra{{"warpick.json", ""}};
     torch::jit::script::Module planner = torch::jit::load(argv[1], torch::kCPU, extra);
     planner.run_method("verify");  // the weights against their saved checksum: refuse a corrupted file
     torch::Tensor depth = read_npy_float32(argv[2]);
     torch::NoGradGuard no_grad;
-    auto out = planner.forward({depth}).toGenericDict();
+    double min_p = argc == 4 ? std::stod(argv[3]) : 0.0;
+    auto out = planner.forward({depth, min_p}).toGenericDict();
     torch::Tensor best = out.at("best").toTensor();
-    std::cout << std::setprecision(9) << "{\"u_px\": " << best[0].item<float>() << ", \"v_px\": " << best[1].item<float>()
+    int64_t status = out.at("status").toTensor().item<int64_t>();
+    std::cout << std::setprecision(9) << "{\"status\": \"" << kStatus[status] << "\", \"u_px\": " << best[0].item<float>() << ", \"v_px\": " << best[1].item<float>()
               << ", \"yaw_rad\": " << best[2].item<float>() << ", \"p_success\": " << best[3].item<float>()
               << ", \"candidates\": " << out.at("grasps").toTensor().size(0)
               << ", \"metadata_bytes\": " << extra["warpick.json"].size() << "}" << std::endl;
