@@ -162,7 +162,7 @@ def test_round_trip_through_json(l_mesh, cache_dir):
 def test_bad_parameters(l_mesh):
     with pytest.raises(WarpickError, match="max_boxes must be a whole number >= 1, got 0"):
         approximate(l_mesh, max_boxes=0)
-    with pytest.raises(WarpickError, match="unknown method 'spheres'; use one of boxes, hulls"):
+    with pytest.raises(WarpickError, match="unknown method 'spheres'; use one of boxes, refined, hulls"):
         approximate(l_mesh, method="spheres")
     with pytest.raises(WarpickError, match="threshold must be in"):
         approximate(l_mesh, threshold=0)
@@ -181,3 +181,49 @@ def test_concave_parts_get_several_boxes(cache_dir):
     u = extrude(np.array([[0, 0], [30, 0], [30, 30], [20, 30], [20, 10], [10, 10], [10, 30], [0, 30]]) * 1e-3, 0.01)
     approx = approximate(u)
     assert approx.box_count >= 3 and approx.coverage >= 0.95 and approx.excess <= 0.1
+
+
+def test_refined_boxes_spend_the_budget_where_the_phantom_volume_is(cache_dir):
+    from warpick.approximation import _inside_count
+    from warpick.mesh import mesh_contains
+
+    mesh = load_mesh(ROOT / "data" / "parts" / "hex_prism.obj")
+    paper = approximate(mesh, max_boxes=10)
+    refined = approximate(mesh, max_boxes=10, method="refined")
+    assert paper.box_count == 1 and 1 < refined.box_count <= 10 and refined.method is Method.REFINED
+    assert refined.coverage >= 0.999 and refined.excess < 0.5 * paper.excess
+    # Brute force against the exact mesh: points inside the part are inside some box, and the
+    # boxes' union has less volume outside the part than the paper's one box.
+    rng = np.random.default_rng(7)
+    lo, hi = mesh.bounds
+    points = rng.uniform(lo - 0.002, hi + 0.002, size=(20_000, 3))
+    inside = mesh_contains(mesh, points)
+    assert (_inside_count(refined, points[inside]) > 0).mean() >= 0.999
+    outside_refined = ((_inside_count(refined, points) > 0) & ~inside).sum()
+    outside_paper = ((_inside_count(paper, points) > 0) & ~inside).sum()
+    assert outside_refined < 0.5 * outside_paper
+    for (vertices, _), centre, rot, half in zip(refined.hulls, refined.centers_m, refined.box_rotations(),
+                                                refined.half_extents_m):
+        assert (np.abs((vertices - centre) @ rot) <= half + 1e-7).all()  # each piece lies in its box
+    assert Approximation.from_dict(json.loads(json.dumps(refined.to_dict()))).method is Method.REFINED
+
+
+def test_refined_boxes_are_no_looser_than_the_papers_on_a_tight_part(l_mesh, cache_dir):
+    paper = approximate(l_mesh, max_boxes=10)
+    refined = approximate(l_mesh, max_boxes=10, method="refined")
+    assert refined.box_count <= paper.box_count + 1 and refined.excess <= paper.excess + 0.01
+
+
+def test_a_target_excess_stops_early_or_warns(cache_dir):
+    from warpick.errors import ApproximationWarning
+
+    mesh = load_mesh(ROOT / "data" / "parts" / "hex_prism.obj")
+    full = approximate(mesh, max_boxes=10, method="refined")
+    early = approximate(mesh, max_boxes=10, method="refined", target_excess=0.15)
+    assert early.box_count < full.box_count and early.excess <= 0.15
+    with pytest.warns(ApproximationWarning, match="target excess 0.01 not reached with at most 3 boxes: the best"):
+        approximate(mesh, max_boxes=3, method="refined", target_excess=0.01)
+    with pytest.raises(WarpickError, match="target_excess applies to the refined method"):
+        approximate(mesh, target_excess=0.1)
+    with pytest.raises(WarpickError, match="target_excess must be a share in \\[0, 1\\)"):
+        approximate(mesh, method="refined", target_excess=1.5)

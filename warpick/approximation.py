@@ -1,8 +1,10 @@
 """The collision approximation (the paper's Section III): CoACD parts, one box per part.
 
 :func:`approximate` runs CoACD's convex decomposition on a part's exact mesh, fits one
-minimum-volume oriented box to each convex part (trimesh's oriented bounds) and measures how well
-the proxy matches the part: **coverage** (share of the part's volume inside the proxy) and
+minimum-volume oriented box to each convex part (trimesh's oriented bounds) — or, with
+``method="refined"``, splits the exact mesh greedily by planes and fits a box to each piece, so
+that the box budget goes where the phantom volume is — and measures how well the proxy matches
+the part: **coverage** (share of the part's volume inside the proxy) and
 **excess** (share of the proxy's volume outside the part), both by uniform sampling.
 
 Results are cached on disk, keyed by the mesh's content and every parameter. The JSON written
@@ -31,21 +33,32 @@ from .mesh import mesh_contains, mesh_sha256
 FORMAT = "warpick.approximation"
 FORMAT_VERSION = 1
 ALGORITHM_VERSION = 2  # bump when the decomposition or the figures change; invalidates the cache
+REFINE_VERSION = 1  # bump when the refined boxes change (their cache entries only)
 
 
 class Method(str, Enum):
-    """Which proxy collides: one box per convex part, or the convex parts themselves."""
+    """How the proxy is made, and so what collides."""
 
     BOXES = "boxes"
+    """One minimum-volume oriented box per CoACD convex part: the paper's approximation."""
+    REFINED = "refined"
+    """Boxes of a greedy plane split of the exact mesh, the budget spent where the phantom volume
+    is (:func:`_refined_boxes`); each box's ``hulls`` entry is its piece's convex hull."""
     HULLS = "hulls"
+    """The CoACD convex parts themselves."""
+
+    @property
+    def collides_boxes(self) -> bool:
+        return self is not Method.HULLS
 
 
 @dataclass(frozen=True, eq=False)
 class Approximation:
     """A part's collision proxy in the part's frame (the frame of its mesh) [m].
 
-    Boxes are always fitted (one per convex part); ``method`` says whether the boxes or the
-    convex hulls are the proxy, and ``coverage`` / ``excess`` are measured for that proxy.
+    Boxes are always fitted (one per convex part, or per piece with ``refined``); ``method``
+    says whether the boxes or the convex hulls are the proxy, and ``coverage`` / ``excess`` are
+    measured for that proxy.
     """
 
     method: Method
@@ -151,6 +164,7 @@ def approximate(
     method: Method | str = Method.BOXES,
     seed: int = 0,
     threshold: float = 0.05,
+    target_excess: float | None = None,
     samples: int = 20_000,
     cache: bool = True,
     cache_dir: str | Path | None = None,
@@ -162,8 +176,12 @@ def approximate(
         mesh: the part's exact, closed mesh [m] (from :func:`warpick.load_mesh`).
         max_boxes: most convex parts, hence boxes; CoACD merges parts down to it and, should it
             still return more, the pair whose merged box grows least is merged until it fits.
-        method: ``"boxes"`` (one minimum-volume oriented box per convex part, the paper's choice)
-            or ``"hulls"`` (the convex parts themselves, for comparison runs).
+        method: ``"boxes"`` (one minimum-volume oriented box per convex part, the paper's choice),
+            ``"refined"`` (boxes of a greedy plane split of the exact mesh, :class:`Method`) or
+            ``"hulls"`` (the convex parts themselves, for comparison runs).
+        target_excess: with ``"refined"``, stop splitting once the boxes' excess is at most this
+            (0-1; fewer boxes, faster simulation); a target the budget cannot reach gives the best
+            found with an :class:`~warpick.errors.ApproximationWarning` naming the excess reached.
         seed: CoACD's random seed and the seed of the quality-figure sampling.
         threshold: CoACD's concavity threshold (smaller: more, tighter parts).
         samples: points sampled for each of coverage and excess.
@@ -181,29 +199,47 @@ def approximate(
         raise WarpickError(f"threshold must be in (0, 1], got {threshold!r}")
     if samples < 100:
         raise WarpickError(f"samples must be >= 100, got {samples!r}")
+    if target_excess is not None:
+        if method is not Method.REFINED:
+            raise WarpickError(f"target_excess applies to the refined method, not {method.value!r}")
+        if not 0.0 <= target_excess < 1.0:
+            raise WarpickError(f"target_excess must be a share in [0, 1), got {target_excess!r}")
     sha = mesh_sha256(mesh)
     params = {"max_boxes": int(max_boxes), "method": method.value, "seed": int(seed), "threshold": float(threshold),
               "samples": int(samples)}
+    if method is Method.REFINED:
+        params["refine_version"] = REFINE_VERSION
+    if target_excess is not None:
+        params["target_excess"] = float(target_excess)
     path = _cache_path(sha, params, cache_dir) if cache else None
-    if path is not None and path.exists():
-        cached = _read_cache(path)
-        if cached is not None:
-            return cached
+    cached = _read_cache(path) if path is not None and path.exists() else None
+    if cached is None:
+        start = time.perf_counter()
+        if method is Method.REFINED:
+            paper = approximate(mesh, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
+                                cache=cache, cache_dir=cache_dir, device=device)
+            hulls, centers, quats, halves = _refined_boxes(mesh, max_boxes=int(max_boxes), target_excess=target_excess,
+                                                           paper=paper, samples=samples, seed=seed, device=device)
+        else:
+            hulls = _decompose(mesh, max_boxes=int(max_boxes), seed=int(seed), threshold=float(threshold))
+            boxes = [_fit_box(v) for v, _ in hulls]
+            centers = np.array([b[0] for b in boxes])
+            quats = np.array([b[1] for b in boxes])
+            halves = np.array([b[2] for b in boxes])
+        draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
+        coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
+        cached = Approximation(
+            method, centers, quats, halves, tuple(hulls), coverage, excess, time.perf_counter() - start, sha, params
+        )
+        if path is not None:
+            _write_cache(path, cached)
+    if target_excess is not None and cached.excess > target_excess:
+        from .errors import ApproximationWarning
 
-    start = time.perf_counter()
-    hulls = _decompose(mesh, max_boxes=int(max_boxes), seed=int(seed), threshold=float(threshold))
-    boxes = [_fit_box(v) for v, _ in hulls]
-    centers = np.array([b[0] for b in boxes])
-    quats = np.array([b[1] for b in boxes])
-    halves = np.array([b[2] for b in boxes])
-    draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
-    coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
-    result = Approximation(
-        method, centers, quats, halves, tuple(hulls), coverage, excess, time.perf_counter() - start, sha, params
-    )
-    if path is not None:
-        _write_cache(path, result)
-    return result
+        warnings.warn(f"target excess {target_excess:g} not reached with at most {max_boxes} boxes: the best found, "
+                      f"{cached.box_count} boxes, has excess {cached.excess:.3f} (allow more boxes with --max-boxes)",
+                      ApproximationWarning, stacklevel=2)
+    return cached
 
 
 def _check_method(method) -> Method:
@@ -299,6 +335,107 @@ def _quat_xyzw_to_matrix(quats: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quats).as_matrix().reshape(-1, 3, 3) if len(quats) else np.zeros((0, 3, 3))
 
 
+# --- refined boxes (the box budget spent where the phantom volume is) ---------------------------
+
+
+def _refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float | None, paper: Approximation,
+                   samples: int, seed: int, device=None):
+    """Boxes of a greedy plane split of the exact mesh: (hulls, centres, quats, half-extents).
+
+    Each step splits one piece of the mesh by a plane (each of its box's three axes at seven
+    offsets), cut exactly (manifold3d), refits a minimum-volume box to each half, and takes the
+    split that removes the most box volume of all pieces; it stops at ``max_boxes`` pieces, when
+    no split removes 0.5 % of the part's volume, or when the excess the boxes imply
+    (``1 - part volume / their summed volume``, never below the true one) reaches
+    ``target_excess``. Two starts are grown: the whole mesh, and the mesh inside each of the
+    paper's boxes (``paper``, CoACD's parts); the one with the lower measured excess is kept, so
+    the result is never looser than the paper's boxes cut to the mesh. Every box holds its piece
+    and the pieces make up the mesh: coverage 1.
+    """
+    import manifold3d as mf
+
+    whole = mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    if whole.status() != mf.Error.NoError or whole.is_empty():
+        raise WarpickError(f"the mesh cannot be cut into pieces ({whole.status()}); use the paper's method (boxes)")
+    inside_paper = []
+    for centre, rot, half in zip(paper.centers_m, paper.box_rotations(), paper.half_extents_m):
+        transform = np.hstack([rot, centre[:, None]])
+        piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
+        if not piece.is_empty():
+            inside_paper.append(piece)
+    best = None
+    for start in ([whole], inside_paper):
+        pieces = _grow_split(list(start), float(mesh.volume), max_boxes=max_boxes, target_excess=target_excess)
+        boxes = [_piece_box(p) for p in pieces]
+        hulls = []
+        for piece in pieces:
+            hull = trimesh.convex.convex_hull(_piece_vertices(piece))
+            hulls.append((np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)))
+        found = (hulls, np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
+                 np.array([b[2] for b in boxes]))
+        draft = Approximation(Method.REFINED, found[1], found[2], found[3], tuple(hulls), 0.0, 0.0, 0.0, "", {})
+        excess = quality(mesh, draft, samples=samples, seed=seed, device=device)[1]
+        if best is None or excess < best[0]:
+            best = (excess, found)
+    return best[1]
+
+
+def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_excess: float | None) -> list:
+    """Split pieces greedily (:func:`_refined_boxes`) and return them."""
+    boxes = [_piece_box(p) for p in pieces]
+    splits = [_best_split(p, b) for p, b in zip(pieces, boxes)]
+    while len(pieces) < max_boxes:
+        if target_excess is not None and 1.0 - part_volume_m3 / sum(b[3] for b in boxes) <= target_excess:
+            break
+        i = max(range(len(pieces)), key=lambda k: splits[k][0] if splits[k] else -np.inf)
+        if splits[i] is None or splits[i][0] < MIN_SPLIT_GAIN * part_volume_m3:
+            break
+        _, a, b, box_a, box_b = splits[i]
+        pieces[i], boxes[i] = a, box_a
+        pieces.append(b)
+        boxes.append(box_b)
+        splits[i] = _best_split(a, box_a)
+        splits.append(_best_split(b, box_b))
+    return pieces
+
+
+MIN_SPLIT_GAIN = 0.005
+"""A split must remove at least this share of the part's volume from the boxes to be made."""
+SPLIT_OFFSETS = (0.15, 0.3, 0.45, 0.5, 0.55, 0.7, 0.85)
+"""Where along each box axis a piece may be cut (shares of its extent along the axis)."""
+
+
+def _piece_vertices(piece) -> np.ndarray:
+    return np.asarray(piece.to_mesh().vert_properties, dtype=np.float64)[:, :3]
+
+
+def _piece_box(piece) -> tuple:
+    centre, quat, half = _fit_box(_piece_vertices(piece))
+    return centre, quat, half, float(np.prod(2.0 * half))
+
+
+def _best_split(piece, box) -> tuple | None:
+    """(box volume removed, half a, half b, box a, box b) of the best plane cut, or None."""
+    centre, quat, _, volume = box
+    axes = _quat_xyzw_to_matrix(quat)[0]
+    vertices = _piece_vertices(piece)
+    best = None
+    for k in range(3):
+        normal = axes[:, k]
+        along = vertices @ normal
+        lo, hi = float(along.min()), float(along.max())
+        for share in SPLIT_OFFSETS:
+            a, b = piece.split_by_plane(normal.tolist(), lo + share * (hi - lo))
+            if a.is_empty() or b.is_empty():
+                continue
+            box_a, box_b = _piece_box(a), _piece_box(b)
+            gain = volume - box_a[3] - box_b[3]
+            if best is None or gain > best[0]:
+                best = (gain, a, b, box_a, box_b)
+    return best
+
+
 # --- quality figures ---------------------------------------------------------------------------
 
 
@@ -342,7 +479,7 @@ def _rejection_sample(lo, hi, count: int, accept, rng: np.random.Generator, *, f
 
 
 def _shape_volumes(approx: Approximation) -> np.ndarray:
-    if approx.method is Method.BOXES:
+    if approx.method.collides_boxes:
         return np.prod(2.0 * approx.half_extents_m, axis=1)
     return np.array([trimesh.Trimesh(v, f).volume for v, f in approx.hulls])
 
@@ -352,7 +489,7 @@ def _sample_proxy_union(approx: Approximation, count: int, rng: np.random.Genera
     volumes = _shape_volumes(approx)
     per_shape = rng.multinomial(count, volumes / volumes.sum())
     points = []
-    if approx.method is Method.BOXES:
+    if approx.method.collides_boxes:
         rots = approx.box_rotations()
         for n, centre, rot, half in zip(per_shape, approx.centers_m, rots, approx.half_extents_m):
             local = rng.uniform(-half, half, size=(n, 3))
@@ -382,7 +519,7 @@ def _inside_count(approx: Approximation, points: np.ndarray) -> np.ndarray:
     """How many proxy shapes contain each point [N, 3] (int [N])."""
     count = np.zeros(len(points), dtype=np.int64)
     tol = 1e-9
-    if approx.method is Method.BOXES:
+    if approx.method.collides_boxes:
         for centre, rot, half in zip(approx.centers_m, approx.box_rotations(), approx.half_extents_m):
             local = (points - centre) @ rot
             count += (np.abs(local) <= half + tol).all(axis=1)

@@ -30,7 +30,8 @@ def _decompose(args: argparse.Namespace) -> int:
     results = []
     for part in parts:
         approx = approximate(
-            part.mesh, max_boxes=args.max_boxes, method=args.method, seed=args.seed, cache=not args.no_cache
+            part.mesh, max_boxes=args.max_boxes, method=args.method, seed=args.seed, cache=not args.no_cache,
+            target_excess=args.target_excess,
         )
         results.append((part, approx))
         cached = "  (cached)" if approx.from_cache else ""
@@ -433,7 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dec.add_argument("meshes", nargs="+", type=Path, metavar="MESH", help="mesh files (any format trimesh reads)")
     dec.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
-    dec.add_argument("--method", choices=["boxes", "hulls"], default="boxes", help="collision proxy (boxes)")
+    dec.add_argument("--method", choices=["boxes", "refined", "hulls"], default="boxes",
+                     help="boxes: one box per CoACD convex part (the paper's); refined: boxes of a greedy plane split "
+                     "of the mesh, the budget spent where the phantom volume is; hulls: the convex parts (boxes)")
+    dec.add_argument("--target-excess", type=float, metavar="E",
+                     help="with --method refined: stop splitting at this excess (0-1; fewer boxes)")
     dec.add_argument("--seed", type=int, default=0, help="CoACD and sampling seed (0)")
     dec.add_argument("--units", choices=["m", "cm", "mm", "in"], help="length unit of the files (default m)")
     dec.add_argument("--scale", type=float, help="metres per file unit; overrides --units")
@@ -456,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--workers", type=_positive_int, default=1, metavar="W", help="processes, one per core (1)")
     sim.add_argument("--worlds", type=_positive_int, default=32, metavar="B",
                      help="worlds stepped together per worker (32; at most its piles)")
-    sim.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="boxes", help="collision proxy")
+    sim.add_argument("--proxy", choices=["boxes", "refined", "hulls", "reference"], default="boxes",
+                     help="collision proxy (boxes: the paper's; refined: warpick decompose --method refined)")
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")

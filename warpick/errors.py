@@ -13,5 +13,9 @@ class MeshRepairWarning(UserWarning):
     """A mesh was changed on load (degenerate faces dropped, holes closed, normals fixed)."""
 
 
+class ApproximationWarning(UserWarning):
+    """An approximation that falls short of what was asked of it (a target excess the box budget cannot reach)."""
+
+
 class UngraspableWarning(UserWarning):
     """A part whose narrowest side is wider than the gripper opens: no trial can lift it."""

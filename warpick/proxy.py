@@ -25,6 +25,9 @@ class Proxy(str, Enum):
 
     BOXES = "boxes"
     """One oriented box per CoACD convex part (at most ``max_boxes``): the paper's approximation."""
+    REFINED = "refined"
+    """Boxes of a greedy plane split of the exact mesh (at most ``max_boxes``): the budget spent where
+    the phantom volume is (:class:`~warpick.approximation.Method`)."""
     HULLS = "hulls"
     """The CoACD convex parts themselves (at most ``max_boxes``)."""
     REFERENCE = "reference"
@@ -77,8 +80,8 @@ def proxy_approximation(mesh, proxy: Proxy | str, *, max_boxes: int = 10, seed: 
     from .approximation import approximate
 
     proxy = Proxy.parse(proxy)
-    if proxy is Proxy.BOXES:
-        return approximate(mesh, max_boxes=max_boxes, seed=seed)
+    if proxy in (Proxy.BOXES, Proxy.REFINED):
+        return approximate(mesh, max_boxes=max_boxes, method=proxy.value, seed=seed)
     if proxy is Proxy.HULLS:
         return approximate(mesh, max_boxes=max_boxes, method="hulls", seed=seed)
     return approximate(mesh, max_boxes=REFERENCE_MAX_PARTS, method="hulls", threshold=REFERENCE_THRESHOLD, seed=seed)
@@ -88,7 +91,7 @@ def proxy_shapes(mesh, proxy: Proxy | str, *, max_boxes: int = 10, seed: int = 0
     """The collision shapes of a part's ``mesh`` for a proxy kind (see :class:`Proxy`)."""
     proxy = Proxy.parse(proxy)
     a = proxy_approximation(mesh, proxy, max_boxes=max_boxes, seed=seed)
-    if proxy is Proxy.BOXES:
+    if a.method.collides_boxes:
         return ProxyShapes("box", a.box_count, centers_m=a.centers_m, quats_xyzw=a.quats_xyzw,
                            half_extents_m=a.half_extents_m)
     return ProxyShapes("hull", len(a.hulls), hulls=tuple(a.hulls))

@@ -81,11 +81,11 @@ class SolverConfig:
     (sweep and prune) or ``nxn``."""
 
     def contacts_for(self, proxy: str, shapes_per_part: int = 1) -> int:
-        """The contact buffer capacity per body for a proxy kind (``boxes``, ``hulls``, ``reference``)
-        whose part types have at most ``shapes_per_part`` collision shapes."""
+        """The contact buffer capacity per body for a proxy kind (``boxes``, ``refined``, ``hulls``,
+        ``reference``) whose part types have at most ``shapes_per_part`` collision shapes."""
         if self.contacts_per_body is not None:
             return int(self.contacts_per_body)
-        return max(40 if proxy == "boxes" else 120, 20 * int(shapes_per_part))
+        return max(40 if proxy in ("boxes", "refined") else 120, 20 * int(shapes_per_part))
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -36,7 +36,7 @@ def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
     fig = plt.figure(figsize=(3.2 * len(PREVIEW_VIEWS), 3.0 * len(items)))
     colours = plt.get_cmap("tab10")
     for row, (name, mesh, approx) in enumerate(items):
-        shapes = approx.box_meshes() if approx.method is Method.BOXES else [
+        shapes = approx.box_meshes() if approx.method.collides_boxes else [
             _hull_mesh(v, f) for v, f in approx.hulls
         ]
         lo, hi = mesh.bounds
