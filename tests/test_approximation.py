@@ -227,3 +227,27 @@ def test_a_target_excess_stops_early_or_warns(cache_dir):
         approximate(mesh, target_excess=0.1)
     with pytest.raises(WarpickError, match="target_excess must be a share in \\[0, 1\\)"):
         approximate(mesh, method="refined", target_excess=1.5)
+
+
+def test_phantom_points_are_the_proxy_outside_the_part(box_mesh, cache_dir):
+    from warpick.approximation import phantom_points
+    from warpick.mesh import mesh_contains
+
+    exact = approximate(box_mesh)
+    assert len(phantom_points(box_mesh, exact, count=2000)) <= 20  # a box is its own proxy
+    prism = load_mesh(ROOT / "data" / "parts" / "hex_prism.obj")
+    approx = approximate(prism)
+    points = phantom_points(prism, approx, count=4000)
+    assert approx.contains(points).all() and not mesh_contains(prism, points).any()
+    assert len(points) / 4000 == pytest.approx(approx.excess, abs=0.03)
+
+
+def test_the_refined_curve_falls_with_boxes_and_matches_the_method(cache_dir):
+    from warpick.approximation import refined_curve
+
+    mesh = load_mesh(ROOT / "data" / "parts" / "hex_prism.obj")
+    curve = refined_curve(mesh, max_boxes=6, samples=5000)
+    counts = [n for n, _, _ in curve]
+    assert counts == list(range(1, 7)) and all(c >= 0.999 for _, c, _ in curve)
+    excess = [e for _, _, e in curve]
+    assert excess[-1] < 0.7 * excess[0] and excess[0] == pytest.approx(approximate(mesh).excess, abs=0.02)

@@ -95,7 +95,11 @@ def test_bad_inputs(parts, three_part_scene):
         Scene([parts["hex_prism"]], proxy="spheres")
     with pytest.raises(WarpickError, match="1 seeds given for 2 worlds"):
         settle(three_part_scene, [1])
-    assert [p.value for p in Proxy] == ["boxes", "hulls", "reference"]
+    assert [p.value for p in Proxy] == ["boxes", "refined", "hulls", "reference"]
+    from warpick.proxy import proxy_shapes
+
+    refined = proxy_shapes(parts["hex_prism"].mesh, "refined")
+    assert refined.kind == "box" and refined.shape_count > proxy_shapes(parts["hex_prism"].mesh, "boxes").shape_count
 
 
 @pytest.mark.parametrize("proxy", ["hulls", "reference"])

@@ -381,15 +381,23 @@ def _refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: floa
     return best[1]
 
 
-def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_excess: float | None) -> list:
-    """Split pieces greedily (:func:`_refined_boxes`) and return them."""
+def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_excess: float | None,
+                min_gain: float | None = None, snapshot=None) -> list:
+    """Split pieces greedily (:func:`_refined_boxes`) and return them; ``snapshot(pieces)`` is
+    called with the pieces before each split and at the end (for the excess-against-boxes curve).
+    ``min_gain``: the least share of the part's volume a split must remove (:data:`MIN_SPLIT_GAIN`)."""
+    min_gain = MIN_SPLIT_GAIN if min_gain is None else min_gain
     boxes = [_piece_box(p) for p in pieces]
     splits = [_best_split(p, b) for p, b in zip(pieces, boxes)]
+    recorded = None  # the piece count last given to snapshot
     while len(pieces) < max_boxes:
+        if snapshot is not None:
+            snapshot(list(pieces))
+            recorded = len(pieces)
         if target_excess is not None and 1.0 - part_volume_m3 / sum(b[3] for b in boxes) <= target_excess:
             break
         i = max(range(len(pieces)), key=lambda k: splits[k][0] if splits[k] else -np.inf)
-        if splits[i] is None or splits[i][0] < MIN_SPLIT_GAIN * part_volume_m3:
+        if splits[i] is None or splits[i][0] <= min_gain * part_volume_m3:
             break
         _, a, b, box_a, box_b = splits[i]
         pieces[i], boxes[i] = a, box_a
@@ -397,7 +405,31 @@ def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_e
         boxes.append(box_b)
         splits[i] = _best_split(a, box_a)
         splits.append(_best_split(b, box_b))
+    if snapshot is not None and recorded != len(pieces):
+        snapshot(list(pieces))  # the final state, unless the loop recorded it
     return pieces
+
+
+def refined_curve(mesh: trimesh.Trimesh, *, max_boxes: int = 32, samples: int = 20_000, seed: int = 0,
+                  device=None) -> list[tuple[int, float, float]]:
+    """(boxes, coverage, excess) of the refined split of the whole mesh after each split, up to
+    ``max_boxes`` boxes (with no minimum gain): where adding boxes stops paying, for a part whose
+    goal cannot be met within the usual budget."""
+    import manifold3d as mf
+
+    whole = mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    curve = []
+
+    def measure(pieces):
+        boxes = [_piece_box(p) for p in pieces]
+        hulls = tuple((np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)) for _ in pieces)
+        draft = Approximation(Method.REFINED, np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
+                              np.array([b[2] for b in boxes]), hulls, 0.0, 0.0, 0.0, "", {})
+        curve.append((len(pieces), *quality(mesh, draft, samples=samples, seed=seed, device=device)))
+
+    _grow_split([whole], float(mesh.volume), max_boxes=max_boxes, target_excess=None, min_gain=0.0, snapshot=measure)
+    return curve
 
 
 MIN_SPLIT_GAIN = 0.005
@@ -456,6 +488,16 @@ def quality(
     outside = ~mesh_contains(mesh, points, device=device)
     excess = float(np.sum(weights * outside) / np.sum(weights))
     return coverage, excess
+
+
+def phantom_points(mesh: trimesh.Trimesh, approx: Approximation, *, count: int = 4000, seed: int = 0,
+                   device=None) -> np.ndarray:
+    """The proxy's phantom volume as points [P, 3] [m]: of ``count`` points uniform in the proxy's
+    union, those outside the exact mesh (so ``P / count`` estimates the excess)."""
+    rng = np.random.default_rng(seed)
+    points, weights = _sample_proxy_union(approx, count, rng)
+    points = points[rng.random(len(points)) < weights]  # thinned by 1 / cover: uniform in the union
+    return points[~mesh_contains(mesh, points, device=device)]
 
 
 def _sample_inside_mesh(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator, *, device=None) -> np.ndarray:

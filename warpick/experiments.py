@@ -196,29 +196,34 @@ class Context:
 
 
 def boxes(ctx: Context) -> dict:
-    """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part, hulls and the reference."""
+    """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part (the paper's), 5, 10, 20 refined
+    boxes, hulls and the reference; with each variant's mean excess over the pile's part types."""
     from .proxy import REFERENCE_MAX_PARTS, proxy_approximation
     from .viz import save_tradeoff_picture
 
     parts, s = ctx.parts(), ctx.sizes
     _warm_up(ctx, parts)
     rows = []
-    variants = [("boxes", n) for n in (1, 2, 5, 10, 20)] + [("hulls", 10), ("reference", REFERENCE_MAX_PARTS)]
+    variants = ([("boxes", n) for n in (1, 2, 5, 10, 20)] + [("refined", n) for n in (5, 10, 20)]
+                + [("hulls", 10), ("reference", REFERENCE_MAX_PARTS)])
     for proxy, n in variants:
         config = ctx.simulate_config(piles=s.boxes_piles, trials_per_pile=s.boxes_trials, proxy=proxy, max_boxes=n,
                                      random_share=0.0, seed=ctx.seed + 10, workers=1)
         paths = ctx.dataset(f"boxes-{proxy}{n}", parts, config)
         done = ctx.dataset_report(paths)
-        shapes = [proxy_approximation(p.mesh, proxy, max_boxes=n).shape_count for p in parts]
-        label = f"{proxy} <= {n}" if proxy == "boxes" else proxy
+        approximations = [proxy_approximation(p.mesh, proxy, max_boxes=n) for p in parts]
+        shapes = [a.shape_count for a in approximations]
+        label = f"{proxy} <= {n}" if proxy in ("boxes", "refined") else proxy
         rows.append({"proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
-                     "mean_shapes": round(float(np.mean(shapes)), 2), "trials": done["trials"],
+                     "mean_shapes": round(float(np.mean(shapes)), 2),
+                     "mean_excess": round(float(np.mean([a.excess for a in approximations])), 3), "trials": done["trials"],
                      "success_rate": round(done["successes"] / max(done["trials"], 1), 3),
                      "pick_s_per_trial": round(done["timings_s"]["pick"] / max(done["trials"], 1), 4),
                      "settle_s_per_pile": round(done["timings_s"]["settle"] / s.boxes_piles, 3)})
     groups: dict[str, list[dict]] = {}
     for r in rows:
-        groups.setdefault(r["proxy"], []).append({"label": r["label"], "x": r["mean_shapes"],
+        groups.setdefault(r["proxy"], []).append({"label": f"{r['label']}, excess {r['mean_excess']:.2f}",
+                                                  "x": r["mean_shapes"],
                                                   "seconds": r["pick_s_per_trial"], "success": r["success_rate"]})
     save_tradeoff_picture(ctx.out / "boxes.png", groups, xlabel="collision shapes per part (mean over the pile's part types)",
                           title=f"{s.boxes_piles} piles x {s.boxes_trials} trials, {s.part_count} parts, one core")

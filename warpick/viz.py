@@ -20,7 +20,8 @@ def _pyplot():
 
 
 def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
-    """Draw each part's exact mesh (grey) with its proxy shapes (coloured) from a few views.
+    """Draw each part's exact mesh (grey) with its proxy shapes (coloured) and their phantom volume
+    (red dots: proxy outside the part, :func:`~warpick.approximation.phantom_points`) from a few views.
 
     Args:
         path: PNG to write (its folder is created).
@@ -30,7 +31,7 @@ def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
     plt = _pyplot()
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from .approximation import Method
+    from .approximation import phantom_points
 
     items = list(items)
     fig = plt.figure(figsize=(3.2 * len(PREVIEW_VIEWS), 3.0 * len(items)))
@@ -43,6 +44,7 @@ def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
         for shape in shapes:
             lo, hi = np.minimum(lo, shape.bounds[0]), np.maximum(hi, shape.bounds[1])
         centre, radius = (lo + hi) / 2.0, float((hi - lo).max()) / 2.0
+        phantom = phantom_points(mesh, approx, count=3000)
         for col, (view, elev, azim) in enumerate(PREVIEW_VIEWS):
             ax = fig.add_subplot(len(items), len(PREVIEW_VIEWS), row * len(PREVIEW_VIEWS) + col + 1, projection="3d")
             ax.add_collection3d(
@@ -55,14 +57,18 @@ def save_preview(path: str | Path, items, *, dpi: int = 110) -> Path:
                         shape.vertices[shape.faces], facecolor=(*rgb, 0.12), edgecolor=(*rgb, 0.9), linewidth=0.4
                     )
                 )
+            if len(phantom):
+                ax.scatter(*phantom.T, s=0.6, c="red", alpha=0.6, depthshade=False, linewidths=0)
             for axis, c in zip("xyz", centre):
                 getattr(ax, f"set_{axis}lim")(c - radius, c + radius)
             ax.set_box_aspect((1, 1, 1))
             ax.view_init(elev=elev, azim=azim)
             ax.set_axis_off()
-            title = f"{name}: {approx.shape_count} {approx.method.value}" if col == 0 else view
+            title = (f"{name}: {approx.shape_count} {approx.method.value}, excess {approx.excess:.2f}" if col == 0
+                     else view)
             ax.set_title(title, fontsize=9)
-    fig.suptitle("exact mesh (grey) and collision proxy (coloured)", fontsize=10)
+    fig.suptitle("exact mesh (grey), collision proxy (coloured), phantom volume: proxy outside the part (red)",
+                 fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
