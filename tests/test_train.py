@@ -136,6 +136,9 @@ def test_datamodule_batches(tmp_path):
     assert depth.shape == gripper.shape == (4, 1, 32, 32) and label.dtype == torch.int64
     assert 0.0 <= depth.min() and depth.max() <= dm.features.depth_clip
     assert dm.features.floor_depth_m == OrthoCamera().position_m[2] and dm.features.despeckle
+    raw = GraspDataModule([str(tmp_path / "*.mcap")], batch_size=4, crop_px=64, input_px=32, despeckle=False)
+    raw.setup("fit")
+    assert not raw.features.despeckle
     assert len(dm.train_dataloader().dataset) == 8 * len(dm.train_indices)
     assert dm.pile_keys(dm.train_indices).isdisjoint(dm.pile_keys(dm.val_indices))
 

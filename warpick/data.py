@@ -188,6 +188,8 @@ class GraspDataModule(L.LightningDataModule):
         depth_scale_m: depth normalisation scale [m].
         depth_reference: ``image`` (height 0 at the image's highest point; the planner's fast path)
             or ``crop`` (at the crop's).
+        despeckle: run the 3 × 3 median over each depth image first (:mod:`warpick.features`; the
+            planner then does the same).
         num_workers: DataLoader worker processes.
         test_paths: shards of fresh piles for ``test`` (balanced as ``balance`` says); without
             them ``test`` uses the validation piles.
@@ -207,6 +209,7 @@ class GraspDataModule(L.LightningDataModule):
         input_px: int = 250,
         depth_scale_m: float = 0.05,
         depth_reference: Literal["image", "crop"] = "image",
+        despeckle: bool = True,
         num_workers: int = 0,
         test_paths: list[str] | None = None,
         test_per_class: int | None = None,
@@ -232,7 +235,7 @@ class GraspDataModule(L.LightningDataModule):
         fingers = {k: self.gripper["gripper"][k] for k in ("finger_thickness_m", "finger_width_m")}
         self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
                                       depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference,
-                                      floor_depth_m=self.table.floor_depth_m, **fingers)
+                                      despeckle=h.despeckle, floor_depth_m=self.table.floor_depth_m, **fingers)
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
         if h.balance == "subsample":
             train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)
