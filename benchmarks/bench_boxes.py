@@ -26,7 +26,8 @@ def main() -> None:
     parser.add_argument("--png", type=Path, help="draw excess against boxes per part")
     args = parser.parse_args()
 
-    from warpick.approximation import approximate, refined_curve
+    from warpick.approximation import approximate
+    from warpick.refine import refined_curve
     from warpick.mesh import load_part
 
     warnings.simplefilter("ignore")

@@ -243,7 +243,7 @@ def test_phantom_points_are_the_proxy_outside_the_part(box_mesh, cache_dir):
 
 
 def test_the_refined_curve_falls_with_boxes_and_matches_the_method(cache_dir):
-    from warpick.approximation import refined_curve
+    from warpick.refine import refined_curve
 
     mesh = load_mesh(ROOT / "data" / "parts" / "hex_prism.obj")
     curve = refined_curve(mesh, max_boxes=6, samples=5000)

@@ -33,7 +33,7 @@ from .mesh import mesh_contains, mesh_sha256
 FORMAT = "warpick.approximation"
 FORMAT_VERSION = 1
 ALGORITHM_VERSION = 2  # bump when the decomposition or the figures change; invalidates the cache
-REFINE_VERSION = 1  # bump when the refined boxes change (their cache entries only)
+REFINE_VERSION = 1  # bump when the refined boxes (warpick/refine.py) change: their cache entries only
 
 
 class Method(str, Enum):
@@ -43,7 +43,7 @@ class Method(str, Enum):
     """One minimum-volume oriented box per CoACD convex part: the paper's approximation."""
     REFINED = "refined"
     """Boxes of a greedy plane split of the exact mesh, the budget spent where the phantom volume
-    is (:func:`_refined_boxes`); each box's ``hulls`` entry is its piece's convex hull."""
+    is (:mod:`warpick.refine`); each box's ``hulls`` entry is its piece's convex hull."""
     HULLS = "hulls"
     """The CoACD convex parts themselves."""
 
@@ -216,18 +216,18 @@ def approximate(
     if cached is None:
         start = time.perf_counter()
         if method is Method.REFINED:
+            from .refine import refined_boxes
+
             paper = approximate(mesh, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
                                 cache=cache, cache_dir=cache_dir, device=device)
-            hulls, centers, quats, halves = _refined_boxes(mesh, max_boxes=int(max_boxes), target_excess=target_excess,
-                                                           paper=paper, samples=samples, seed=seed, device=device)
+            hulls, (centers, quats, halves), (coverage, excess) = refined_boxes(
+                mesh, max_boxes=int(max_boxes), target_excess=target_excess, paper=paper, samples=samples, seed=seed,
+                device=device)
         else:
             hulls = _decompose(mesh, max_boxes=int(max_boxes), seed=int(seed), threshold=float(threshold))
-            boxes = [_fit_box(v) for v, _ in hulls]
-            centers = np.array([b[0] for b in boxes])
-            quats = np.array([b[1] for b in boxes])
-            halves = np.array([b[2] for b in boxes])
-        draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
-        coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
+            centers, quats, halves = stack_boxes([_fit_box(v) for v, _ in hulls])
+            draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
+            coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
         cached = Approximation(
             method, centers, quats, halves, tuple(hulls), coverage, excess, time.perf_counter() - start, sha, params
         )
@@ -311,6 +311,12 @@ def _merge_cheapest_pair(hulls: list[trimesh.Trimesh]) -> list[trimesh.Trimesh]:
     return [h for k, h in enumerate(hulls) if k not in (i, j)] + [merged]
 
 
+def stack_boxes(boxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes as (centre [m], quaternion xyzw, half-extents [m], ...) tuples -> the three arrays
+    [B, 3], [B, 4], [B, 3] of an :class:`Approximation`."""
+    return (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]), np.array([b[2] for b in boxes]))
+
+
 def _fit_box(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimum-volume oriented box of points: (centre [m], quaternion xyzw, half-extents [m])."""
     to_origin, extents = trimesh.bounds.oriented_bounds(np.asarray(points_m, dtype=np.float64))
@@ -333,139 +339,6 @@ def _quat_xyzw_to_matrix(quats: np.ndarray) -> np.ndarray:
 
     quats = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
     return Rotation.from_quat(quats).as_matrix().reshape(-1, 3, 3) if len(quats) else np.zeros((0, 3, 3))
-
-
-# --- refined boxes (the box budget spent where the phantom volume is) ---------------------------
-
-
-def _refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float | None, paper: Approximation,
-                   samples: int, seed: int, device=None):
-    """Boxes of a greedy plane split of the exact mesh: (hulls, centres, quats, half-extents).
-
-    Each step splits one piece of the mesh by a plane (each of its box's three axes at seven
-    offsets), cut exactly (manifold3d), refits a minimum-volume box to each half, and takes the
-    split that removes the most box volume of all pieces; it stops at ``max_boxes`` pieces, when
-    no split removes 0.5 % of the part's volume, or when the excess the boxes imply
-    (``1 - part volume / their summed volume``, never below the true one) reaches
-    ``target_excess``. Two starts are grown: the whole mesh, and the mesh inside each of the
-    paper's boxes (``paper``, CoACD's parts); the one with the lower measured excess is kept, so
-    the result is never looser than the paper's boxes cut to the mesh. Every box holds its piece
-    and the pieces make up the mesh: coverage 1.
-    """
-    import manifold3d as mf
-
-    whole = mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
-                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
-    if whole.status() != mf.Error.NoError or whole.is_empty():
-        raise WarpickError(f"the mesh cannot be cut into pieces ({whole.status()}); use the paper's method (boxes)")
-    inside_paper = []
-    for centre, rot, half in zip(paper.centers_m, paper.box_rotations(), paper.half_extents_m):
-        transform = np.hstack([rot, centre[:, None]])
-        piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
-        if not piece.is_empty():
-            inside_paper.append(piece)
-    best = None
-    for start in ([whole], inside_paper):
-        pieces = _grow_split(list(start), float(mesh.volume), max_boxes=max_boxes, target_excess=target_excess)
-        boxes = [_piece_box(p) for p in pieces]
-        hulls = []
-        for piece in pieces:
-            hull = trimesh.convex.convex_hull(_piece_vertices(piece))
-            hulls.append((np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)))
-        found = (hulls, np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
-                 np.array([b[2] for b in boxes]))
-        draft = Approximation(Method.REFINED, found[1], found[2], found[3], tuple(hulls), 0.0, 0.0, 0.0, "", {})
-        excess = quality(mesh, draft, samples=samples, seed=seed, device=device)[1]
-        if best is None or excess < best[0]:
-            best = (excess, found)
-    return best[1]
-
-
-def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_excess: float | None,
-                min_gain: float | None = None, snapshot=None) -> list:
-    """Split pieces greedily (:func:`_refined_boxes`) and return them; ``snapshot(pieces)`` is
-    called with the pieces before each split and at the end (for the excess-against-boxes curve).
-    ``min_gain``: the least share of the part's volume a split must remove (:data:`MIN_SPLIT_GAIN`)."""
-    min_gain = MIN_SPLIT_GAIN if min_gain is None else min_gain
-    boxes = [_piece_box(p) for p in pieces]
-    splits = [_best_split(p, b) for p, b in zip(pieces, boxes)]
-    recorded = None  # the piece count last given to snapshot
-    while len(pieces) < max_boxes:
-        if snapshot is not None:
-            snapshot(list(pieces))
-            recorded = len(pieces)
-        if target_excess is not None and 1.0 - part_volume_m3 / sum(b[3] for b in boxes) <= target_excess:
-            break
-        i = max(range(len(pieces)), key=lambda k: splits[k][0] if splits[k] else -np.inf)
-        if splits[i] is None or splits[i][0] <= min_gain * part_volume_m3:
-            break
-        _, a, b, box_a, box_b = splits[i]
-        pieces[i], boxes[i] = a, box_a
-        pieces.append(b)
-        boxes.append(box_b)
-        splits[i] = _best_split(a, box_a)
-        splits.append(_best_split(b, box_b))
-    if snapshot is not None and recorded != len(pieces):
-        snapshot(list(pieces))  # the final state, unless the loop recorded it
-    return pieces
-
-
-def refined_curve(mesh: trimesh.Trimesh, *, max_boxes: int = 32, samples: int = 20_000, seed: int = 0,
-                  device=None) -> list[tuple[int, float, float]]:
-    """(boxes, coverage, excess) of the refined split of the whole mesh after each split, up to
-    ``max_boxes`` boxes (with no minimum gain): where adding boxes stops paying, for a part whose
-    goal cannot be met within the usual budget."""
-    import manifold3d as mf
-
-    whole = mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
-                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
-    curve = []
-
-    def measure(pieces):
-        boxes = [_piece_box(p) for p in pieces]
-        hulls = tuple((np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)) for _ in pieces)
-        draft = Approximation(Method.REFINED, np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
-                              np.array([b[2] for b in boxes]), hulls, 0.0, 0.0, 0.0, "", {})
-        curve.append((len(pieces), *quality(mesh, draft, samples=samples, seed=seed, device=device)))
-
-    _grow_split([whole], float(mesh.volume), max_boxes=max_boxes, target_excess=None, min_gain=0.0, snapshot=measure)
-    return curve
-
-
-MIN_SPLIT_GAIN = 0.005
-"""A split must remove at least this share of the part's volume from the boxes to be made."""
-SPLIT_OFFSETS = (0.15, 0.3, 0.45, 0.5, 0.55, 0.7, 0.85)
-"""Where along each box axis a piece may be cut (shares of its extent along the axis)."""
-
-
-def _piece_vertices(piece) -> np.ndarray:
-    return np.asarray(piece.to_mesh().vert_properties, dtype=np.float64)[:, :3]
-
-
-def _piece_box(piece) -> tuple:
-    centre, quat, half = _fit_box(_piece_vertices(piece))
-    return centre, quat, half, float(np.prod(2.0 * half))
-
-
-def _best_split(piece, box) -> tuple | None:
-    """(box volume removed, half a, half b, box a, box b) of the best plane cut, or None."""
-    centre, quat, _, volume = box
-    axes = _quat_xyzw_to_matrix(quat)[0]
-    vertices = _piece_vertices(piece)
-    best = None
-    for k in range(3):
-        normal = axes[:, k]
-        along = vertices @ normal
-        lo, hi = float(along.min()), float(along.max())
-        for share in SPLIT_OFFSETS:
-            a, b = piece.split_by_plane(normal.tolist(), lo + share * (hi - lo))
-            if a.is_empty() or b.is_empty():
-                continue
-            box_a, box_b = _piece_box(a), _piece_box(b)
-            gain = volume - box_a[3] - box_b[3]
-            if best is None or gain > best[0]:
-                best = (gain, a, b, box_a, box_b)
-    return best
 
 
 # --- quality figures ---------------------------------------------------------------------------

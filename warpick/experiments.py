@@ -198,7 +198,7 @@ class Context:
 def boxes(ctx: Context) -> dict:
     """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part (the paper's), 5, 10, 20 refined
     boxes, hulls and the reference; with each variant's mean excess over the pile's part types."""
-    from .proxy import REFERENCE_MAX_PARTS, proxy_approximation
+    from .proxy import REFERENCE_MAX_PARTS, Proxy, proxy_approximation
     from .viz import save_tradeoff_picture
 
     parts, s = ctx.parts(), ctx.sizes
@@ -213,7 +213,7 @@ def boxes(ctx: Context) -> dict:
         done = ctx.dataset_report(paths)
         approximations = [proxy_approximation(p.mesh, proxy, max_boxes=n) for p in parts]
         shapes = [a.shape_count for a in approximations]
-        label = f"{proxy} <= {n}" if proxy in ("boxes", "refined") else proxy
+        label = f"{proxy} <= {n}" if Proxy(proxy).collides_boxes else proxy
         rows.append({"proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
                      "mean_shapes": round(float(np.mean(shapes)), 2),
                      "mean_excess": round(float(np.mean([a.excess for a in approximations])), 3), "trials": done["trials"],

@@ -122,7 +122,8 @@ def partial_path(path: str | Path) -> Path:
 
 
 def lock_file(path: Path, *, busy: str) -> int:
-    """Open ``path`` (created if missing, never truncated) and hold an exclusive lock on it.
+    """Open ``path`` (created if missing, with its folder; never truncated) and hold an exclusive
+    lock on it.
 
     Returns the descriptor (closing it releases the lock; so does the process's death). A lock
     held elsewhere raises ``WarpickError(f"{path}: {busy}")``. A file renamed or removed by its
@@ -133,6 +134,10 @@ def lock_file(path: Path, *, busy: str) -> int:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         fcntl = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WarpickError(f"{path}: cannot write ({exc.strerror or exc})") from None
     for _ in range(10):
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -170,10 +175,6 @@ class ShardWriter:
 
         self.path = Path(path)
         self.partial_path = partial_path(self.path)
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise WarpickError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
         fd = lock_file(self.partial_path, busy="another run is writing this shard now (the file is locked); "
                        "wait for it to finish or choose another --out")
         os.ftruncate(fd, 0)
@@ -217,8 +218,7 @@ class ShardWriter:
         self._add(self._depth, image, time_ns)
         self._write_info(pile_id, info, time_ns)
         for trial in trials:
-            self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
-            self.trial_count += 1
+            self._add_trial(trial, time_ns)
         self.flush()
 
     def write_pile_discarded(self, pile_id: str, info: dict, *, time_ns: int) -> None:
@@ -239,10 +239,13 @@ class ShardWriter:
     def write_trial(self, trial: dict, *, time_ns: int) -> None:
         """Log one finished trial (``warpick.Trial``) on its own; its chunk closes at ``CHUNK_SIZE``
         bytes or at :meth:`flush`."""
-        self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
-        self.trial_count += 1
+        self._add_trial(trial, time_ns)
         if self._unflushed >= CHUNK_SIZE:
             self.flush()
+
+    def _add_trial(self, trial: dict, time_ns: int) -> None:
+        self._add(self._trial, {"schema_version": SCHEMA_VERSION, **trial}, time_ns)
+        self.trial_count += 1
 
     def close(self, *, complete: bool = True) -> None:
         """Finish the file (summary, footer); ``complete``: rename it to its final name (else it

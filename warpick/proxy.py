@@ -35,6 +35,11 @@ class Proxy(str, Enum):
     convex hulls) collided as convex meshes; the geometry closest to the exact mesh that Newton
     collides robustly and fast on a CPU."""
 
+    @property
+    def collides_boxes(self) -> bool:
+        """Whether the proxy's collision shapes are boxes."""
+        return self in (Proxy.BOXES, Proxy.REFINED)
+
     @classmethod
     def parse(cls, value: Proxy | str) -> Proxy:
         """The proxy named ``value``, or a clear error listing the choices."""
@@ -80,7 +85,7 @@ def proxy_approximation(mesh, proxy: Proxy | str, *, max_boxes: int = 10, seed: 
     from .approximation import approximate
 
     proxy = Proxy.parse(proxy)
-    if proxy in (Proxy.BOXES, Proxy.REFINED):
+    if proxy.collides_boxes:
         return approximate(mesh, max_boxes=max_boxes, method=proxy.value, seed=seed)
     if proxy is Proxy.HULLS:
         return approximate(mesh, max_boxes=max_boxes, method="hulls", seed=seed)
@@ -91,7 +96,7 @@ def proxy_shapes(mesh, proxy: Proxy | str, *, max_boxes: int = 10, seed: int = 0
     """The collision shapes of a part's ``mesh`` for a proxy kind (see :class:`Proxy`)."""
     proxy = Proxy.parse(proxy)
     a = proxy_approximation(mesh, proxy, max_boxes=max_boxes, seed=seed)
-    if a.method.collides_boxes:
+    if proxy.collides_boxes:
         return ProxyShapes("box", a.box_count, centers_m=a.centers_m, quats_xyzw=a.quats_xyzw,
                            half_extents_m=a.half_extents_m)
     return ProxyShapes("hull", len(a.hulls), hulls=tuple(a.hulls))

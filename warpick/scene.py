@@ -85,7 +85,9 @@ class SolverConfig:
         ``reference``) whose part types have at most ``shapes_per_part`` collision shapes."""
         if self.contacts_per_body is not None:
             return int(self.contacts_per_body)
-        return max(40 if proxy in ("boxes", "refined") else 120, 20 * int(shapes_per_part))
+        from .proxy import Proxy
+
+        return max(40 if Proxy.parse(proxy).collides_boxes else 120, 20 * int(shapes_per_part))
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -207,10 +207,6 @@ class _run_lock:
 
         from .log import lock_file
 
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise WarpickError(f"{self.path.parent}: cannot write ({exc.strerror or exc})") from None
         self.fd = lock_file(self.path, busy="another warpick run is writing these shards now (it holds this "
                             "lock); wait for it to finish or choose another --out")
         os.write(self.fd, f"{os.getpid()}\n".encode())
