@@ -144,3 +144,15 @@ def test_a_full_contact_buffer_names_the_command_line_option(tmp_path, capsys):
                  "--trials-per-pile", "1", "--worlds", "1", "--contacts-per-body", "1", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("warpick: error: the contact buffer is full") and "--contacts-per-body N" in err[-1]
+
+
+def test_a_target_excess_without_the_refined_method_is_one_line_before_any_output(tmp_path, capsys):
+    out = tmp_path / "boxes.json"
+    for flags, message in [
+        (["--target-excess", "0.1"], "--target-excess applies to the refined method (--method refined), not 'boxes'"),
+        (["--method", "refined", "--target-excess", "1.5"], "--target-excess must be a share in [0, 1), got 1.5"),
+    ]:
+        assert main(["decompose", str(PARTS / "hex_prism.obj"), "--out", str(out), *flags]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err.strip() == f"warpick: error: {message}"
+    assert not out.exists()

@@ -199,11 +199,7 @@ def approximate(
         raise WarpickError(f"threshold must be in (0, 1], got {threshold!r}")
     if samples < 100:
         raise WarpickError(f"samples must be >= 100, got {samples!r}")
-    if target_excess is not None:
-        if method is not Method.REFINED:
-            raise WarpickError(f"target_excess applies to the refined method, not {method.value!r}")
-        if not 0.0 <= target_excess < 1.0:
-            raise WarpickError(f"target_excess must be a share in [0, 1), got {target_excess!r}")
+    check_target_excess(target_excess, method)
     sha = mesh_sha256(mesh)
     params = {"max_boxes": int(max_boxes), "method": method.value, "seed": int(seed), "threshold": float(threshold),
               "samples": int(samples)}
@@ -240,6 +236,18 @@ def approximate(
                       f"{cached.box_count} boxes, has excess {cached.excess:.3f} (allow more boxes with --max-boxes)",
                       ApproximationWarning, stacklevel=2)
     return cached
+
+
+def check_target_excess(target_excess: float | None, method: Method | str, *, name: str = "target_excess",
+                        method_name: str = "method") -> None:
+    """Refuse a target excess outside [0, 1) or for a method other than ``refined``, naming the
+    parameters as the caller knows them (``name``, ``method_name``)."""
+    if target_excess is None:
+        return
+    if _check_method(method) is not Method.REFINED:
+        raise WarpickError(f"{name} applies to the refined method ({method_name} refined), not {Method(method).value!r}")
+    if not 0.0 <= target_excess < 1.0:
+        raise WarpickError(f"{name} must be a share in [0, 1), got {target_excess!r}")
 
 
 def _check_method(method) -> Method:

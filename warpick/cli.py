@@ -17,9 +17,10 @@ from .errors import WarpickError
 
 
 def _decompose(args: argparse.Namespace) -> int:
-    from .approximation import Method, approximate
+    from .approximation import Method, approximate, check_target_excess
     from .mesh import load_part
 
+    check_target_excess(args.target_excess, args.method, name="--target-excess", method_name="--method")
     for out in (args.out, args.preview):
         if out is not None:
             _check_writable(out)
