@@ -3,10 +3,12 @@
 Run:  .venv/bin/python benchmarks/bench_near_only.py [--piles 16] [--trials-per-pile 32]
 
 Settles the same default stacked bins of the five-part mix once (the default fill: 74 parts),
-then runs every trial twice from the same settled state:
-with ``TrialConfig.near_margin_m`` at its default (far parts parked) and with ``None`` (every
-part dynamic). Prints, last, one JSON line: the share of trials whose success label and kind
-agree, and the speed of each. The issue's bar: labels agree on >= 98 % of trials.
+then runs every trial twice from the same settled state: with the default ``TrialConfig`` (far
+parts parked, woken parts that come to rest sleep again, a trial that holds nothing ends once it
+is decided) and with a reference. ``--reference every_part`` (the default) only simulates every
+part (``near_margin_m=None``); ``--reference plain`` takes every shortcut away: every part, woken
+parts stay awake, the whole lift and hold. Prints, last, one JSON line: the share of trials whose
+success label and kind agree, and the speed of each. The issue's bar: labels agree on >= 98 %.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ def main() -> None:
     parser.add_argument("--piles", type=int, default=16)
     parser.add_argument("--trials-per-pile", type=int, default=32)
     parser.add_argument("--fill", type=float, default=None, help="fill level (default: warpick's default)")
+    parser.add_argument("--reference", choices=("every_part", "plain"), default="every_part",
+                        help="what the default trials are compared with (see the module docstring)")
     args = parser.parse_args()
 
     import numpy as np
@@ -68,8 +72,12 @@ def main() -> None:
     points = [p if p is not None else np.zeros((1, 1, 3)) for p in points]
     runs, seconds = {}, {}
     kept = []
-    for name, margin in (("near_only", TrialConfig().near_margin_m), ("full", None)):
-        runner = TrialRunner(scene, TrialConfig(near_margin_m=margin))
+    reference = {"near_margin_m": None}
+    if args.reference == "plain":
+        reference.update(rest_speed_m_s=None, end_when_decided=False)
+    for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
+        margin = config.near_margin_m
+        runner = TrialRunner(scene, config)
         if margin is not None:
             runner.run(piles, [g[0] for g in grasps], points)  # warm-up: kernels compiled outside the timings
         tick = time.perf_counter()
@@ -103,6 +111,9 @@ def main() -> None:
                           for a, b, k in zip(near, full, kept_sets) if a.kind != b.kind],
         "agreeing_trials_with_left_out_movers": sum(bool(_left_out_movers(b, k, ok_piles[b.world])["left_out_moved"])
                                                     for a, b, k in zip(near, full, kept_sets) if a.kind == b.kind),
+        "reference": args.reference,
+        "sim_s_mean_full": round(float(np.mean([r.sim_s for r in full])), 3),
+        "sim_s_mean_near_only": round(float(np.mean([r.sim_s for r in near])), 3),
         "bar": 0.98,
     }
     print(json.dumps(figures))

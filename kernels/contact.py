@@ -26,14 +26,19 @@ def contact_separations(
     # Out:
     gripper_sep_out: wp.array(dtype=float),
     world_part_sep_out: wp.array(dtype=float),
+    peak_count_out: wp.array(dtype=wp.int32),
 ):
     """Per gripper slot: least separation to anything. Per world: least part-part/part-tray separation.
 
     ``shape_finger[s]`` is the gripper slot (``kernels/gripper.py``: world * 3 + 0, 1 the fingers,
     + 2 the palm) of a gripper shape, else -1;
     ``shape_part[s]`` is 1 for a part's collision shape. Outputs must be filled with a large value.
+    ``peak_count_out[0]`` keeps the most contacts any step has asked for (a full buffer reads as
+    its capacity or more).
     """
     i = wp.tid()
+    if i == 0:
+        wp.atomic_max(peak_count_out, 0, contact_count[0])
     if i >= contact_count[0]:
         return
     s0 = shape0[i]

@@ -8,6 +8,10 @@ loop whose force along the closing axis never exceeds the grip force: it closes 
 speed in free space and presses with at most ``grip_force_n`` once it meets resistance. Everything
 runs on the device, one thread per world, so no host round trip is needed between steps.
 
+``free_steps`` counts the steps in a row that the lifting or holding gripper has been clear of
+everything: once it holds nothing, what is still below the lifted height stays there, so the
+trial's outcome is decided (:class:`~warpick.pick.TrialRunner` may end it early).
+
 Separation slots per world (``sep``): ``3 w + 0`` and ``3 w + 1`` the fingers (side +1, -1),
 ``3 w + 2`` the palm.
 """
@@ -46,6 +50,7 @@ class GripperParams:
     lift_m: float
     hold_s: float
     close_timeout_s: float
+    free_sep_m: float  # lifting or holding, the gripper holds nothing while every box is this clear of everything
 
 
 @wp.func
@@ -88,6 +93,7 @@ def gripper_step(
     lift_end_flag: wp.array(dtype=wp.int32),
     z_stop: wp.array(dtype=float),
     force_integral: wp.array(dtype=float),
+    free_steps: wp.array(dtype=wp.int32),
     # Out:
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
@@ -118,6 +124,12 @@ def gripper_step(
     touch1 = sep[3 * w + 1] < params.touch_tol_m
     touch_palm = sep[3 * w + 2] < params.touch_tol_m
     lift_end_flag[w] = 0
+    # Steps in a row that the lifting (or holding) gripper has touched nothing: it holds nothing.
+    f = params.free_sep_m
+    if (ph == PHASE_LIFT or ph == PHASE_HOLD) and sep[3 * w] > f and sep[3 * w + 1] > f and sep[3 * w + 2] > f:
+        free_steps[w] = free_steps[w] + 1
+    else:
+        free_steps[w] = 0
     next_ph = ph
     cmd0 = float(0.0)  # commanded closing speed of each finger [m/s]
     cmd1 = float(0.0)

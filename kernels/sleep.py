@@ -11,7 +11,10 @@ at zero velocity, until it is woken:
 - by a gripper box (finger, palm) coming near it: kinematic-kinematic pairs are not collided, so
   sleeping parts and the kinematic gripper are tested here, bounding sphere against box.
 
-A woken part stays awake. Sleeping parts never collide with each other or with the tray (Newton
+A woken part falls asleep again once it has come to rest away from the gripper (its speed,
+angular speed times its radius included, below a rest speed for a number of steps in a row, and
+its bounding sphere farther than a margin from every gripper box): a heap disturbed by a grasp
+settles back and costs nothing more, as Bullet's and PhysX's deactivation does. Sleeping parts never collide with each other or with the tray (Newton
 filters pairs of immovable bodies), which is most of a trial's contact work.
 """
 
@@ -21,6 +24,15 @@ import warp as wp
 @wp.func
 def _velocity_at(qd: wp.spatial_vector, com_world: wp.vec3, point: wp.vec3) -> wp.vec3:
     return wp.spatial_top(qd) + wp.cross(wp.spatial_bottom(qd), point - com_world)
+
+
+@wp.func
+def _box_distance(X: wp.transform, half: wp.vec3, point: wp.vec3) -> float:
+    """Distance [m] from a point to a box of half extents ``half`` about the origin of pose ``X``."""
+    local = wp.transform_point(wp.transform_inverse(X), point)
+    d = wp.vec3(wp.max(wp.abs(local[0]) - half[0], 0.0), wp.max(wp.abs(local[1]) - half[1], 0.0),
+                wp.max(wp.abs(local[2]) - half[2], 0.0))
+    return wp.length(d)
 
 
 @wp.kernel
@@ -94,12 +106,50 @@ def wake_near_boxes(
     centre = wp.transform_get_translation(body_q[b])
     reach = body_radius[b] + margin
     for k in range(box_count):
-        local = wp.transform_point(wp.transform_inverse(body_q[first + k]), centre)
-        h = box_half[k]
-        d = wp.vec3(wp.max(wp.abs(local[0]) - h[0], 0.0), wp.max(wp.abs(local[1]) - h[1], 0.0),
-                    wp.max(wp.abs(local[2]) - h[2], 0.0))
-        if wp.length(d) < reach:
+        if _box_distance(body_q[first + k], box_half[k], centre) < reach:
             asleep[b] = 0
+
+
+@wp.kernel
+def fall_asleep(
+    # In:
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    body_radius: wp.array(dtype=float),
+    sleeps: wp.array(dtype=wp.int32),
+    first_box_body: wp.array(dtype=wp.int32),
+    box_count: int,
+    box_half: wp.array(dtype=wp.vec3),
+    margin: float,
+    rest_speed: float,
+    rest_steps_needed: int,
+    # In/out:
+    rest_steps: wp.array(dtype=wp.int32),
+    asleep: wp.array(dtype=wp.int32),
+):
+    """Put an awake body to sleep after ``rest_steps_needed`` steps in a row slower than
+    ``rest_speed`` [m/s] (linear speed plus angular speed times ``body_radius``) with its bounding
+    sphere farther than ``margin`` [m] from each of its world's gripper boxes (as in
+    :func:`wake_near_boxes`)."""
+    b = wp.tid()
+    first = first_box_body[b]
+    if sleeps[b] == 0 or asleep[b] == 1 or first < 0:
+        return
+    qd = body_qd[b]
+    r = body_radius[b]
+    if wp.length(wp.spatial_top(qd)) + wp.length(wp.spatial_bottom(qd)) * r > rest_speed:
+        rest_steps[b] = 0
+        return
+    centre = wp.transform_get_translation(body_q[b])
+    for k in range(box_count):
+        if _box_distance(body_q[first + k], box_half[k], centre) < r + margin:
+            rest_steps[b] = 0
+            return
+    n = rest_steps[b] + 1
+    if n >= rest_steps_needed:
+        asleep[b] = 1
+        n = 0
+    rest_steps[b] = n
 
 
 @wp.kernel

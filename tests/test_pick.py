@@ -114,3 +114,35 @@ def test_near_parts_keep_neighbours_what_rests_on_them_and_their_supports():
     pile.resting_on = np.zeros((5, 5), dtype=bool)
     assert runner._near_parts(pile, Grasp(0.0, 0.0, 0.0), 0.06, 0.005).tolist() == [True, False, True, True, False]
     assert TrialRunner(scene, TrialConfig(near_margin_m=None)).config.near_margin_m is None
+
+
+def test_a_decided_trial_ends_early_with_the_full_trials_outcome(lone):
+    """Holding nothing with nothing up, a trial ends early; its judgement is that of the full lift and hold."""
+    scene, piles, points, _ = lone
+    part_xy = piles[1].poses[0, :2]
+    away = part_xy - 0.1 * part_xy / np.linalg.norm(part_xy)
+    grasps = [_across(piles[0]), Grasp(float(away[0]), float(away[1]), 0.3)]
+    early = TrialRunner(scene).run(piles, grasps, points)
+    full = TrialRunner(scene, TrialConfig(end_when_decided=False)).run(piles, grasps, points)
+    assert [r.kind for r in early] == [r.kind for r in full] == ["success", "miss"]
+    assert early[0].sim_s == pytest.approx(full[0].sim_s, abs=0.06), "a held part's lift and hold are never cut"
+    assert early[1].sim_s < full[1].sim_s - 0.3, "the empty lift ended once it could lift nothing"
+
+
+def test_a_full_contact_buffer_starts_the_running_trials_over_in_a_larger_one(lone, monkeypatch):
+    """Steps that drop contacts never count: the trials then running are run again, with the same results."""
+    import warpick.pick as pick
+
+    scene, piles, points, _ = lone
+    grasps = [_across(piles[0]), _across(piles[1])]
+    reference = TrialRunner(scene).run(piles, grasps, points)
+    monkeypatch.setattr(pick, "MIN_TRIAL_CONTACTS", 4)
+    monkeypatch.setattr(pick, "GRIPPER_CONTACTS", 0)
+    tight = TrialRunner(scene, TrialConfig(contact_headroom=1e-3))  # starts with 4 contacts for both worlds
+    results = tight.run(piles, grasps, points)
+    assert tight.restarts >= 2
+    assert [r.kind for r in results] == [r.kind for r in reference]
+    np.testing.assert_array_equal([r.final_poses for r in results], [r.final_poses for r in reference])
+    monkeypatch.setattr(scene, "settle_capacity", 4)  # no larger buffer allowed: an error naming the settings
+    with pytest.raises(warpick.WarpickError, match="contact buffer is full.*contact-headroom"):
+        TrialRunner(scene, TrialConfig(contact_headroom=1e-3)).run(piles, grasps, points)

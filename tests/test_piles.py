@@ -202,6 +202,24 @@ def test_near_only_trials_agree_with_simulating_every_part(stacked):
     near, full = TrialRunner(scene), TrialRunner(scene, TrialConfig(near_margin_m=None))
     kept = [near._prepare(p, g, pts)[3] for p, gs, pts in zip(piles, grasps, points) for g in gs]
     assert 0 < np.mean([k.sum() for k in kept]) < 10  # some parts are left out, not all
+    # And against a trial with no shortcut: every part, woken parts stay awake, the whole lift and hold.
+    plain = TrialRunner(scene, TrialConfig(near_margin_m=None, rest_speed_m_s=None, end_when_decided=False))
     a = [r.kind for k in range(2) for r in near.run(piles, [g[k] for g in grasps], points)]
     b = [r.kind for k in range(2) for r in full.run(piles, [g[k] for g in grasps], points)]
-    assert a == b
+    c = [r.kind for k in range(2) for r in plain.run(piles, [g[k] for g in grasps], points)]
+    assert a == b == c
+
+
+def test_a_settle_that_fills_its_contact_buffer_settles_again_in_a_larger_one(parts, stacked):
+    """Dropped contacts never count: the settle starts over in a larger buffer, which later piles keep."""
+    _, reference = stacked
+    scene = Scene([parts["hex_prism"], parts["hex_nut"]], counts=[8, 2], worlds=2, tray=SMALL_TRAY)
+    scene.pile_capacity = 8
+    piles = settle(scene, [11, 12])
+    assert scene.pile_capacity > 8 and scene.peak_contacts < scene.pile_capacity
+    for pile, ref in zip(piles, reference):
+        assert pile.ok == ref.ok and pile.settle_s == ref.settle_s
+        np.testing.assert_allclose(pile.poses, ref.poses, atol=1e-6)
+    scene.pile_capacity = scene.settle_capacity = 8  # and with no larger buffer allowed, an error naming the setting
+    with pytest.raises(WarpickError, match="contact buffer is full.*contacts-per-body"):
+        settle(scene, [11, 12])

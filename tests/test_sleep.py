@@ -121,3 +121,33 @@ def test_fingers_touch_the_tray_floor_and_walls(parts, xyz, yaw, expected):
     sep = scene.gripper_sep.numpy()
     assert sep[0] == pytest.approx(expected, abs=1e-5)
     assert sep[1] > 0.05
+
+
+def test_a_woken_part_at_rest_falls_asleep_again_unless_a_gripper_box_is_near(stacked):
+    """Deactivation: awake parts that rest away from the gripper sleep again; near a finger they stay awake."""
+    scene, piles = stacked
+    _restore(scene, piles)
+    present = np.stack([p.present for p in piles])
+    top = int(np.argmax(np.where(piles[0].present, piles[0].poses[:, 2], -np.inf)))
+    q = scene.state.body_q.numpy()
+    finger = scene.finger_bodies[0, 0]
+    q[finger, :3] = piles[0].poses[top, :3] + [0.0, 0.0, 0.05]  # beside world 0's top part, as above
+    scene.state.body_q.assign(scene.wp.array(q, dtype=scene.wp.transform, device=scene.device))
+    scene.sleep_parts(np.zeros_like(present), rest_speed_m_s=0.005, rest_s=0.02, rest_margin_m=0.01)
+    try:
+        _run(scene, 60)  # 0.12 s: the settled parts are at rest from the start
+        asleep = scene.asleep.numpy()[scene.part_bodies]
+        speed = np.linalg.norm(scene.part_state()[1][..., :3], axis=-1)
+    finally:
+        scene.wake_all()
+    assert asleep[0, top] == 0, "the part beside the finger stays awake"
+    others = present.copy()
+    others[0, top] = False
+    assert asleep[others].mean() > 0.5, "parts at rest away from the gripper fell asleep again"
+    assert (speed[asleep.astype(bool)] == 0.0).all()
+
+
+def test_a_rest_speed_at_or_above_the_wake_speed_is_refused(stacked):
+    scene, _ = stacked
+    with pytest.raises(WarpickError, match="rest speed"):
+        scene.sleep_parts(np.ones(scene.part_bodies.shape, dtype=bool), wake_speed_m_s=0.02, rest_speed_m_s=0.02)

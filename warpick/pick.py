@@ -80,14 +80,37 @@ class TrialConfig:
     (:meth:`~warpick.scene.Scene.sleep_parts`); what wakes stays awake for the trial. XPBD alone
     lets a settled heap creep (the median part of a default bin slides 4-5 mm in a trial's 1.3 s).
     ``None``: every simulated part is awake from the start."""
+    rest_speed_m_s: float | None = 0.005
+    """A woken part falls asleep again once it has moved slower than this [m/s] for ``rest_s``
+    while farther than ``rest_margin_m`` from the gripper's boxes (the part of a heap a grasp
+    disturbed settles back; it wakes again as before). ``None``: a woken part stays awake."""
+    rest_s: float = 0.05
+    rest_margin_m: float = 0.02
 
-    contact_headroom: float = 1.5
-    """The trials' contact buffer holds this many times the settled contacts of the parts a trial
-    simulates (plus the fingers'); a trial that fills it stops with an error naming this setting."""
+    end_when_decided: bool = True
+    """End a trial once its outcome cannot change: lifting or holding, the gripper has touched
+    nothing (every finger and the palm more than 1 mm clear) for ``decided_s`` and no part is up
+    by the lifted height. What is below stays below, so the judgement is the one the full lift and
+    hold would give; the hold of a part that is held is never cut."""
+    decided_s: float = 0.05
+
+    contact_headroom: float = 0.5
+    """The trials' contact buffer starts at this many times the settled contacts of the parts a
+    trial simulates (plus the fingers'; sleeping parts make far fewer contacts than a settling
+    heap). XPBD's contact kernels run over the whole buffer, so a tight one is much of a step's
+    speed. Steps that fill it dropped contacts: the trials then running start over from their
+    piles with a buffer 1.5 times larger (``TrialRunner.restarts`` counts them), up to the
+    settling buffer, where the run stops with an error naming this setting."""
 
     def to_dict(self) -> dict:
         return asdict(self)
 
+
+FREE_SEP_M = 0.001
+"""A gripper box this clear [m] of everything touches nothing (``TrialConfig.end_when_decided``)."""
+
+MIN_TRIAL_CONTACTS = 1024
+"""The smallest contact buffer trials start with (all worlds together)."""
 
 GRIPPER_CONTACTS = 128
 """Contacts a world's gripper (two fingers and the palm) may add to the buffer (a trial's allowance)."""
@@ -283,7 +306,10 @@ class TrialRunner:
         p.closed_tol_m = FINGER_STOP_M + 0.0005
         p.lift_m, p.hold_s = c.lift_m, c.hold_s
         p.close_timeout_s = g.max_opening_m / 2 / g.close_speed_m_s + 0.2
+        p.free_sep_m = FREE_SEP_M
         self.params = p
+        self.restarts = 0
+        """Trials started over because the contact buffer filled (``TrialConfig.contact_headroom``)."""
         n = scene.world_count
         with wp.ScopedDevice(scene.device):
             f = lambda: wp.zeros(n, dtype=float)  # noqa: E731
@@ -294,6 +320,7 @@ class TrialRunner:
             self.lift_end_flag = wp.zeros(n, dtype=wp.int32)
             self.z_stop = f()
             self.force_integral = wp.zeros(2 * n, dtype=float)
+            self.free_steps = wp.zeros(n, dtype=wp.int32)
             self.z_at_lift_end = wp.zeros(scene.model.body_count, dtype=float)
 
     def _near_parts(self, pile: Pile, grasp: Grasp, opening: float, z_target_m: float) -> np.ndarray:
@@ -378,12 +405,13 @@ class TrialRunner:
         n = scene.world_count
         if not (len(piles) == len(grasps) == len(points) == n):
             raise WarpickError(f"need one pile, grasp list and depth image per world ({n})")
-        queues = [[self._prepare(p, g, pts) for g in gs] if p.ok else [] for p, gs, pts in zip(piles, grasps, points)]
+        queues = [[(k, *self._prepare(p, g, pts)) for k, g in enumerate(gs)] if p.ok else []
+                  for p, gs, pts in zip(piles, grasps, points)]
         trials = [None] * n  # per world: dict of the running trial, or None
         inputs = [self.params, scene.solver_config.dt_s, scene.gripper_sep, scene.palm_body, scene.finger_body,
                   self.grasp_x, self.grasp_y, self.grasp_yaw, self.z_target, self.phase, self.phase_time, self.z_tip,
                   self.vz_palm, self.z_lift_end, self.blocked, self.grip_opening, self.lift_end_flag, self.z_stop,
-                  self.force_integral]
+                  self.force_integral, self.free_steps]
 
         def drive(state):
             wp.launch(gripper_step, dim=n, inputs=inputs, outputs=[state.body_q, state.body_qd, state.body_f],
@@ -396,7 +424,9 @@ class TrialRunner:
         settle_capacity = scene.contact_capacity
         scene.use_contact_capacity(self._contact_capacity(piles, queues))
         if self.config.wake_speed_m_s is not None:
-            scene.sleep_parts(np.zeros(scene.part_bodies.shape, dtype=bool), wake_speed_m_s=self.config.wake_speed_m_s)
+            c = self.config
+            scene.sleep_parts(np.zeros(scene.part_bodies.shape, dtype=bool), wake_speed_m_s=c.wake_speed_m_s,
+                              rest_speed_m_s=c.rest_speed_m_s, rest_s=c.rest_s, rest_margin_m=c.rest_margin_m)
         try:
             yield from self._run(piles, queues, trials, drive, step)
         finally:
@@ -425,33 +455,41 @@ class TrialRunner:
         total = 0
         for pile, queue in zip(piles, queues):
             need = 0.0
-            for _, _, _, kept in queue:
+            for *_, kept in queue:
                 counted = (pile.contact_count[kept].sum() if pile.contact_count is not None
                            else scene.contacts_per_body * kept.sum())
                 need = max(need, cfg.contact_headroom * counted + GRIPPER_CONTACTS)
             total += need
-        capacity = 1024  # in steps of a quarter, so that few buffers are ever made and none is much too large
+        capacity = MIN_TRIAL_CONTACTS  # in steps of a quarter: few buffers are ever made, none much too large
         while capacity < total:
-            capacity = int(capacity * 1.25)
+            capacity = int(capacity * 1.25) + 1
         return min(capacity, scene.settle_capacity)
 
     def _run(self, piles, queues, trials, drive, step):
-        from .kernels.gripper import PHASE_DONE
+        from .kernels.gripper import PHASE_DONE, PHASE_HOLD, PHASE_LIFT
 
         scene, cfg = self.scene, self.config
         n = scene.world_count
         dt = scene.solver_config.dt_s
+        decided_steps = max(1, int(round(cfg.decided_s / dt)))
+        up_m = cfg.lifted_fraction * cfg.lift_m
         self._start(piles, queues, trials, list(range(n)), step)
         while any(t is not None for t in trials):
             tick = time.perf_counter()
             for _ in range(cfg.check_every_steps):
                 scene.step(before_collide=drive)
             step += cfg.check_every_steps
-            scene.check_contact_capacity(setting="TrialConfig.contact_headroom (warpick simulate --contact-headroom X)")
             running = [w for w in range(n) if trials[w] is not None]
+            if scene.contacts_overflowed():
+                self._grow_contacts(queues, trials, running)
+                self._start(piles, queues, trials, running, step)
+                continue
             share = (time.perf_counter() - tick) / len(running)
             qd = scene.state.body_qd.numpy()[scene.part_bodies]
             phase = self.phase.numpy()
+            if cfg.end_when_decided:
+                z = scene.state.body_q.numpy()[scene.part_bodies, 2]
+                free = self.free_steps.numpy()
             ended = []
             for w in running:
                 t = trials[w]
@@ -461,6 +499,10 @@ class TrialRunner:
                     t["exploded"] = True
                 if phase[w] == int(PHASE_DONE) or step - t["start_step"] >= t["budget"]:
                     ended.append(w)
+                elif (cfg.end_when_decided and phase[w] in (int(PHASE_LIFT), int(PHASE_HOLD))
+                      and free[w] >= decided_steps
+                      and not (z[w][t["kept"]] - piles[w].poses[t["kept"], 2] > up_m).any()):
+                    ended.append(w)  # holding nothing, nothing up: decided (TrialConfig.end_when_decided)
             if not ended:
                 continue
             state = self._read_state()
@@ -468,6 +510,21 @@ class TrialRunner:
                 t = trials[w]
                 yield w, t["index"], self._judge(w, piles[w], t, state, (step - t["start_step"]) * dt)
             self._start(piles, queues, trials, ended, step)
+
+    def _grow_contacts(self, queues, trials, running) -> None:
+        """The last steps dropped contacts: a buffer 1.5 times larger, and the running trials queued
+        again to start over from their settled piles (nothing they did counts)."""
+        scene = self.scene
+        if scene.contact_capacity >= scene.settle_capacity:
+            raise WarpickError(
+                f"the contact buffer is full ({scene.last_peak} contacts of {scene.contact_capacity}); raise "
+                "TrialConfig.contact_headroom (warpick simulate --contact-headroom X) or SolverConfig.contacts_per_body "
+                "(warpick simulate --contacts-per-body N)")
+        scene.use_contact_capacity(min(int(max(scene.contact_capacity, scene.last_peak) * 1.5), scene.settle_capacity))
+        self.restarts += len(running)
+        for w in running:
+            queues[w].insert(0, trials[w]["queued"])
+            trials[w] = None
 
     def _start(self, piles, queues, trials, worlds, step) -> None:
         """Begin the next queued trial in each of ``worlds`` (or park the world when none is left)."""
@@ -477,20 +534,22 @@ class TrialRunner:
         wp = scene.wp
         arrays = {name: getattr(self, name).numpy().copy() for name in (
             "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "vz_palm", "phase", "phase_time", "blocked",
-            "grip_opening", "z_stop", "force_integral", "z_at_lift_end")}
+            "grip_opening", "z_stop", "force_integral", "z_at_lift_end", "free_steps")}
         gripper_sep = scene.gripper_sep.numpy().copy()
         asleep = scene.asleep.numpy().copy()
+        rest_steps = scene.rest_steps.numpy().copy()
         world_sep = scene.world_part_sep.numpy().copy()
         q = scene.state.body_q.numpy().copy()
         qd = scene.state.body_qd.numpy().copy()
         for w in worlds:
-            previous = trials[w]
             trials[w] = None
             bodies = scene.part_bodies[w]
             gripper = scene.gripper_bodies[w]
             asleep[bodies] = 0
+            rest_steps[bodies] = 0
             arrays["vz_palm"][w] = 0.0
             arrays["force_integral"][2 * w : 2 * w + 2] = 0.0
+            arrays["free_steps"][w] = 0
             qd[gripper] = 0.0
             if not queues[w]:
                 arrays["phase"][w] = int(PHASE_DONE)
@@ -498,8 +557,8 @@ class TrialRunner:
                 qd[bodies] = 0.0
                 q[gripper] = scene.gripper_park_poses
                 continue
-            grasp, (z_start, z_target, h_centre), opening, kept = queues[w].pop(0)
-            index = 0 if previous is None else previous["index"] + 1
+            queued = queues[w].pop(0)
+            index, grasp, (z_start, z_target, h_centre), opening, kept = queued
             poses = piles[w].poses.copy()
             poses[~kept, :3] = park_positions(w, np.flatnonzero(~kept))
             q[bodies] = poses
@@ -514,7 +573,7 @@ class TrialRunner:
             arrays["z_at_lift_end"][bodies] = poses[:, 2]
             gripper_sep[3 * w : 3 * w + 3] = 1.0e6  # the gripper reads the last step's: none yet
             world_sep[w] = 1.0e6
-            trials[w] = {"index": index, "grasp": grasp, "plan": (z_start, z_target, h_centre), "opening": opening,
+            trials[w] = {"index": index, "queued": queued, "grasp": grasp, "plan": (z_start, z_target, h_centre), "opening": opening,
                          "kept": kept, "start_step": step, "budget": self.max_steps(z_start - z_target),
                          "exploded": False, "wall_s": 0.0}
         for name, values in arrays.items():
@@ -522,6 +581,7 @@ class TrialRunner:
         scene.gripper_sep.assign(gripper_sep)
         scene.world_part_sep.assign(world_sep)
         scene.asleep.assign(asleep)
+        scene.rest_steps.assign(rest_steps)
         scene.state.body_q.assign(wp.array(q, dtype=wp.transform, device=scene.device))
         scene.state.body_qd.assign(wp.array(qd, dtype=wp.spatial_vector, device=scene.device))
 

@@ -333,12 +333,27 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
     start = time.perf_counter()
     if poses is None:
         poses = np.stack([drop_poses(scene, int(s), config) for s in seeds])
-    iterations = scene.solver.iterations
+    iterations, capacity = scene.solver.iterations, scene.contact_capacity
     scene.solver.iterations = config.solver_iterations
     try:
-        return _settle(scene, seeds, config, poses, parked, start)
+        while True:
+            scene.use_contact_capacity(scene.pile_capacity)
+            try:
+                return _settle(scene, seeds, config, poses, parked, start)
+            except _BufferFull:  # contacts were dropped: settle again in a larger buffer, kept for later piles
+                if scene.pile_capacity >= scene.settle_capacity:
+                    raise WarpickError(f"the contact buffer is full ({scene.last_peak} contacts of "
+                                       f"{scene.contact_capacity}); raise SolverConfig.contacts_per_body "
+                                       "(warpick simulate --contacts-per-body N)") from None
+                scene.pile_capacity = min(int(max(scene.last_peak, scene.pile_capacity) * 1.5), scene.settle_capacity)
     finally:
         scene.solver.iterations = iterations
+        scene.wake_all()
+        scene.use_contact_capacity(capacity)
+
+
+class _BufferFull(Exception):
+    """A settle filled its contact buffer."""
 
 
 def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float) -> list[Pile]:
@@ -357,7 +372,8 @@ def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float
         for _ in range(config.check_every_steps):
             scene.step()
         step += config.check_every_steps
-        scene.check_contact_capacity()
+        if scene.contacts_overflowed():
+            raise _BufferFull
         q, qd = scene.part_state()
         # Least separation over the last interval: a settled pile's, not the drop's impacts.
         sep = scene.world_part_sep.numpy().copy()  # numpy() is a view on the CPU: copy before the reset
@@ -379,6 +395,8 @@ def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float
             elif t_s >= config.settle_min_s and speed < config.settle_speed_m_s:
                 _finish(piles[w], q[w], t_s, ok=True)
                 active[w] = False
+        if not active.all():  # a finished world's parts sleep: it costs no contacts while the rest settle
+            scene.sleep_parts(~active[:, None] & np.ones(n, dtype=bool))
     if active.any():
         q, qd = scene.part_state()
         for w in np.flatnonzero(active):
@@ -394,6 +412,7 @@ def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float
     # The contact graph of the poses just recorded (each world stopped at its own time).
     ok_poses = np.stack([p.poses if np.isfinite(p.poses).all() else np.tile([0, 0, -50.0, 0, 0, 0, 1], (n, 1))
                          for p in piles])
+    scene.wake_all()  # sleeping pairs are not collided
     scene.set_part_poses(ok_poses, parked=~present)
     resting, contact_count, touching = scene.contact_graph()
     for w, p in enumerate(piles):

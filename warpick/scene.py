@@ -30,6 +30,10 @@ GRIPPER_PARK_Z_M = 1.0
 FINGER_STOP_M = 0.0005
 """Where a closing finger stops: this far short of the closing axis's centre [m]."""
 
+SETTLE_CONTACTS_PER_PART = 40
+"""Contacts per part a settle starts with (:attr:`Scene.pile_capacity`); default stacked bins of the
+bundled parts peak at about 27."""
+
 WAKE_SPEED_M_S = 0.02
 """A sleeping part wakes when something touches it faster than this [m/s] (``kernels/sleep.py``)."""
 
@@ -228,10 +232,16 @@ class Scene:
         self.contacts_per_body = s.contacts_for(self.proxy.value, max(p.shape_count for p in self.proxy_shapes))
         self._buffers: dict[int, tuple] = {}
         self.settle_capacity = int(self.contacts_per_body * model.body_count)
-        """Contact buffer capacity for settling whole piles (``contacts_per_body`` per body)."""
-        self.use_contact_capacity(self.settle_capacity)
+        """The largest contact buffer (``contacts_per_body`` per body): what a settling heap may fill."""
+        self.pile_capacity = min(self.settle_capacity, SETTLE_CONTACTS_PER_PART * self.part_bodies.size + 1024)
+        """The buffer piles settle in: a settling heap uses far fewer contacts than the largest
+        buffer, and XPBD's contact kernels run over the whole buffer. It grows (up to
+        :attr:`settle_capacity`) when a settle fills it (:func:`warpick.piles.settle`)."""
         self.peak_contacts = 0
-        """Most contacts seen at a check (:meth:`check_contact_capacity`), for sizing the buffer."""
+        """Most contacts any step has asked for (:meth:`check_contact_capacity`), for sizing the buffer."""
+        self._step_peak = wp.zeros(1, dtype=wp.int32)
+        self.last_peak = 0
+        self.use_contact_capacity(self.settle_capacity)
 
         shape_body = model.shape_body.numpy()
         body_slot = np.full(model.body_count + 1, -1, dtype=np.int32)
@@ -266,6 +276,11 @@ class Scene:
         self.sleeping = False
         self.wake_speed_m_s = WAKE_SPEED_M_S
         """What wakes a sleeping part [m/s] (:meth:`sleep_parts`)."""
+        self.rest: tuple[float, int, float] | None = None
+        """(rest speed [m/s], steps, margin [m]) after which an awake part falls asleep again, or
+        ``None`` (:meth:`sleep_parts`)."""
+        self.rest_steps = wp.zeros(model.body_count, dtype=wp.int32)
+        """Steps in a row each awake body has been at rest (for :attr:`rest`)."""
         self._body_radius = wp.array(radius, dtype=float)
         self._first_box = wp.array(first_box, dtype=wp.int32)
         self._box_half = wp.array(np.stack([palm_half, finger_half, finger_half]), dtype=wp.vec3)
@@ -329,6 +344,7 @@ class Scene:
             self._buffers[capacity] = (pipeline, pipeline.contacts())
         self.pipeline, self.contacts = self._buffers[capacity]
         self.contact_capacity = capacity
+        self._step_peak.zero_()
 
     def reset_separations(self, *, fingers: bool = True, worlds: bool = False) -> None:
         """Refill the running-minimum separation arrays with a large value."""
@@ -341,7 +357,7 @@ class Scene:
         """One physics step of every world: ``before_collide(state)``, contacts, separations, solve."""
         from .kernels.contact import contact_separations
 
-        from .kernels.sleep import box_tray_separations, wake_near_boxes, wake_on_contact
+        from .kernels.sleep import box_tray_separations, fall_asleep, wake_near_boxes, wake_on_contact
 
         wp = self.wp
         state = self.state
@@ -362,7 +378,7 @@ class Scene:
             inputs=[c.rigid_contact_count, c.rigid_contact_shape0, c.rigid_contact_shape1, c.rigid_contact_point0,
                     c.rigid_contact_point1, c.rigid_contact_normal, c.rigid_contact_margin0, c.rigid_contact_margin1,
                     self.model.shape_body, state.body_q, self.shape_finger, self.shape_part, self.model.shape_world],
-            outputs=[self.gripper_sep, self.world_part_sep],
+            outputs=[self.gripper_sep, self.world_part_sep, self._step_peak],
             device=self.device,
         )
         t = self.tray
@@ -377,21 +393,37 @@ class Scene:
                               c.rigid_contact_point0, c.rigid_contact_point1, self.model.shape_body, self.state.body_q,
                               self.state.body_qd, self.model.body_com, self.wake_speed_m_s],
                       outputs=[self.asleep], device=self.device)
+            if self.rest is not None:
+                speed, steps, margin = self.rest
+                wp.launch(fall_asleep, dim=self.model.body_count,
+                          inputs=[self.state.body_q, self.state.body_qd, self._body_radius, self._sleeps, self._first_box,
+                                  3, self._box_half, margin, speed, steps],
+                          outputs=[self.rest_steps, self.asleep], device=self.device)
 
     # --- sleeping parts ----------------------------------------------------------------------
 
-    def sleep_parts(self, asleep: np.ndarray, *, wake_speed_m_s: float = WAKE_SPEED_M_S) -> None:
+    def sleep_parts(self, asleep: np.ndarray, *, wake_speed_m_s: float = WAKE_SPEED_M_S,
+                    rest_speed_m_s: float | None = None, rest_s: float = 0.05, rest_margin_m: float = 0.02) -> None:
         """Hold the parts marked in ``asleep`` ([W, N] bool) at rest until something disturbs them.
 
         A sleeping part is a kinematic body at zero velocity: it neither creeps nor costs contacts
-        with other sleeping parts or the tray. It wakes, for good, when an awake body touches it
-        faster than ``wake_speed_m_s`` [m/s] or a finger comes within the rigid gap of its bounding
-        sphere (``kernels/sleep.py``). :meth:`wake_all` ends sleeping.
+        with other sleeping parts or the tray. It wakes when an awake body touches it faster than
+        ``wake_speed_m_s`` [m/s] or a gripper box comes within the rigid gap of its bounding
+        sphere (``kernels/sleep.py``). With ``rest_speed_m_s``, an awake part falls asleep again
+        once it has moved slower than that [m/s] for ``rest_s`` [s] while farther than
+        ``rest_margin_m`` [m] from every gripper box; without it a woken part stays awake.
+        :meth:`wake_all` ends sleeping.
         """
         a = np.asarray(asleep, dtype=bool).reshape(self.part_bodies.shape)
         if not wake_speed_m_s > 0.0:
             raise WarpickError(f"wake speed must be > 0 m/s, got {wake_speed_m_s}")
+        if rest_speed_m_s is not None and not 0.0 < rest_speed_m_s < wake_speed_m_s:
+            raise WarpickError(f"rest speed must be > 0 and below the wake speed ({wake_speed_m_s} m/s), "
+                               f"got {rest_speed_m_s}")
         self.wake_speed_m_s = float(wake_speed_m_s)
+        self.rest = None if rest_speed_m_s is None else (
+            float(rest_speed_m_s), max(1, int(round(rest_s / self.solver_config.dt_s))), float(rest_margin_m))
+        self.rest_steps.zero_()
         flags = np.zeros(self.model.body_count, dtype=np.int32)
         flags[self.part_bodies.ravel()] = a.ravel()
         self.asleep.assign(flags)
@@ -403,6 +435,7 @@ class Scene:
         self.asleep.zero_()
         self._apply_sleep(self.state)
         self.sleeping = False
+        self.rest = None
 
     def _apply_sleep(self, state) -> None:
         import newton
@@ -425,8 +458,16 @@ class Scene:
         within 60 degrees of vertical (``|n_z| >= min_normal_z``), i above; side contacts are not
         support. The tray and the fingers are not parts.
         """
-        self.pipeline.collide(self.state, self.contacts)
-        self.check_contact_capacity()
+        previous = self.contact_capacity
+        self.use_contact_capacity(self.settle_capacity)  # one collision: the largest buffer costs nothing
+        try:
+            self.pipeline.collide(self.state, self.contacts)
+            self.check_contact_capacity()
+            return self._contact_graph(tolerance_m, min_normal_z)
+        finally:
+            self.use_contact_capacity(previous)
+
+    def _contact_graph(self, tolerance_m: float, min_normal_z: float):
         c = self.contacts
         count = int(c.rigid_contact_count.numpy()[0])
         n = len(self.part_types)
@@ -501,14 +542,21 @@ class Scene:
 
     def check_contact_capacity(self, *, setting: str = "SolverConfig.contacts_per_body "
                                                        "(warpick simulate --contacts-per-body N)") -> None:
-        """Raise when the last step filled the contact buffer (contacts would be dropped), naming
-        the ``setting`` that sizes it."""
-        count = int(self.contacts.rigid_contact_count.numpy()[0])
-        self.peak_contacts = max(self.peak_contacts, count)
-        if count >= self.contact_capacity:
+        """Raise when a step since the last check filled the contact buffer (contacts were
+        dropped), naming the ``setting`` that sizes it."""
+        if self.contacts_overflowed():
             raise WarpickError(
-                f"the contact buffer is full ({count} contacts of {self.contact_capacity}); raise {setting}"
+                f"the contact buffer is full ({self.last_peak} contacts of {self.contact_capacity}); raise {setting}"
             )
+
+    def contacts_overflowed(self) -> bool:
+        """Whether a step since the last call (or the last collision) asked for as many contacts as the
+        buffer holds or more: contacts were dropped. Every step's count is tracked on the device,
+        not only the last one's."""
+        self.last_peak = max(int(self._step_peak.numpy()[0]), int(self.contacts.rigid_contact_count.numpy()[0]))
+        self._step_peak.zero_()
+        self.peak_contacts = max(self.peak_contacts, self.last_peak)
+        return self.last_peak >= self.contact_capacity
 
     def part_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Every world's part poses [W, N, 7] and velocities [W, N, 6] (numpy copies)."""
