@@ -14,7 +14,8 @@ import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera
 from warpick.cli import main
-from warpick.evaluate import ClosedLoopConfig, GraspabilityPolicy, TopMostPolicy, View, closed_loop
+from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
+from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.experiments import unrealistic_grips
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
@@ -45,7 +46,9 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     if tray["ended"] == "empty":
         assert tray["removed"] == 2
     else:
-        assert tray["ended"] == "budget" and len(tray["kinds"]) == 3
+        assert tray["ended"] in ("budget", "failures") and len(tray["kinds"]) == 3
+    assert m["intervals"]["successes_per_attempt"]["n"] == m["attempts"]
+    assert "95 % Wilson" in printed and "trays ended" in printed
     first = np.load(depth)
     assert first.shape == (500, 500) and np.isfinite(first).all()
 
@@ -56,11 +59,48 @@ def test_policies_face_the_same_trays_and_names_must_differ():
     report = closed_loop(parts, [TopMostPolicy()], config, progress=False)
     again = closed_loop(parts, [TopMostPolicy()], config, progress=False)
     np.testing.assert_array_equal(report.first_depths[0], again.first_depths[0])
-    timings = ("wall_s", "policy_s_per_attempt")
+    timings = ("wall_s", "decision_s_per_attempt")
     untimed = lambda r: {k: v for k, v in r.metrics["policies"]["top_most"].items() if k not in timings}  # noqa: E731
     assert untimed(report) == untimed(again)  # same seeds, same trays, same picks on the CPU
     with pytest.raises(WarpickError, match="policy names must differ"):
         closed_loop(parts, [TopMostPolicy(), TopMostPolicy()], config, progress=False)
+
+
+@pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (10, 10), (57, 70), (450, 500)])
+def test_wilson_interval_matches_its_definition(successes, trials):
+    """The interval is every p whose score test accepts the observed share: |p_hat - p| <= z sqrt(p(1-p)/n)."""
+    p = np.linspace(0.0, 1.0, 200_001)
+    accepted = p[np.abs(successes / trials - p) <= 1.96 * np.sqrt(p * (1 - p) / trials)]
+    lo, hi = wilson_interval(successes, trials)
+    assert lo == pytest.approx(accepted.min(), abs=2e-5) and hi == pytest.approx(accepted.max(), abs=2e-5)
+
+
+class _MissEveryTime:
+    """A policy that grasps the empty floor opposite the tray's part."""
+
+    name = "floor"
+
+    def check(self, *, gripper, camera) -> None:
+        return None
+
+    def __call__(self, view: View):
+        from warpick.pick import Grasp
+
+        xy = view.pile.poses[view.pile.present][0, :2]
+        return Grasp(float(-0.06 * np.sign(xy[0])), float(-0.06 * np.sign(xy[1])), 0.0, view.scene.opening_m)
+
+
+def test_a_tray_run_ends_after_three_failures_in_a_row_and_a_non_policy_is_refused():
+    config = ClosedLoopConfig(piles=1, part_count=1, max_attempts=6, proxy="boxes", seed=5)
+    parts = _parts("hex_prism")
+    m = closed_loop(parts, [_MissEveryTime()], config, progress=False).metrics["policies"]["floor"]
+    (tray,) = m["trays"]
+    assert tray["kinds"] == ["miss"] * 3 and tray["ended"] == "failures"
+    assert m["ended"] == {"failures": 1} and m["failures"] == {"miss": 3}
+    assert m["intervals"]["successes_per_attempt"] == {"value": 0.0, "ci95": [0.0, round(wilson_interval(0, 3)[1], 3)],
+                                                       "n": 3}
+    with pytest.raises(WarpickError, match="is not a policy"):
+        closed_loop(parts, [lambda view: None], config, progress=False)
 
 
 def _brute_force_level(policy: GraspabilityPolicy, gripper: Gripper, opening_m: float, hz: np.ndarray, level: float,

@@ -203,14 +203,18 @@ def test_a_checkpoint_without_its_gripper_is_refused(tmp_path):
 
 
 def test_the_closed_loop_refuses_a_planner_trained_with_another_gripper(checkpoint, tmp_path):
-    from warpick.evaluate import PlannerPolicy
+    from warpick.camera import OrthoCamera
+    from warpick.policies import PlannerPolicy
 
     export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
     policy = PlannerPolicy(tmp_path / "p.pt")
-    policy.check_gripper(Gripper())
+    camera = OrthoCamera(64, 64, float(policy.planner.metadata["pixel_size_m"]))
+    policy.check(gripper=Gripper(), camera=camera)
     assert policy.opening_m == 0.05
     with pytest.raises(WarpickError, match="trained with gripper .* simulates gripper"):
-        policy.check_gripper(Gripper(grip_force_n=40.0))
+        policy.check(gripper=Gripper(grip_force_n=40.0), camera=camera)
+    with pytest.raises(WarpickError, match="made for \\[64, 64\\] px images"):
+        policy.check(gripper=Gripper(), camera=OrthoCamera())
 
 
 def _flip_bytes_in(path, member_suffix: str, count: int = 4096) -> str:

@@ -68,6 +68,14 @@ _EXPORTS = {
     "simulate_on_ray": "cluster",
     "ClosedLoopConfig": "evaluate",
     "closed_loop": "evaluate",
+    "wilson_interval": "evaluate",
+    # policies
+    "Policy": "policies",
+    "View": "policies",
+    "RandomPolicy": "policies",
+    "TopMostPolicy": "policies",
+    "GraspabilityPolicy": "policies",
+    "PlannerPolicy": "policies",
 }
 
 __all__ = ["__version__", *_EXPORTS]

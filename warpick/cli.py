@@ -79,7 +79,7 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
-        trial=TrialConfig(contact_headroom=args.contact_headroom),
+        trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
     ).for_parts(parts)
     if args.ray is not None:
         from .cluster import simulate_on_ray
@@ -223,7 +223,8 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import POLICIES, ClosedLoopConfig, PlannerPolicy, closed_loop, headline
+    from .evaluate import ClosedLoopConfig, closed_loop, headline, headline_intervals
+    from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
     for path in (args.out, args.png, args.save_depth):
@@ -243,21 +244,28 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     part_count = _part_count(args, parts, 8)
     config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 8, max_attempts=args.attempts,
+                              max_failures_in_row=args.failures_in_row or None,
                               proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
                               pile=PileConfig(method=args.drop), gripper=_load_gripper(args))
     report = closed_loop(parts, policies, config, progress=not args.quiet)
     metrics = report.metrics
-    print(f"{'policy':18s} {'first-attempt':>13s} {'succ/attempt':>12s} {'clearance':>9s} {'attempts':>8s} {'s/decision':>10s}")
+    ci = lambda m, k: f"{m[k]:.3f} ({m['intervals'][k]['ci95'][0]:.2f}-{m['intervals'][k]['ci95'][1]:.2f})"  # noqa: E731
+    print(f"{'policy':18s} {'succ/attempt':>18s} {'first-attempt':>18s} {'clearance':>18s} {'attempts':>8s} "
+          f"{'s/decision':>10s}   (95 % Wilson intervals)")
     for name, m in metrics["policies"].items():
-        print(f"{name:18s} {m['first_attempt_success']:13.3f} {m['successes_per_attempt']:12.3f} "
-              f"{m['clearance']:9.3f} {m['attempts']:8d} {m['policy_s_per_attempt']:10.3f}")
+        print(f"{name:18s} {ci(m, 'successes_per_attempt'):>18s} {ci(m, 'first_attempt_success'):>18s} "
+              f"{ci(m, 'clearance'):>18s} {m['attempts']:8d} {m['decision_s_per_attempt']:10.3f}")
+    for name, m in metrics["policies"].items():
+        failures = ", ".join(f"{k} {v}" for k, v in m["failures"].items()) or "none"
+        ended = ", ".join(f"{k} {v}" for k, v in m["ended"].items())
+        print(f"{name}: failures {failures}; trays ended: {ended}")
     if args.out is not None:
         _write_text_atomic(args.out, json.dumps(metrics, indent=1) + "\n")
         print(f"wrote {args.out}")
     if args.png is not None:
         from .viz import save_bars_picture
 
-        save_bars_picture(args.png, headline(metrics),
+        save_bars_picture(args.png, headline(metrics), intervals=headline_intervals(metrics),
                           title=f"{args.trays} trays x {config.parts_per_tray} parts ({args.proxy})", ylabel="share")
         print(f"wrote {args.png}")
     if args.save_depth is not None:
@@ -469,8 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
     sim.add_argument("--contacts-per-body", type=_positive_int, metavar="N",
                      help="contact buffer per body while settling (default: from the parts' collision shapes)")
-    sim.add_argument("--contact-headroom", type=_positive_float, default=1.5, metavar="X",
-                     help="trial contact buffer: X times the settled contacts of the parts a trial simulates (1.5)")
+    sim.add_argument("--contact-headroom", type=_positive_float, metavar="X",
+                     help="trial contact buffer to start with: X times the settled contacts of the parts a trial "
+                          "simulates (default: TrialConfig's; a full one starts the running trials over in a "
+                          "larger one)")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
     sim.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
                      help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "
@@ -528,6 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
     evl.set_defaults(part_count=None)
     evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
+    evl.add_argument("--failures-in-row", type=_int_at_least(0), default=3,
+                     help="a tray's run ends after this many failed attempts in a row (3; 0: only the budget)")
     evl.add_argument("--planner", action="append", metavar="[NAME=]planner.pt", help="an exported CNN planner (repeat)")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
                      help="baseline policies (random top_most graspability)")

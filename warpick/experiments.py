@@ -467,9 +467,9 @@ def approximation_share(ctx: Context) -> dict:
 
 
 def closed_loop_experiment(ctx: Context) -> dict:
-    from .evaluate import (ClosedLoopConfig, GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy,
-                           closed_loop, headline)
+    from .evaluate import ClosedLoopConfig, closed_loop, headline, headline_intervals
     from .planner import CandidateGrid
+    from .policies import GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy
     from .viz import save_bars_picture
 
     s = ctx.sizes
@@ -491,7 +491,7 @@ def closed_loop_experiment(ctx: Context) -> dict:
     report = closed_loop(parts, policies, config, progress=ctx.progress)
     metrics = report.metrics
     save_bars_picture(ctx.out / "closed-loop.png",
-                      headline(metrics),
+                      headline(metrics), intervals=headline_intervals(metrics),
                       title=f"{s.loop_trays} trays x {s.loop_parts} parts, reference geometry, "
                             f"<= {s.loop_attempts} attempts", ylabel="share")
     metrics["models"] = {"cnn_boxes": {k: boxes_model[k] for k in ("table", "train_wall_s", "train_trials")},

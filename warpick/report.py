@@ -97,7 +97,7 @@ def _closed_loop_section(doc: dict) -> list[str]:
              "|---|---|---|---|---|---|"]
     for name, m in doc["policies"].items():
         lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f} | "
-                     f"{m['clearance']:.3f} | {m['attempts']} | {m['policy_s_per_attempt']:.3f} |")
+                     f"{m['clearance']:.3f} | {m['attempts']} | {m['decision_s_per_attempt']:.3f} |")
     lines += ["", "Outcomes per policy: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
               "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]

@@ -149,8 +149,9 @@ def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray,
 
 
 def save_bars_picture(path: str | Path, groups: dict[str, dict[str, float]], *, title: str = "",
-                      ylabel: str = "") -> Path:
-    """Grouped bars: one group per key of ``groups`` (a policy, say), one bar per metric."""
+                      ylabel: str = "", intervals: dict[str, dict[str, tuple[float, float]]] | None = None) -> Path:
+    """Grouped bars: one group per key of ``groups`` (a policy, say), one bar per metric; with
+    ``intervals`` (the same keys, ``(low, high)``) each bar carries its interval as an error bar."""
     plt = _pyplot()
     names = list(groups)
     metrics = list(next(iter(groups.values()))) if groups else []
@@ -159,7 +160,13 @@ def save_bars_picture(path: str | Path, groups: dict[str, dict[str, float]], *, 
     for j, metric in enumerate(metrics):
         values = [float(groups[n][metric]) for n in names]
         x = np.arange(len(names)) + (j - (len(metrics) - 1) / 2) * width
-        bars = ax.bar(x, values, width, label=metric.replace("_", " "))
+        yerr = None
+        if intervals is not None:
+            lo = [values[i] - float(intervals[n][metric][0]) for i, n in enumerate(names)]
+            hi = [float(intervals[n][metric][1]) - values[i] for i, n in enumerate(names)]
+            yerr = [np.maximum(lo, 0.0), np.maximum(hi, 0.0)]
+        bars = ax.bar(x, values, width, label=metric.replace("_", " "), yerr=yerr, capsize=2,
+                      error_kw={"elinewidth": 0.8})
         for b, value in zip(bars, values):
             ax.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{value:.2f}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(np.arange(len(names)), names, fontsize=8)
