@@ -127,6 +127,8 @@ def test_a_decided_trial_ends_early_with_the_full_trials_outcome(lone):
     assert [r.kind for r in early] == [r.kind for r in full] == ["success", "miss"]
     assert early[0].sim_s == pytest.approx(full[0].sim_s, abs=0.06), "a held part's lift and hold are never cut"
     assert early[1].sim_s < full[1].sim_s - 0.3, "the empty lift ended once it could lift nothing"
+    assert early[1].asleep.tolist() == [True], "the part nobody touched is at rest when the trial ends"
+    assert early[0].asleep.tolist() == [False], "the lifted part is not"
 
 
 def test_a_full_contact_buffer_starts_the_running_trials_over_in_a_larger_one(lone, monkeypatch):

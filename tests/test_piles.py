@@ -223,3 +223,25 @@ def test_a_settle_that_fills_its_contact_buffer_settles_again_in_a_larger_one(pa
     scene.pile_capacity = scene.settle_capacity = 8  # and with no larger buffer allowed, an error naming the setting
     with pytest.raises(WarpickError, match="contact buffer is full.*contacts-per-body"):
         settle(scene, [11, 12])
+
+
+def test_a_heap_settling_again_with_its_resting_parts_asleep_moves_only_what_is_disturbed(stacked):
+    """After a pick, what it left at rest sleeps: a part dropped back onto the heap lands, the rest hold."""
+    scene, piles = stacked
+    poses = np.stack([p.poses for p in piles])
+    present = np.stack([p.present for p in piles])
+    top = int(np.argmax(np.where(present[0], poses[0, :, 2], -np.inf)))
+    moved = poses.copy()
+    moved[0, top, 2] += 0.03  # world 0's top part, 3 cm up: it falls back onto the heap
+    asleep = present.copy()
+    asleep[0, top] = False
+    again = settle(scene, [11, 12], poses=moved, parked=~present, asleep=asleep)
+    assert all(p.ok for p in again), [p.reason for p in again]
+    assert again[0].poses[top, 2] < moved[0, top, 2] - 0.02, "the dropped part fell"
+    np.testing.assert_array_equal(again[1].poses[present[1]], poses[1][present[1]])  # untouched: held exactly
+    still = present[0].copy()
+    still[top] = False
+    shift = np.linalg.norm(again[0].poses[still, :3] - poses[0, still, :3], axis=1)
+    assert (shift == 0.0).any(), "a part the fall did not reach stayed asleep, where it was"
+    assert shift.max() < 0.005, "what it woke settled where it lay"
+    assert not scene.sleeping, "settle leaves every part awake"

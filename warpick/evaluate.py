@@ -159,12 +159,14 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
             asked += 1
         results = runner.run(piles, grasps, points)
         poses = np.stack([p.poses for p in piles])
+        resting = np.ones(present.shape, dtype=bool)  # trays whose runs ended only wait
         for w in active:
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
             run.picked += int(r.success)
             failed[w] = [] if r.success else failed[w] + [r.grasp]
             poses[w] = r.final_poses
+            resting[w] = r.asleep
             spilled = present[w] & ~scene.tray.inside_xy(r.final_poses[:, :3], margin_m=0.005) & ~r.lifted
             gone = present[w] & (r.lifted | spilled)
             run.removed += int(gone.sum())
@@ -178,7 +180,8 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 run.ended = "budget"
             if bar is not None:
                 bar.update(1)
-        piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present)
+        # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
+        piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=resting & present)
         for w in active:
             runs[w].removed += int((present[w] & ~piles[w].present).sum())  # fell out while settling again
             present[w] &= piles[w].present

@@ -154,6 +154,9 @@ class TrialResult:
     """Every part's pose when the trial ended [N, 7] ([m], xyzw; parts the trial left out at their pile pose)."""
     lifted: np.ndarray | None = field(default=None, repr=False)
     """Which parts were lifted at the end [N] bool."""
+    asleep: np.ndarray | None = field(default=None, repr=False)
+    """Which parts were at rest, asleep, when the trial ended [N] bool: never disturbed (the parts
+    it left out included) or come to rest again (``TrialConfig.rest_speed_m_s``)."""
 
 
 def heights_from_depth(depth_m: np.ndarray, camera) -> np.ndarray:
@@ -594,6 +597,7 @@ class TrialRunner:
             "blocked": self.blocked.numpy().copy(),
             "grip": self.grip_opening.numpy().copy(),
             "sep": scene.world_part_sep.numpy().copy(),
+            "asleep": scene.asleep.numpy().copy(),
         }
 
     def _judge(self, w: int, pile: Pile, t: dict, state: dict, sim_s: float) -> TrialResult:
@@ -634,10 +638,12 @@ class TrialRunner:
         final[kept] = q[bodies]
         lifted_all = np.zeros(len(kept), dtype=bool)
         lifted_all[np.flatnonzero(kept)] = lifted
+        asleep = ~kept
+        asleep[np.flatnonzero(kept)] = state["asleep"][bodies].astype(bool) & ~lifted
         return TrialResult(
             world=w, grasp=t["grasp"], opening_m=float(t["opening"]), z_start_m=float(z_start),
             z_target_m=float(z_target), z_stop_m=z_stop, descent_depth_m=float(h_centre - z_stop),
             success=kind == "success", lifted_count=count, kind=kind, blocked=blocked,
             grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
-            lifted=lifted_all,
+            lifted=lifted_all, asleep=asleep,
         )

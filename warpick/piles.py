@@ -319,14 +319,17 @@ def column_poses(points_m: Sequence[np.ndarray], part_types: np.ndarray, names: 
 
 
 def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfig(), poses=None,
-           parked: np.ndarray | None = None) -> list[Pile]:
+           parked: np.ndarray | None = None, asleep: np.ndarray | None = None) -> list[Pile]:
     """Drop one pile per world of ``scene`` (seeded by ``seeds``, or from ``poses`` [W, N, 7]) and settle it.
 
     A pile that blows up (NaN, an explosion, penetration deeper than ``config.penetration_m``)
     or never settles is returned with ``ok=False`` and its ``reason``; the others go on. A part
     that falls out of the bin (over a wall) is parked, counted in ``Pile.spilled`` and left out
     of the pile. ``parked`` ([W, N] bool) leaves those parts out from the start (picked parts,
-    say): they wait far below the tray and no check looks at them.
+    say): they wait far below the tray and no check looks at them. ``asleep`` ([W, N] bool) starts
+    those parts asleep (:meth:`Scene.sleep_parts`: held still until something touches them faster
+    than the wake speed), e.g. the parts a pick trial left at rest (``TrialResult.asleep``): a
+    heap settling again after a pick then simulates only what the pick disturbed.
     """
     if len(seeds) != scene.world_count:
         raise WarpickError(f"{len(seeds)} seeds given for {scene.world_count} worlds")
@@ -339,7 +342,7 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
         while True:
             scene.use_contact_capacity(scene.pile_capacity)
             try:
-                return _settle(scene, seeds, config, poses, parked, start)
+                return _settle(scene, seeds, config, poses, parked, asleep, start)
             except _BufferFull:  # contacts were dropped: settle again in a larger buffer, kept for later piles
                 if scene.pile_capacity >= scene.settle_capacity:
                     raise WarpickError(f"the contact buffer is full ({scene.last_peak} contacts of "
@@ -356,10 +359,14 @@ class _BufferFull(Exception):
     """A settle filled its contact buffer."""
 
 
-def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float) -> list[Pile]:
+def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, asleep, start: float) -> list[Pile]:
     scene.set_part_poses(poses, parked=parked)
     n = len(scene.part_types)
     present = np.ones((scene.world_count, n), dtype=bool) if parked is None else ~np.asarray(parked, dtype=bool)
+    sleeping = np.zeros((scene.world_count, n), dtype=bool)
+    if asleep is not None:
+        sleeping = np.asarray(asleep, dtype=bool).reshape(sleeping.shape) & present
+        scene.sleep_parts(sleeping)
     scene.reset_separations(worlds=True)
     names = [scene.parts[t].name for t in scene.part_types]
     piles = [Pile(w, int(seeds[w]), names, scene.part_types.copy(), np.zeros((n, 7)), present=present[w].copy())
@@ -396,7 +403,10 @@ def _settle(scene: Scene, seeds, config: PileConfig, poses, parked, start: float
                 _finish(piles[w], q[w], t_s, ok=True)
                 active[w] = False
         if not active.all():  # a finished world's parts sleep: it costs no contacts while the rest settle
-            scene.sleep_parts(~active[:, None] & np.ones(n, dtype=bool))
+            if scene.sleeping:
+                sleeping = scene.asleep.numpy()[scene.part_bodies].astype(bool)
+            sleeping[~active] = True
+            scene.sleep_parts(sleeping)
     if active.any():
         q, qd = scene.part_state()
         for w in np.flatnonzero(active):
