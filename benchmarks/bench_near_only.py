@@ -7,7 +7,8 @@ then runs every trial twice from the same settled state: with the default ``Tria
 parts parked, woken parts that come to rest sleep again, a trial that holds nothing ends once it
 is decided) and with a reference. ``--reference every_part`` (the default) only simulates every
 part (``near_margin_m=None``); ``--reference plain`` takes every shortcut away: every part, woken
-parts stay awake, the whole lift and hold. Prints, last, one JSON line: the share of trials whose
+parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the shortcuts and finds
+contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``). Prints, last, one JSON line: the share of trials whose
 success label and kind agree, and the speed of each. The issue's bar: labels agree on >= 98 %.
 """
 
@@ -43,7 +44,7 @@ def main() -> None:
     parser.add_argument("--piles", type=int, default=16)
     parser.add_argument("--trials-per-pile", type=int, default=32)
     parser.add_argument("--fill", type=float, default=None, help="fill level (default: warpick's default)")
-    parser.add_argument("--reference", choices=("every_part", "plain"), default="every_part",
+    parser.add_argument("--reference", choices=("every_part", "plain", "settle_gap"), default="every_part",
                         help="what the default trials are compared with (see the module docstring)")
     args = parser.parse_args()
 
@@ -51,6 +52,7 @@ def main() -> None:
 
     import warpick
     from warpick.camera import OrthoCamera
+    from warpick.evaluate import wilson_interval
     from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize
     from warpick.scene import Scene
@@ -72,9 +74,9 @@ def main() -> None:
     points = [p if p is not None else np.zeros((1, 1, 3)) for p in points]
     runs, seconds = {}, {}
     kept = []
-    reference = {"near_margin_m": None}
+    reference = {"settle_gap": {"contact_gap_m": None}}.get(args.reference, {"near_margin_m": None})
     if args.reference == "plain":
-        reference.update(rest_speed_m_s=None, end_when_decided=False)
+        reference.update(rest_speed_m_s=None, end_when_decided=False, contact_gap_m=None)
     for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
         margin = config.near_margin_m
         runner = TrialRunner(scene, config)
@@ -96,6 +98,7 @@ def main() -> None:
     figures = {
         "trials": len(full),
         "success_label_agreement": round(same_success / len(full), 4),
+        "success_label_agreement_ci95": [round(x, 4) for x in wilson_interval(same_success, len(full))],
         "kind_agreement": round(same_kind / len(full), 4),
         "success_rate_full": round(sum(r.success for r in full) / len(full), 3),
         "success_rate_near_only": round(sum(r.success for r in near) / len(near), 3),

@@ -148,3 +148,15 @@ def test_a_full_contact_buffer_starts_the_running_trials_over_in_a_larger_one(lo
     monkeypatch.setattr(scene, "settle_capacity", 4)  # no larger buffer allowed: an error naming the settings
     with pytest.raises(warpick.WarpickError, match="contact buffer is full.*contact-headroom"):
         TrialRunner(scene, TrialConfig(contact_headroom=1e-3)).run(piles, grasps, points)
+
+
+def test_trials_find_contacts_within_their_own_gap_and_give_the_settles_back(lone):
+    from warpick.scene import SolverConfig
+
+    scene, piles, points, runner = lone
+    assert runner.config.contact_gap_m < SolverConfig().rigid_gap_m
+    runner.run(piles, [_across(piles[0]), None], points)
+    assert scene.contact_gap_m == SolverConfig().rigid_gap_m
+    np.testing.assert_allclose(scene.model.shape_gap.numpy(), SolverConfig().rigid_gap_m)
+    with pytest.raises(warpick.WarpickError, match="contact gap must be >"):
+        scene.use_contact_gap(0.0005)

@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import WarpickError
 from .piles import Pile, posed_bounds
-from .scene import FINGER_STOP_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
+from .scene import FINGER_STOP_M, GRIPPER_CLEAR_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "palm", "unstable")
 
@@ -94,6 +94,11 @@ class TrialConfig:
     hold would give; the hold of a part that is held is never cut."""
     decided_s: float = 0.05
 
+    contact_gap_m: float | None = 0.002
+    """Speculative contact gap during trials [m] (``None``: ``SolverConfig.rigid_gap_m``, which
+    settling uses). The trial's bodies move at most 0.2 m/s, 0.4 mm a step, so 2 mm finds every
+    contact a step can make, with half the contacts of the settle's 5 mm."""
+
     contact_headroom: float = 0.5
     """The trials' contact buffer starts at this many times the settled contacts of the parts a
     trial simulates (plus the fingers'; sleeping parts make far fewer contacts than a settling
@@ -105,9 +110,6 @@ class TrialConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
-
-FREE_SEP_M = 0.001
-"""A gripper box this clear [m] of everything touches nothing (``TrialConfig.end_when_decided``)."""
 
 MIN_TRIAL_CONTACTS = 1024
 """The smallest contact buffer trials start with (all worlds together)."""
@@ -309,7 +311,7 @@ class TrialRunner:
         p.closed_tol_m = FINGER_STOP_M + 0.0005
         p.lift_m, p.hold_s = c.lift_m, c.hold_s
         p.close_timeout_s = g.max_opening_m / 2 / g.close_speed_m_s + 0.2
-        p.free_sep_m = FREE_SEP_M
+        p.free_sep_m = GRIPPER_CLEAR_M
         self.params = p
         self.restarts = 0
         """Trials started over because the contact buffer filled (``TrialConfig.contact_headroom``)."""
@@ -424,7 +426,8 @@ class TrialRunner:
                       device=scene.device)
 
         step = 0
-        settle_capacity = scene.contact_capacity
+        settle_capacity, settle_gap = scene.contact_capacity, scene.contact_gap_m
+        scene.use_contact_gap(self.config.contact_gap_m)
         scene.use_contact_capacity(self._contact_capacity(piles, queues))
         if self.config.wake_speed_m_s is not None:
             c = self.config
@@ -434,6 +437,7 @@ class TrialRunner:
             yield from self._run(piles, queues, trials, drive, step)
         finally:
             scene.use_contact_capacity(settle_capacity)
+            scene.use_contact_gap(settle_gap)
             scene.wake_all()
 
     def _prepare(self, pile: Pile, grasp: Grasp, points: np.ndarray) -> tuple:

@@ -30,6 +30,10 @@ GRIPPER_PARK_Z_M = 1.0
 FINGER_STOP_M = 0.0005
 """Where a closing finger stops: this far short of the closing axis's centre [m]."""
 
+GRIPPER_CLEAR_M = 0.001
+"""A gripper box this clear [m] of everything touches nothing (``TrialConfig.end_when_decided``); a
+contact gap must exceed it, since the separations come from the contacts found within the gap."""
+
 SETTLE_CONTACTS_PER_PART = 40
 """Contacts per part a settle starts with (:attr:`Scene.pile_capacity`); default stacked bins of the
 bundled parts peak at about 27."""
@@ -66,7 +70,8 @@ class SolverConfig:
     dt_s: float = 0.002
     iterations: int = 10
     rigid_gap_m: float = 0.005
-    """Speculative contact gap; Newton's 0.1 m default makes useless pairs at centimetre scale."""
+    """Speculative contact gap [m] (while settling; trials use ``TrialConfig.contact_gap_m``):
+    Newton's 0.1 m default makes useless pairs at centimetre scale."""
     friction: float = 0.8
     """Coulomb friction of parts and tray."""
     rigid_contact_relaxation: float = 0.8
@@ -242,6 +247,10 @@ class Scene:
         self._step_peak = wp.zeros(1, dtype=wp.int32)
         self.last_peak = 0
         self.use_contact_capacity(self.settle_capacity)
+        self.contact_gap_m = s.rigid_gap_m
+        """The speculative contact gap in use [m] (:meth:`use_contact_gap`)."""
+        if not np.allclose(model.shape_gap.numpy(), s.rigid_gap_m):
+            raise RuntimeError("Newton gave the collision shapes another gap than the builder's rigid gap")
 
         shape_body = model.shape_body.numpy()
         body_slot = np.full(model.body_count + 1, -1, dtype=np.int32)
@@ -346,6 +355,16 @@ class Scene:
         self.contact_capacity = capacity
         self._step_peak.zero_()
 
+    def use_contact_gap(self, gap_m: float | None) -> None:
+        """Find contacts this far [m] before shapes touch from now on (``None``: the solver's
+        ``rigid_gap_m``). Every collision shape's gap is set at once."""
+        gap = self.solver_config.rigid_gap_m if gap_m is None else float(gap_m)
+        if not gap > GRIPPER_CLEAR_M:
+            raise WarpickError(f"contact gap must be > {GRIPPER_CLEAR_M} m (the touch tolerance), got {gap_m}")
+        if gap != self.contact_gap_m:
+            self.model.shape_gap.fill_(gap)
+            self.contact_gap_m = gap
+
     def reset_separations(self, *, fingers: bool = True, worlds: bool = False) -> None:
         """Refill the running-minimum separation arrays with a large value."""
         if fingers:
@@ -367,7 +386,7 @@ class Scene:
         if self.sleeping:
             wp.launch(wake_near_boxes, dim=self.model.body_count,
                       inputs=[state.body_q, self._body_radius, self._first_box, 3, self._box_half,
-                              self.solver_config.rigid_gap_m], outputs=[self.asleep], device=self.device)
+                              self.contact_gap_m], outputs=[self.asleep], device=self.device)
             self._apply_sleep(state)
         self.pipeline.collide(state, self.contacts)
         self.reset_separations(fingers=True)
