@@ -153,8 +153,8 @@ def test_a_full_contact_buffer_starts_the_running_trials_over_in_a_larger_one(lo
 def test_trials_find_contacts_within_their_own_gap_and_give_the_settles_back(lone):
     from warpick.scene import SolverConfig
 
-    scene, piles, points, runner = lone
-    assert runner.config.contact_gap_m < SolverConfig().rigid_gap_m
+    scene, piles, points, _ = lone
+    runner = TrialRunner(scene, TrialConfig(contact_gap_m=0.002))
     runner.run(piles, [_across(piles[0]), None], points)
     assert scene.contact_gap_m == SolverConfig().rigid_gap_m
     np.testing.assert_allclose(scene.model.shape_gap.numpy(), SolverConfig().rigid_gap_m)

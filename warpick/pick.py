@@ -94,10 +94,12 @@ class TrialConfig:
     hold would give; the hold of a part that is held is never cut."""
     decided_s: float = 0.05
 
-    contact_gap_m: float | None = 0.002
+    contact_gap_m: float | None = None
     """Speculative contact gap during trials [m] (``None``: ``SolverConfig.rigid_gap_m``, which
-    settling uses). The trial's bodies move at most 0.2 m/s, 0.4 mm a step, so 2 mm finds every
-    contact a step can make, with half the contacts of the settle's 5 mm."""
+    settling uses). A smaller gap makes fewer contacts and faster trials, but it is not free: on
+    512 trials of default bins, 2 mm instead of 5 mm was 1.18x faster and changed the success
+    label of 15 (agreement 0.971, 95 % interval 0.952-0.982), raising the success rate from
+    0.213 to 0.234 (``benchmarks/bench_near_only.py --reference settle_gap``)."""
 
     contact_headroom: float = 0.5
     """The trials' contact buffer starts at this many times the settled contacts of the parts a
