@@ -242,8 +242,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
     from .piles import PileConfig
 
-    part_count = _part_count(args, parts, 8)
-    config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 8, max_attempts=args.attempts,
+    from .piles import count_for_fill
+    from .simulate import DEFAULT_FILL
+
+    part_count = _part_count(args, parts, count_for_fill(parts, DEFAULT_FILL))  # stacked bins, as simulate's
+    config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 1, max_attempts=args.attempts,
                               max_failures_in_row=args.failures_in_row or None,
                               proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
                               pile=PileConfig(method=args.drop), gripper=_load_gripper(args))
@@ -531,10 +534,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     evl = sub.add_parser(
         "evaluate", help="closed-loop picking: policies empty simulated trays, metrics per policy",
-        description="Every policy faces the same seeded trays (by default simulated with the reference geometry) "
-        "and picks until a tray is empty or its attempts are spent. Prints first-attempt success, successes per "
-        "attempt and clearance per policy.")
-    _add_pile_arguments(evl, part_count=8)
+        description="Every policy faces the same seeded trays (by default stacked bins simulated with the reference "
+        "geometry) and picks until a tray is empty, after --failures-in-row failures in a row, or when its attempts "
+        "are spent. Prints successes per attempt, first-attempt success and clearance per policy with their 95 % "
+        "Wilson intervals, failures by kind and how the trays' runs ended.")
+    _add_pile_arguments(evl, part_count=None)
     evl.set_defaults(part_count=None)
     evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
