@@ -22,7 +22,7 @@ DEMO_PARTS := data/parts/hex_prism.obj data/parts/hex_nut.obj data/parts/l_brack
 WARPICK    := $(VENV)/bin/warpick
 DEMO       := out/demo
 
-# The main job, end to end on the bundled parts (about 9.7 minutes on 2 cores in a fresh clone): decompose, simulate a
+# The main job, end to end on the bundled parts (about 8-10 minutes on 2 cores): decompose, simulate a
 # small data set and a held-out one, train the CPU-small CNN, export the planner, then let it pick
 # fresh trays it never saw (against the baselines) and plan on one of them.
 demo: $(VENV)/.installed
