@@ -524,12 +524,9 @@ class TrialRunner:
         """The last steps dropped contacts: a buffer 1.5 times larger, and the running trials queued
         again to start over from their settled piles (nothing they did counts)."""
         scene = self.scene
-        if scene.contact_capacity >= scene.settle_capacity:
-            raise WarpickError(
-                f"the contact buffer is full ({scene.last_peak} contacts of {scene.contact_capacity}); raise "
-                "TrialConfig.contact_headroom (warpick simulate --contact-headroom X) or SolverConfig.contacts_per_body "
-                "(warpick simulate --contacts-per-body N)")
-        scene.use_contact_capacity(min(int(max(scene.contact_capacity, scene.last_peak) * 1.5), scene.settle_capacity))
+        scene.use_contact_capacity(scene.larger_contact_capacity(
+            setting="TrialConfig.contact_headroom (warpick simulate --contact-headroom X) or "
+                    "SolverConfig.contacts_per_body (warpick simulate --contacts-per-body N)"))
         self.restarts += len(running)
         for w in running:
             queues[w].insert(0, trials[w]["queued"])

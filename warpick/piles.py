@@ -344,11 +344,8 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
             try:
                 return _settle(scene, seeds, config, poses, parked, asleep, start)
             except _BufferFull:  # contacts were dropped: settle again in a larger buffer, kept for later piles
-                if scene.pile_capacity >= scene.settle_capacity:
-                    raise WarpickError(f"the contact buffer is full ({scene.last_peak} contacts of "
-                                       f"{scene.contact_capacity}); raise SolverConfig.contacts_per_body "
-                                       "(warpick simulate --contacts-per-body N)") from None
-                scene.pile_capacity = min(int(max(scene.last_peak, scene.pile_capacity) * 1.5), scene.settle_capacity)
+                scene.pile_capacity = scene.larger_contact_capacity(
+                    setting="SolverConfig.contacts_per_body (warpick simulate --contacts-per-body N)")
     finally:
         scene.solver.iterations = iterations
         scene.wake_all()

@@ -564,9 +564,18 @@ class Scene:
         """Raise when a step since the last check filled the contact buffer (contacts were
         dropped), naming the ``setting`` that sizes it."""
         if self.contacts_overflowed():
-            raise WarpickError(
-                f"the contact buffer is full ({self.last_peak} contacts of {self.contact_capacity}); raise {setting}"
-            )
+            raise self._full(setting)
+
+    def larger_contact_capacity(self, *, setting: str) -> int:
+        """The buffer to use after the current one filled: 1.5 times the larger of it and the last
+        peak, at most :attr:`settle_capacity`; raises, naming ``setting``, when it is that already."""
+        if self.contact_capacity >= self.settle_capacity:
+            raise self._full(setting)
+        return min(int(max(self.contact_capacity, self.last_peak) * 1.5), self.settle_capacity)
+
+    def _full(self, setting: str) -> WarpickError:
+        return WarpickError(f"the contact buffer is full ({self.last_peak} contacts of {self.contact_capacity}); "
+                            f"raise {setting}")
 
     def contacts_overflowed(self) -> bool:
         """Whether a step since the last call (or the last collision) asked for as many contacts as the
