@@ -1,4 +1,4 @@
-"""Depth of triangle meshes seen by a top-down camera, by exact ray-triangle tests.
+"""Depth of triangle meshes seen by an orthographic or a pinhole camera, by exact ray-triangle tests.
 
 Triangle-major: one thread per (instance, triangle) tests the pixel-centre rays that fall in the
 triangle's image footprint and keeps the nearest hit with an atomic min. For an orthographic or a
@@ -6,8 +6,9 @@ pinhole camera the ray through a pixel centre hits a triangle exactly when the p
 in the projected triangle, so this equals per-pixel raycasting; it needs no BVH, which is what
 makes it fast on a CPU where a Warp kernel runs as one serial loop.
 
-Camera frame (OpenCV): x along world +x, y along world -y, z along world -z (looking down).
-Pixel centres sit at integer (u, v); depth is the distance along the optical axis [m].
+Camera frame (OpenCV): x to the image's right, y down it, z along the optical axis; the camera's
+pose comes as the world-to-camera transform (top-down: x along world +x, y along -y, z along -z;
+an orthographic camera's rays run along its z). Pixel centres sit at integer (u, v); depth is the distance along the optical axis [m].
 """
 
 import warp as wp
@@ -17,13 +18,34 @@ CAMERA_PINHOLE = wp.constant(1)
 
 
 @wp.func
-def _to_camera(p: wp.vec3, cam_pos: wp.vec3) -> wp.vec3:
-    return wp.vec3(p[0] - cam_pos[0], cam_pos[1] - p[1], cam_pos[2] - p[2])
+def _edge(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> float:
+    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
 @wp.func
-def _edge(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> float:
-    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+def _pixel_box(u0: float, v0: float, u1: float, v1: float, u2: float, v2: float, width: int, height: int) -> wp.vec4i:
+    """The pixel centres (umin, umax, vmin, vmax) a triangle's bounding box holds, clipped to the image."""
+    return wp.vec4i(
+        wp.max(int(wp.ceil(wp.min(u0, wp.min(u1, u2)))), 0),
+        wp.min(int(wp.floor(wp.max(u0, wp.max(u1, u2)))), width - 1),
+        wp.max(int(wp.ceil(wp.min(v0, wp.min(v1, v2)))), 0),
+        wp.min(int(wp.floor(wp.max(v0, wp.max(v1, v2)))), height - 1),
+    )
+
+
+@wp.func
+def _weights(u0: float, v0: float, u1: float, v1: float, u2: float, v2: float, inv_area: float, px: float,
+             py: float) -> wp.vec3:
+    """Barycentric weights of the point (px, py); all >= -1e-6 inside, edges inclusive (a ray on a
+    shared edge counts for both triangles: harmless for a min)."""
+    w0 = _edge(u1, v1, u2, v2, px, py) * inv_area
+    w1 = _edge(u2, v2, u0, v0, px, py) * inv_area
+    return wp.vec3(w0, w1, 1.0 - w0 - w1)
+
+
+@wp.func
+def _inside(w: wp.vec3) -> bool:
+    return w[0] >= -1.0e-6 and w[1] >= -1.0e-6 and w[2] >= -1.0e-6
 
 
 @wp.kernel
@@ -37,7 +59,7 @@ def render_depth(
     instance_local: wp.array(dtype=wp.transform),
     body_q: wp.array(dtype=wp.transform),
     camera_kind: int,
-    cam_pos: wp.vec3,
+    world_to_camera: wp.transform,
     # orthographic: (pixel size [m], unused, (W-1)/2, (H-1)/2); pinhole: (fx, fy, cx, cy) [px]
     intrinsics: wp.vec4,
     near: float,
@@ -55,9 +77,9 @@ def render_depth(
     b = instance_body[inst]
     if b >= 0:
         xf = wp.transform_multiply(body_q[b], xf)
-    c0 = _to_camera(wp.transform_point(xf, vertices[faces[f, 0]]), cam_pos)
-    c1 = _to_camera(wp.transform_point(xf, vertices[faces[f, 1]]), cam_pos)
-    c2 = _to_camera(wp.transform_point(xf, vertices[faces[f, 2]]), cam_pos)
+    c0 = wp.transform_point(world_to_camera, wp.transform_point(xf, vertices[faces[f, 0]]))
+    c1 = wp.transform_point(world_to_camera, wp.transform_point(xf, vertices[faces[f, 1]]))
+    c2 = wp.transform_point(world_to_camera, wp.transform_point(xf, vertices[faces[f, 2]]))
 
     height = depth_out.shape[0]
     width = depth_out.shape[1]
@@ -88,26 +110,20 @@ def render_depth(
     area = _edge(u0, v0, u1, v1, u2, v2)
     if wp.abs(area) < 1.0e-12:
         return  # seen edge-on: no pixel-centre ray hits its inside
-    umin = wp.max(int(wp.ceil(wp.min(u0, wp.min(u1, u2)))), 0)
-    umax = wp.min(int(wp.floor(wp.max(u0, wp.max(u1, u2)))), width - 1)
-    vmin = wp.max(int(wp.ceil(wp.min(v0, wp.min(v1, v2)))), 0)
-    vmax = wp.min(int(wp.floor(wp.max(v0, wp.max(v1, v2)))), height - 1)
+    box = _pixel_box(u0, v0, u1, v1, u2, v2, width, height)
     inv_area = 1.0 / area
     # Pinhole: depth of the hit of ray d = ((u-cx)/fx, (v-cy)/fy, 1) with the triangle's plane.
     n = wp.cross(c1 - c0, c2 - c0)
     n_dot_c0 = wp.dot(n, c0)
-    eps = -1.0e-6  # inclusive edges: a ray on a shared edge counts for both (harmless for a min)
-    for v in range(vmin, vmax + 1):
+    for v in range(box[2], box[3] + 1):
         py = float(v)
-        for u in range(umin, umax + 1):
+        for u in range(box[0], box[1] + 1):
             px = float(u)
-            w0 = _edge(u1, v1, u2, v2, px, py) * inv_area
-            w1 = _edge(u2, v2, u0, v0, px, py) * inv_area
-            w2 = 1.0 - w0 - w1
-            if w0 >= eps and w1 >= eps and w2 >= eps:
+            w = _weights(u0, v0, u1, v1, u2, v2, inv_area, px, py)
+            if _inside(w):
                 z = float(0.0)
                 if camera_kind == CAMERA_ORTHOGRAPHIC:
-                    z = w0 * c0[2] + w1 * c1[2] + w2 * c2[2]
+                    z = w[0] * c0[2] + w[1] * c1[2] + w[2] * c2[2]
                 else:
                     dx = (px - intrinsics[2]) / intrinsics[0]
                     dy = (py - intrinsics[3]) / intrinsics[1]
@@ -119,3 +135,44 @@ def render_depth(
                         wp.atomic_min(depth_out, v, u, z)
                     elif z == depth_out[v, u]:  # the same arithmetic as the first pass: exact
                         ids_out[v, u] = inst
+
+
+@wp.kernel
+def draw_height_triangles(
+    # In:
+    col: wp.array(dtype=float),
+    row: wp.array(dtype=float),
+    below: wp.array(dtype=float),
+    faces: wp.array2d(dtype=wp.int32),
+    # Out:
+    depth_out: wp.array2d(dtype=float),
+):
+    """A triangle mesh given in a top-down map's coordinates (``col``, ``row`` [cells] and depth
+    ``below`` the map's camera [m] per vertex) drawn into the map: the nearest depth at each cell
+    centre the triangle covers, interpolated (orthographic: exact), by atomic min. The same
+    arithmetic as ``render_depth``'s orthographic path."""
+    t = wp.tid()
+    i0 = faces[t, 0]
+    i1 = faces[t, 1]
+    i2 = faces[t, 2]
+    u0 = col[i0]
+    v0 = row[i0]
+    u1 = col[i1]
+    v1 = row[i1]
+    u2 = col[i2]
+    v2 = row[i2]
+    area = _edge(u0, v0, u1, v1, u2, v2)
+    if wp.abs(area) < 1.0e-12:
+        return
+    height = depth_out.shape[0]
+    width = depth_out.shape[1]
+    box = _pixel_box(u0, v0, u1, v1, u2, v2, width, height)
+    inv_area = 1.0 / area
+    for v in range(box[2], box[3] + 1):
+        py = float(v)
+        for u in range(box[0], box[1] + 1):
+            w = _weights(u0, v0, u1, v1, u2, v2, inv_area, float(u), py)
+            if _inside(w):
+                z = w[0] * below[i0] + w[1] * below[i1] + w[2] * below[i2]
+                if z > 0.0:
+                    wp.atomic_min(depth_out, v, u, z)

@@ -16,6 +16,25 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 import trimesh  # noqa: E402
 
 
+@pytest.fixture(scope="session")
+def cpp_example(tmp_path_factory) -> Path:
+    """The C++ example (examples/cpp) built once against the installed torch's libtorch; skips
+    where cmake or a C++ compiler is missing."""
+    import shutil
+    import subprocess
+
+    import torch
+
+    missing = [tool for tool in ("cmake", "c++") if shutil.which(tool) is None]
+    if missing:
+        pytest.skip(f"the C++ example needs {' and '.join(missing)} on PATH")
+    build = tmp_path_factory.mktemp("cpp")
+    subprocess.run(["cmake", "-S", str(ROOT / "examples" / "cpp"), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release",
+                    f"-DCMAKE_PREFIX_PATH={torch.utils.cmake_prefix_path}"], check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(build), "-j2"], check=True, capture_output=True)
+    return build / "plan_grasp"
+
+
 @pytest.fixture
 def cache_dir(tmp_path, monkeypatch) -> Path:
     """A fresh approximation cache folder, also set as ``$WARPICK_CACHE_DIR``."""
@@ -88,7 +107,7 @@ def trimesh_depth(camera, scene: trimesh.Trimesh) -> np.ndarray:
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     locations, rays, _ = scene.ray.intersects_location(origins, directions, multiple_hits=True)
     depth = np.full(len(origins), np.nan)
-    along_axis = camera.position_m[2] - locations[:, 2]
+    along_axis = camera.world_to_camera(locations)[:, 2]
     order = np.argsort(-along_axis)  # the nearest hit of each ray is written last
     depth[rays[order]] = along_axis[order]
     return depth.reshape(camera.height_px, camera.width_px)

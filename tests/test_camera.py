@@ -9,7 +9,8 @@ from scipy.spatial.transform import Rotation
 
 import warpick
 from warpick import WarpickError
-from warpick.camera import DepthNoise, DepthRenderer, OrthoCamera, PinholeCamera, camera_from_dict
+from warpick.camera import DepthRenderer, OrthoCamera, PinholeCamera, camera_from_dict
+from warpick.sensor import DepthNoise
 
 from conftest import posed, trimesh_depth
 

@@ -167,32 +167,21 @@ def test_export_and_plan_commands(checkpoint, tmp_path, capsys):
     assert "not a" in capsys.readouterr().err
 
 
-def test_cpp_example_builds_and_agrees(checkpoint, tmp_path):
-    import shutil
-
-    missing = [tool for tool in ("cmake", "c++") if shutil.which(tool) is None]
-    if missing:
-        pytest.skip(f"the C++ example needs {' and '.join(missing)} on PATH")
-    from conftest import ROOT
-
+def test_cpp_example_builds_and_agrees(checkpoint, tmp_path, cpp_example):
     export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
     np.save(tmp_path / "d.npy", _depth().numpy())
-    build = tmp_path / "build"
-    subprocess.run(["cmake", "-S", str(ROOT / "examples" / "cpp"), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release",
-                    f"-DCMAKE_PREFIX_PATH={torch.utils.cmake_prefix_path}"], check=True, capture_output=True)
-    subprocess.run(["cmake", "--build", str(build), "-j2"], check=True, capture_output=True)
-    result = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
+    result = subprocess.run([str(cpp_example), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
                             check=True, capture_output=True, text=True)
     cpp = json.loads(result.stdout.strip().splitlines()[-1])
     best = Planner.load(tmp_path / "p.pt")(_depth())["best"].tolist()
     assert [cpp["u_px"], cpp["v_px"]] == pytest.approx(best[:2], abs=1e-4) and cpp["candidates"] == 288
     assert cpp["yaw_rad"] == pytest.approx(best[2], abs=1e-5) and cpp["p_success"] == pytest.approx(best[3], abs=1e-5)
     assert cpp["metadata_bytes"] > 100
-    bad = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "missing.npy")],
+    bad = subprocess.run([str(cpp_example), str(tmp_path / "p.pt"), str(tmp_path / "missing.npy")],
                          capture_output=True, text=True)
     assert bad.returncode == 1 and "missing.npy: cannot open" in bad.stderr
     _flip_bytes_in(tmp_path / "p.pt", "/data/")
-    corrupted = subprocess.run([str(build / "plan_grasp"), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
+    corrupted = subprocess.run([str(cpp_example), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
                                capture_output=True, text=True)
     assert corrupted.returncode == 1 and "the weights do not match their checksum" in corrupted.stderr
 

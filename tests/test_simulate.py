@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -237,3 +239,37 @@ def test_sigterm_reaches_every_worker_which_finishes_its_shard(tmp_path):
         whole, counts = _whole_piles(shard, 2)
         assert not shard.truncated and whole and 1 <= len(shard.piles) < 30
         assert sorted(counts.values())[1:] == [2] * (len(counts) - 1)  # at most the pile in progress is short
+
+
+def test_piles_seen_through_a_sensor_are_its_reprojected_noisy_view(tmp_path, capsys):
+    """--camera: each pile's image is the sensor's render, made noisy and reprojected (rebuilt here)."""
+    from warpick.camera import BinPose, Camera, DepthRenderer
+    from warpick.sensor import DepthNoise, reproject
+    from warpick.tray import Tray
+
+    out, camera_file = tmp_path / "sensor.mcap", ROOT / "examples" / "python" / "camera.json"
+    prism = str(ROOT / "data" / "parts" / "hex_prism.obj")
+    assert main(["simulate", "--parts", prism, "--part-count", "3", "--piles", "1", "--trials-per-pile", "1",
+                 "--worlds", "1", "--image-px", "64", "--camera", str(camera_file), "--depth-noise", "stereo",
+                 "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(out)]) == 0
+    assert "seen through a 848 x 480 px pinhole sensor in 1 piles" in capsys.readouterr().out
+    shard = read_shard(out)
+    (pile_id, pile), = shard.piles.items()
+    info = pile["info"]
+    assert 0.0 < info["sensor"]["filled_share"] < 0.5 and info["sensor"]["view_share"] == 1.0
+    sensor = Camera.from_file(camera_file).in_bin_frame(BinPose.from_file(camera_file))
+    part = warpick.load_part(prism)
+    tray = Tray().meshes()
+    renderer = DepthRenderer(sensor, [part.mesh, *tray], [0, 0, 0, *range(1, len(tray) + 1)],
+                             instance_body=[0, 1, 2, *([-1] * len(tray))])
+    poses = np.array([[*p["position_m"], *p["quat_xyzw"]] for p in info["parts"]])
+    image = DepthNoise.preset("stereo").apply(renderer.render(poses), np.random.default_rng([0, 0, 2]))
+    expected = reproject(image, sensor, SimulateConfig(image_px=64).camera()).depth_m
+    np.testing.assert_allclose(pile["depth"], expected, atol=1e-6)
+    ortho = tmp_path / "ortho.json"
+    ortho.write_text(json.dumps(warpick.OrthoCamera().to_dict()))
+    assert main(["simulate", "--parts", prism, "--piles", "1", "--camera", str(ortho),
+                 "--out", str(tmp_path / "x.mcap")]) == 2
+    assert "--camera simulates a pinhole depth sensor" in capsys.readouterr().err

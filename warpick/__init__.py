@@ -33,7 +33,12 @@ _EXPORTS = {
     "OrthoCamera": "camera",
     "PinholeCamera": "camera",
     "DepthRenderer": "camera",
-    "DepthNoise": "camera",
+    "Camera": "camera",
+    "BinPose": "camera",
+    "DepthNoise": "sensor",
+    "HeightMap": "sensor",
+    "reproject": "sensor",
+    "sensor_depth_m": "sensor",
     # the bin, the proxies, the gripper, the stepped scene, piles
     "Tray": "tray",
     "Proxy": "proxy",

@@ -1,24 +1,103 @@
-"""Top-down depth cameras and the exact-mesh depth renderer (a Warp kernel, ``kernels/raycast.py``).
+"""Depth cameras, their description files, the bin's place in the world, and the exact-mesh renderer.
 
-Both camera models look straight down. Camera frame (OpenCV): x along world +x, y along world
--y, z along world -z; image column ``u`` grows with world x, row ``v`` with world -y. Pixel
+Camera frame (OpenCV): x to the image's right, y down the image, z along the optical axis. Pixel
 centres sit at integer ``(u, v)``. Depth images are float32 metres, the distance along the
-optical axis; pixels whose ray hits nothing are NaN. Only the meshes given to the renderer are
-seen: in a scene these are the parts' exact meshes and the tray, never the collision boxes.
+optical axis; pixels whose ray hits nothing are NaN.
+
+- :class:`OrthoCamera` looks straight down (camera x along world +x, y along world -y): the
+  planner's height map, image column ``u`` growing with world x, row ``v`` with world -y.
+- :class:`PinholeCamera` is a real depth sensor: intrinsics in pixels, OpenCV distortion, the
+  metres per unit of its 16-bit depth images, and its pose in the world (the hand-eye
+  calibration), straight down by default.
+- :class:`BinPose` places the bin in that world (the robot's frame): the planner's height map is
+  taken over the bin, and its grasps are given back in the world.
+
+A camera description file (JSON or YAML; :meth:`Camera.from_file`) holds::
+
+    kind: pinhole                 # or orthographic; pinhole when omitted
+    profile: realsense-d435-1280x720   # nominal intrinsics of a sensor (SENSOR_PROFILES), or:
+    width_px: 1280                # also: width;  height_px / height
+    height_px: 720
+    fx_px: 640.0                  # also: fx, fy, cx, cy, or K: the 3 x 3 camera matrix
+    fy_px: 640.0
+    cx_px: 639.5
+    cy_px: 359.5
+    distortion: [k1, k2, p1, p2, k3]   # OpenCV plumb-bob; optional
+    depth_scale_m: 0.001          # metres per unit of a 16-bit depth PNG (also: depth_units: mm | m | 0.1mm)
+    camera_to_world:              # the hand-eye calibration
+      position_m: [0.0, -0.3, 0.55]
+      quat_xyzw: [0.96, 0.0, 0.0, 0.26]  # or matrix: a 4 x 4 homogeneous transform
+    bin:                          # optional: the bin floor's centre and yaw in the world
+      floor_centre_m: [0.0, 0.0, 0.0]
+      yaw_rad: 0.0
+
+Only the meshes given to the renderer are seen: in a scene these are the parts' exact meshes and
+the tray, never the collision boxes.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from .errors import WarpickError
 
+TOP_DOWN_XYZW = (1.0, 0.0, 0.0, 0.0)
+"""Camera-to-world rotation of a camera looking straight down, image right along world +x."""
+
+SENSOR_PROFILES = {
+    # Nominal pinhole intrinsics from the datasheets' depth fields of view (square pixels, principal
+    # point at the centre). A device's own calibration (its SDK reports it) is better: use that.
+    "realsense-d435-848x480": {"width_px": 848, "height_px": 480, "hfov_deg": 87.0, "depth_scale_m": 0.001},
+    "realsense-d435-1280x720": {"width_px": 1280, "height_px": 720, "hfov_deg": 87.0, "depth_scale_m": 0.001},
+    "realsense-d415-1280x720": {"width_px": 1280, "height_px": 720, "hfov_deg": 65.0, "depth_scale_m": 0.001},
+    "kinect-v1-640x480": {"width_px": 640, "height_px": 480, "hfov_deg": 57.0, "depth_scale_m": 0.001},
+    "orbbec-astra-640x480": {"width_px": 640, "height_px": 480, "hfov_deg": 60.0, "depth_scale_m": 0.001},
+}
+"""Ready camera profiles by name: ``profile: NAME`` in a camera file (the pose is still the user's)."""
+
+DEPTH_UNITS_M = {"m": 1.0, "mm": 0.001, "0.1mm": 0.0001, "100um": 0.0001}
+
+
+class Camera:
+    """A depth camera (:class:`OrthoCamera`, :class:`PinholeCamera`); read one with :meth:`from_file`."""
+
+    kind = ""
+
+    @staticmethod
+    def from_file(path: str | Path) -> Camera:
+        """The camera of a description file (JSON, or YAML; the module docstring); errors name the file."""
+        from ._files import read_mapping
+
+        return Camera.from_dict(read_mapping(path, what="camera description"), source=str(path))
+
+    @staticmethod
+    def from_dict(doc: dict, *, source: str = "camera description") -> Camera:
+        """The camera of a description (the file format, or ``camera.to_dict()``)."""
+        return _camera_from_doc(doc, source)
+
+    def world_to_camera(self, points_m: np.ndarray) -> np.ndarray:
+        """World points [m] [..., 3] in the camera frame (OpenCV axes) [m]."""
+        p = np.asarray(points_m, dtype=np.float64) - np.asarray(self.position_m, dtype=np.float64)
+        return p @ quat_matrix(self.rotation_xyzw)
+
+    def camera_to_world(self, points_c: np.ndarray) -> np.ndarray:
+        """Camera-frame points [m] [..., 3] in the world [m]."""
+        return np.asarray(points_c, dtype=np.float64) @ quat_matrix(self.rotation_xyzw).T + np.asarray(self.position_m)
+
+    def world_to_camera_transform(self) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """The world-to-camera transform as (position [m], quaternion [x, y, z, w])."""
+        x, y, z, w = self.rotation_xyzw
+        inverse = (-x, -y, -z, w)
+        t = -(np.asarray(self.position_m, dtype=np.float64) @ quat_matrix(self.rotation_xyzw))
+        return tuple(float(c) for c in t), inverse
+
 
 @dataclass(frozen=True)
-class OrthoCamera:
+class OrthoCamera(Camera):
     """Orthographic top-down camera: parallel rays along world -Z.
 
     The default covers a 0.25 x 0.25 m tray interior with 500 x 500 pixels of 0.5 mm, from 0.5 m
@@ -31,11 +110,13 @@ class OrthoCamera:
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.5)
     """Centre of the image plane in the world [m]; rays start there and go down."""
     kind = "orthographic"
+    rotation_xyzw = TOP_DOWN_XYZW
 
     def __post_init__(self):
         _check_size(self)
         if not self.pixel_size_m > 0:
             raise WarpickError(f"pixel_size_m must be > 0, got {self.pixel_size_m}")
+        object.__setattr__(self, "position_m", _vector3(self.position_m, "position_m"))
 
     def intrinsics(self) -> tuple[float, float, float, float]:
         return (self.pixel_size_m, 0.0, (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0)
@@ -45,21 +126,32 @@ class OrthoCamera:
         _, _, cx, cy = self.intrinsics()
         x_c = (np.asarray(u, dtype=np.float64) - cx) * self.pixel_size_m
         y_c = (np.asarray(v, dtype=np.float64) - cy) * self.pixel_size_m
-        return _camera_to_world(self.position_m, x_c, y_c, np.asarray(depth_m, dtype=np.float64))
+        x_c, y_c, z_c = np.broadcast_arrays(x_c, y_c, np.asarray(depth_m, dtype=np.float64))
+        o = self.position_m
+        return np.stack([o[0] + x_c, o[1] - y_c, o[2] - z_c], axis=-1)
 
     def world_to_pixel(self, points_m: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(u, v)`` of world points [m] (shape [..., 3]); shape [..., 2]."""
-        c = _world_to_camera(self.position_m, points_m)
+        p = np.asarray(points_m, dtype=np.float64)
         _, _, cx, cy = self.intrinsics()
-        return np.stack([c[..., 0] / self.pixel_size_m + cx, c[..., 1] / self.pixel_size_m + cy], axis=-1)
+        o = self.position_m
+        return np.stack([(p[..., 0] - o[0]) / self.pixel_size_m + cx, (o[1] - p[..., 1]) / self.pixel_size_m + cy],
+                        axis=-1)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, **asdict(self), "pose": _pose_doc(self.position_m)}
+        return {"kind": self.kind, **asdict(self), "camera_to_world": _pose_doc(self)}
 
 
 @dataclass(frozen=True)
-class PinholeCamera:
-    """Pinhole top-down camera with intrinsics in pixels (OpenCV convention)."""
+class PinholeCamera(Camera):
+    """Pinhole depth camera with intrinsics in pixels (OpenCV convention), looking down by default.
+
+    ``rotation_xyzw`` and ``position_m`` are the camera-to-world pose (the camera frame's axes
+    and optical centre in the world: the hand-eye calibration). ``distortion``: OpenCV's
+    plumb-bob coefficients ``(k1, k2, p1, p2[, k3])``; the renderer draws the ideal pinhole image
+    and refuses a distorted camera. ``depth_scale_m``: metres per unit of the sensor's 16-bit
+    depth images.
+    """
 
     width_px: int
     height_px: int
@@ -69,54 +161,328 @@ class PinholeCamera:
     cy_px: float
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.5)
     """Optical centre in the world [m]."""
+    rotation_xyzw: tuple[float, float, float, float] = TOP_DOWN_XYZW
+    """Camera-to-world rotation, a unit quaternion [x, y, z, w]."""
+    distortion: tuple[float, ...] = ()
+    depth_scale_m: float = 0.001
     kind = "pinhole"
 
     def __post_init__(self):
         _check_size(self)
+        values = (self.fx_px, self.fy_px, self.cx_px, self.cy_px)
+        if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in values):
+            raise WarpickError(f"intrinsics must be finite numbers, got fx={self.fx_px}, fy={self.fy_px}, "
+                               f"cx={self.cx_px}, cy={self.cy_px}")
         if not (self.fx_px > 0 and self.fy_px > 0):
             raise WarpickError(f"focal lengths must be > 0 px, got fx={self.fx_px}, fy={self.fy_px}")
+        object.__setattr__(self, "position_m", _vector3(self.position_m, "position_m"))
+        object.__setattr__(self, "rotation_xyzw", _unit_quaternion(self.rotation_xyzw, "rotation_xyzw"))
+        distortion = tuple(float(k) for k in self.distortion)
+        if len(distortion) not in (0, 4, 5) or not all(math.isfinite(k) for k in distortion):
+            raise WarpickError(f"distortion must be OpenCV's plumb-bob (k1, k2, p1, p2[, k3]), got {self.distortion}")
+        object.__setattr__(self, "distortion", distortion if any(distortion) else ())
+        if not (isinstance(self.depth_scale_m, (int, float)) and self.depth_scale_m > 0):
+            raise WarpickError(f"depth_scale_m must be > 0 (metres per depth unit), got {self.depth_scale_m}")
 
     @classmethod
     def from_fov(
-        cls, width_px: int, height_px: int, *, fov_x_rad: float, position_m=(0.0, 0.0, 0.5)
+        cls, width_px: int, height_px: int, *, fov_x_rad: float, position_m=(0.0, 0.0, 0.5),
+        rotation_xyzw=TOP_DOWN_XYZW, depth_scale_m: float = 0.001,
     ) -> PinholeCamera:
         """Square pixels, principal point at the image centre, horizontal field of view [rad]."""
         if not 0.0 < fov_x_rad < math.pi:
             raise WarpickError(f"fov_x_rad must be in (0, pi), got {fov_x_rad}")
         f = (width_px / 2.0) / math.tan(fov_x_rad / 2.0)
-        return cls(width_px, height_px, f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0, tuple(position_m))
+        return cls(width_px, height_px, f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0, tuple(position_m),
+                   tuple(rotation_xyzw), depth_scale_m=depth_scale_m)
+
+    @classmethod
+    def profile(cls, name: str, *, position_m=(0.0, 0.0, 0.5), rotation_xyzw=TOP_DOWN_XYZW) -> PinholeCamera:
+        """A sensor of :data:`SENSOR_PROFILES` at a pose."""
+        if name not in SENSOR_PROFILES:
+            raise WarpickError(f"unknown camera profile {name!r}; known: {', '.join(sorted(SENSOR_PROFILES))}")
+        p = SENSOR_PROFILES[name]
+        return cls.from_fov(p["width_px"], p["height_px"], fov_x_rad=math.radians(p["hfov_deg"]),
+                            position_m=position_m, rotation_xyzw=rotation_xyzw, depth_scale_m=p["depth_scale_m"])
+
+    @staticmethod
+    def looking_at(camera: PinholeCamera, target_m, *, up_world=(0.0, 1.0, 0.0)) -> PinholeCamera:
+        """``camera`` turned to look at ``target_m`` from its position, the image's top towards ``up_world``."""
+        z = np.asarray(target_m, dtype=np.float64) - np.asarray(camera.position_m)
+        z /= np.linalg.norm(z)
+        x = np.cross(z, np.asarray(up_world, dtype=np.float64))  # image x = y × z, image y (down) away from up
+        if np.linalg.norm(x) < 1e-9:
+            raise WarpickError("up_world is along the view direction; choose another up direction")
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        return replace(camera, rotation_xyzw=matrix_quat(np.column_stack([x, y, z])))
+
+    def in_bin_frame(self, bin_pose: BinPose) -> PinholeCamera:
+        """This camera with its pose in the bin's frame instead of the world's (the simulator's frame)."""
+        rotation = bin_pose.rotation().T @ quat_matrix(self.rotation_xyzw)
+        return replace(self, position_m=tuple(bin_pose.world_to_bin(self.position_m)), rotation_xyzw=matrix_quat(rotation))
 
     def intrinsics(self) -> tuple[float, float, float, float]:
         return (self.fx_px, self.fy_px, self.cx_px, self.cy_px)
 
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Camera-frame rays [..., 3] with z = 1 through pixels ``(u, v)`` (undistorted)."""
+        x = (np.asarray(u, dtype=np.float64) - self.cx_px) / self.fx_px
+        y = (np.asarray(v, dtype=np.float64) - self.cy_px) / self.fy_px
+        if self.distortion:
+            x, y = _undistort(x, y, self.distortion)
+        x, y = np.broadcast_arrays(x, y)
+        return np.stack([x, y, np.ones_like(x)], axis=-1)
+
     def pixel_to_world(self, u: np.ndarray, v: np.ndarray, depth_m: np.ndarray | float) -> np.ndarray:
-        z = np.asarray(depth_m, dtype=np.float64)
-        x_c = (np.asarray(u, dtype=np.float64) - self.cx_px) / self.fx_px * z
-        y_c = (np.asarray(v, dtype=np.float64) - self.cy_px) / self.fy_px * z
-        return _camera_to_world(self.position_m, x_c, y_c, z)
+        """World points [m] of pixels ``(u, v)`` at ``depth_m`` along the optical axis; [..., 3]."""
+        return self.camera_to_world(self.rays(u, v) * np.asarray(depth_m, dtype=np.float64)[..., None])
 
     def world_to_pixel(self, points_m: np.ndarray) -> np.ndarray:
-        c = _world_to_camera(self.position_m, points_m)
-        return np.stack(
-            [self.fx_px * c[..., 0] / c[..., 2] + self.cx_px, self.fy_px * c[..., 1] / c[..., 2] + self.cy_px], axis=-1
-        )
+        """Pixel coordinates ``(u, v)`` of world points [m] [..., 3] (distorted, as the sensor sees them)."""
+        c = self.world_to_camera(points_m)
+        x, y = c[..., 0] / c[..., 2], c[..., 1] / c[..., 2]
+        if self.distortion:
+            x, y = _distort(x, y, self.distortion)
+        return np.stack([self.fx_px * x + self.cx_px, self.fy_px * y + self.cy_px], axis=-1)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, **asdict(self), "pose": _pose_doc(self.position_m)}
+        doc = {k: v for k, v in asdict(self).items() if k not in ("position_m", "rotation_xyzw")}
+        doc["distortion"] = list(self.distortion)
+        return {"kind": self.kind, **doc, "camera_to_world": _pose_doc(self)}
 
 
-Camera = OrthoCamera | PinholeCamera
+@dataclass(frozen=True)
+class BinPose:
+    """Where the bin is in the world (the robot's frame): its floor's centre [m] and its yaw [rad].
+
+    The bin frame has its origin at the floor's centre, z up, x and y along the bin's sides: the
+    frame the simulator, the trained planner and its height map use.
+    """
+
+    floor_centre_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "floor_centre_m", _vector3(self.floor_centre_m, "bin floor_centre_m"))
+        if not (isinstance(self.yaw_rad, (int, float)) and math.isfinite(self.yaw_rad)):
+            raise WarpickError(f"bin yaw_rad must be a finite number [rad], got {self.yaw_rad!r}")
+
+    @staticmethod
+    def from_dict(doc: dict | None, *, source: str = "camera description") -> BinPose:
+        if doc is None:
+            return BinPose()
+        if not isinstance(doc, dict):
+            raise WarpickError(f"{source}: bin must be a mapping (floor_centre_m, yaw_rad), got {doc!r}")
+        unknown = sorted(set(doc) - {"floor_centre_m", "yaw_rad"})
+        if unknown:
+            raise WarpickError(f"{source}: unknown bin fields {', '.join(unknown)} (floor_centre_m, yaw_rad)")
+        try:
+            return BinPose(tuple(doc.get("floor_centre_m", (0.0, 0.0, 0.0))), float(doc.get("yaw_rad", 0.0)))
+        except (TypeError, ValueError):
+            raise WarpickError(f"{source}: bin yaw_rad must be a number, got {doc.get('yaw_rad')!r}") from None
+        except WarpickError as exc:
+            raise WarpickError(f"{source}: {exc}") from None
+
+    @staticmethod
+    def from_file(path: str | Path) -> BinPose:
+        """The ``bin`` entry of a camera description file (the bin at the world's origin when absent)."""
+        from ._files import read_mapping
+
+        return BinPose.from_dict(read_mapping(path, what="camera description").get("bin"), source=str(path))
+
+    def rotation(self) -> np.ndarray:
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def world_to_bin(self, points_m: np.ndarray) -> np.ndarray:
+        return (np.asarray(points_m, dtype=np.float64) - np.asarray(self.floor_centre_m)) @ self.rotation()
+
+    def bin_to_world(self, points_m: np.ndarray) -> np.ndarray:
+        return np.asarray(points_m, dtype=np.float64) @ self.rotation().T + np.asarray(self.floor_centre_m)
+
+    def yaw_to_world(self, yaw_rad):
+        """A gripper yaw in the bin frame as a world yaw, in [0, pi) (a parallel jaw is symmetric)."""
+        return np.mod(np.asarray(yaw_rad, dtype=np.float64) + self.yaw_rad, math.pi)
+
+    def to_dict(self) -> dict:
+        return {"floor_centre_m": list(self.floor_centre_m), "yaw_rad": self.yaw_rad}
 
 
 def camera_from_dict(doc: dict) -> Camera:
-    """Inverse of ``camera.to_dict()``."""
-    fields = {k: v for k, v in doc.items() if k not in ("kind", "pose")}
-    fields["position_m"] = tuple(fields["position_m"])
-    if doc["kind"] == OrthoCamera.kind:
-        return OrthoCamera(**fields)
-    if doc["kind"] == PinholeCamera.kind:
-        return PinholeCamera(**fields)
-    raise WarpickError(f"unknown camera kind {doc['kind']!r}")
+    """Inverse of ``camera.to_dict()`` (also reads the file format; :meth:`Camera.from_dict`)."""
+    return Camera.from_dict(doc)
+
+
+def quat_matrix(q_xyzw) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [x, y, z, w]."""
+    x, y, z, w = (float(c) for c in q_xyzw)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion [x, y, z, w] of a rotation matrix."""
+    from scipy.spatial.transform import Rotation
+
+    return tuple(float(c) for c in Rotation.from_matrix(np.asarray(r, dtype=np.float64)).as_quat())
+
+
+def _camera_from_doc(doc: dict, source: str) -> Camera:
+    if not isinstance(doc, dict):
+        raise WarpickError(f"{source}: a camera description is a mapping of fields, got {type(doc).__name__}")
+    doc = dict(doc)
+    kind = doc.pop("kind", None) or ("orthographic" if "pixel_size_m" in doc else PinholeCamera.kind)
+    doc.pop("bin", None)  # the bin's pose: BinPose.from_dict
+    doc.pop("pose", None)  # written by older versions beside position_m
+    profile = doc.pop("profile", None)
+    if profile is not None:
+        if profile not in SENSOR_PROFILES:
+            raise WarpickError(f"{source}: unknown camera profile {profile!r}; known: {', '.join(sorted(SENSOR_PROFILES))}")
+        base = PinholeCamera.profile(profile).to_dict()
+        base.pop("camera_to_world")
+        base.pop("kind")
+        doc = {**base, **doc}
+    position, rotation = _pose_from_doc(doc, source)
+    try:
+        if kind == OrthoCamera.kind:
+            size = _size(doc, source)
+            if "pixel_size_m" not in doc:
+                raise WarpickError(f"{source}: an orthographic camera needs pixel_size_m")
+            if not np.allclose(quat_matrix(rotation), quat_matrix(TOP_DOWN_XYZW), atol=1e-6):
+                raise WarpickError(f"{source}: an orthographic camera looks straight down (its rotation must be "
+                                   f"{list(TOP_DOWN_XYZW)})")
+            return OrthoCamera(*size, float(doc.pop("pixel_size_m")), position_m=position)
+        if kind != PinholeCamera.kind:
+            raise WarpickError(f"{source}: unknown camera kind {kind!r} (pinhole, orthographic)")
+        size = _size(doc, source)
+        fx, fy, cx, cy = _intrinsics(doc, source)
+        distortion = _distortion(doc.pop("distortion", ()), source)
+        scale = _depth_scale(doc, source)
+        unknown = sorted(set(doc) - {"fx_px", "fy_px", "cx_px", "cy_px", "fx", "fy", "cx", "cy", "K"})
+        if unknown:
+            raise WarpickError(f"{source}: unknown camera fields {', '.join(unknown)}")
+        return PinholeCamera(*size, fx, fy, cx, cy, position, rotation, distortion, scale)
+    except WarpickError as exc:
+        message = str(exc)
+        raise WarpickError(message if message.startswith(source) else f"{source}: {message}") from None
+
+
+def _number(doc: dict, names, source: str, what: str) -> float:
+    for name in names:
+        if name in doc:
+            value = doc.pop(name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise WarpickError(f"{source}: {name} must be a number, got {value!r}")
+            return value
+    raise WarpickError(f"{source}: missing {what} ({' or '.join(names)})")
+
+
+def _size(doc: dict, source: str) -> tuple[int, int]:
+    w = _number(doc, ("width_px", "width"), source, "the image width")
+    h = _number(doc, ("height_px", "height"), source, "the image height")
+    if w != int(w) or h != int(h):
+        raise WarpickError(f"{source}: image size must be whole pixels, got {w} x {h}")
+    return int(w), int(h)
+
+
+def _intrinsics(doc: dict, source: str) -> tuple[float, float, float, float]:
+    if "K" in doc:
+        try:
+            k = np.asarray(doc.pop("K"), dtype=np.float64).reshape(3, 3)
+        except (TypeError, ValueError):
+            raise WarpickError(f"{source}: K must be the 3 x 3 camera matrix (9 numbers)") from None
+        if not (np.isfinite(k).all() and abs(k[0, 1]) < 1e-9 and np.allclose(k[2], [0, 0, 1])):
+            raise WarpickError(f"{source}: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}")
+        return float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+    names = {"fx": ("fx_px", "fx"), "fy": ("fy_px", "fy"), "cx": ("cx_px", "cx"), "cy": ("cy_px", "cy")}
+    missing = [k for k, alts in names.items() if not any(a in doc for a in alts)]
+    if missing:
+        raise WarpickError(f"{source}: missing intrinsics {', '.join(missing)} (fx_px, fy_px, cx_px, cy_px in pixels, "
+                           "or K, or a profile)")
+    return tuple(float(_number(doc, alts, source, key)) for key, alts in names.items())
+
+
+def _distortion(value, source: str) -> tuple[float, ...]:
+    if isinstance(value, dict):
+        model = str(value.get("model", "plumb_bob")).lower()
+        if model not in ("plumb_bob", "radtan", "brown_conrady", "opencv", "none"):
+            raise WarpickError(f"{source}: distortion model {model!r} is not supported (plumb_bob: k1, k2, p1, p2, k3)")
+        value = [] if model == "none" else value.get("coefficients", [])
+    try:
+        return tuple(float(k) for k in (value or ()))
+    except (TypeError, ValueError):
+        raise WarpickError(f"{source}: distortion must be numbers (k1, k2, p1, p2[, k3]), got {value!r}") from None
+
+
+def _depth_scale(doc: dict, source: str) -> float:
+    if "depth_units" in doc:
+        units = str(doc.pop("depth_units"))
+        if units not in DEPTH_UNITS_M:
+            raise WarpickError(f"{source}: depth_units {units!r} unknown ({', '.join(DEPTH_UNITS_M)}; or depth_scale_m)")
+        return DEPTH_UNITS_M[units]
+    if "depth_scale_m" in doc:
+        return float(_number(doc, ("depth_scale_m",), source, "depth_scale_m"))
+    return 0.001
+
+
+def _pose_from_doc(doc: dict, source: str) -> tuple[tuple, tuple]:
+    """(position [m], rotation [x, y, z, w]) of ``camera_to_world`` (a rigid transform), or the
+    top-level ``position_m`` of a description written before poses were recorded."""
+    pose = doc.pop("camera_to_world", None)
+    if pose is None:
+        if "position_m" in doc:
+            return _vector3(doc.pop("position_m"), f"{source}: position_m"), TOP_DOWN_XYZW
+        raise WarpickError(f"{source}: missing camera_to_world (the camera's pose in the world: position_m and "
+                           "quat_xyzw, or a 4 x 4 matrix)")
+    if not isinstance(pose, dict):
+        raise WarpickError(f"{source}: camera_to_world must be a mapping (position_m + quat_xyzw, or matrix)")
+    if "matrix" in pose:
+        try:
+            m = np.asarray(pose["matrix"], dtype=np.float64).reshape(4, 4)
+        except (TypeError, ValueError):
+            raise WarpickError(f"{source}: camera_to_world matrix must be 4 x 4 numbers") from None
+        r = m[:3, :3]
+        if not np.isfinite(m).all() or not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
+            raise WarpickError(f"{source}: camera_to_world matrix's last row must be [0, 0, 0, 1], got {m[3].tolist()}")
+        error = float(np.abs(r.T @ r - np.eye(3)).max())
+        if error > 1e-3 or np.linalg.det(r) < 0:
+            what = "a reflection" if np.linalg.det(r) < 0 else f"off a rotation by {error:.3g}"
+            raise WarpickError(f"{source}: camera_to_world is not a rigid transform (its 3 x 3 part is {what}; "
+                               "scale or shear in a hand-eye result)")
+        return _vector3(m[:3, 3], f"{source}: camera_to_world translation"), matrix_quat(r)
+    if "position_m" not in pose or "quat_xyzw" not in pose:
+        raise WarpickError(f"{source}: camera_to_world needs position_m and quat_xyzw (or matrix)")
+    return (_vector3(pose["position_m"], f"{source}: camera_to_world position_m"),
+            _unit_quaternion(pose["quat_xyzw"], f"{source}: camera_to_world quat_xyzw"))
+
+
+def _vector3(value, name: str) -> tuple[float, float, float]:
+    try:
+        v = np.asarray(value, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise WarpickError(f"{name} must be three numbers [m], got {value!r}") from None
+    if not np.isfinite(v).all():
+        raise WarpickError(f"{name} must be finite, got {value!r}")
+    return tuple(float(c) for c in v)
+
+
+def _unit_quaternion(value, name: str) -> tuple[float, float, float, float]:
+    try:
+        q = np.asarray(value, dtype=np.float64).reshape(4)
+    except (TypeError, ValueError):
+        raise WarpickError(f"{name} must be four numbers [x, y, z, w], got {value!r}") from None
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(q).all() or abs(norm - 1.0) > 1e-3:
+        raise WarpickError(f"{name} must be a unit quaternion [x, y, z, w] (a rotation), got norm {norm:.6g}")
+    return tuple(float(c) for c in q / norm)
+
+
+def _pose_doc(camera) -> dict:
+    return {"position_m": list(camera.position_m), "quat_xyzw": list(camera.rotation_xyzw), "frame": "opencv"}
 
 
 def _check_size(camera) -> None:
@@ -126,37 +492,27 @@ def _check_size(camera) -> None:
         raise WarpickError(f"image size must be >= 1 px, got {camera.width_px} x {camera.height_px}")
 
 
-def _pose_doc(position_m) -> dict:
-    # Camera-to-world rotation of the top-down frame (x, -y, -z) as a quaternion [x, y, z, w].
-    return {"position_m": list(position_m), "quat_xyzw": [1.0, 0.0, 0.0, 0.0], "frame": "opencv"}
+def _distort(x, y, k):
+    k1, k2, p1, p2 = k[:4]
+    k3 = k[4] if len(k) > 4 else 0.0
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
 
 
-def _world_to_camera(position_m, points_m) -> np.ndarray:
-    p = np.asarray(points_m, dtype=np.float64)
-    o = np.asarray(position_m, dtype=np.float64)
-    return np.stack([p[..., 0] - o[0], o[1] - p[..., 1], o[2] - p[..., 2]], axis=-1)
-
-
-def _camera_to_world(position_m, x_c, y_c, z_c) -> np.ndarray:
-    o = np.asarray(position_m, dtype=np.float64)
-    x_c, y_c, z_c = np.broadcast_arrays(x_c, y_c, z_c)
-    return np.stack([o[0] + x_c, o[1] - y_c, o[2] - z_c], axis=-1)
-
-
-@dataclass(frozen=True)
-class DepthNoise:
-    """Optional sensor noise (off by default): Gaussian depth noise and missing pixels."""
-
-    sigma_m: float = 0.0005
-    """Standard deviation of additive depth noise [m]."""
-    dropout: float = 0.0
-    """Probability that a pixel is missing (NaN)."""
-
-    def apply(self, depth_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        out = depth_m + rng.normal(0.0, self.sigma_m, size=depth_m.shape).astype(np.float32)
-        if self.dropout > 0:
-            out[rng.random(depth_m.shape) < self.dropout] = np.nan
-        return out
+def _undistort(xd, yd, k, iterations: int = 20):
+    """Normalised undistorted coordinates of distorted ones (OpenCV's fixed-point iteration)."""
+    k1, k2, p1, p2 = k[:4]
+    k3 = k[4] if len(k) > 4 else 0.0
+    x, y = np.array(xd, dtype=np.float64), np.array(yd, dtype=np.float64)
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xd - dx) / radial, (yd - dy) / radial
+    return x, y
 
 
 class DepthRenderer:
@@ -176,6 +532,8 @@ class DepthRenderer:
     def __init__(self, camera: Camera, meshes, instance_mesh, *, instance_body=None, instance_local=None, device=None):
         from . import _warp
 
+        if getattr(camera, "distortion", ()):
+            raise WarpickError("the renderer draws ideal pinhole images: give it the camera without distortion")
         wp = _warp.init()
         self.camera = camera
         self._wp = wp
@@ -207,9 +565,11 @@ class DepthRenderer:
             self._depth = wp.empty((camera.height_px, camera.width_px), dtype=float)
             self._ids = wp.empty((camera.height_px, camera.width_px), dtype=wp.int32)
             self._no_bodies = wp.zeros(1, dtype=wp.transform)
+        position, rotation = camera.world_to_camera_transform()
+        self._world_to_camera = wp.transform(wp.vec3(*position), wp.quat(*rotation))
         self.triangle_count = len(tri_face)
 
-    def render(self, body_q=None, *, noise: DepthNoise | None = None, rng: np.random.Generator | None = None,
+    def render(self, body_q=None, *, noise=None, rng: np.random.Generator | None = None,
                ids: bool = False):
         """Depth image [m], float32 [height_px, width_px], NaN where no mesh is hit.
 
@@ -220,7 +580,7 @@ class DepthRenderer:
             body_q: body poses, a Warp array of transforms (e.g. a Newton ``State.body_q``) or
                 [body_count, 7] numpy (position + quaternion [x, y, z, w]); needed when any
                 instance sits on a body.
-            noise: optional :class:`DepthNoise`, drawn from ``rng``.
+            noise: optional :class:`~warpick.sensor.DepthNoise`, drawn from ``rng``.
         """
         wp = self._wp
         from .kernels.raycast import CAMERA_ORTHOGRAPHIC, CAMERA_PINHOLE, render_depth
@@ -240,7 +600,7 @@ class DepthRenderer:
                 dim=self.triangle_count,
                 inputs=[
                     self._vertices, self._faces, self._tri_instance, self._tri_face, self._instance_body,
-                    self._instance_local, body_q, kind, wp.vec3(*self.camera.position_m),
+                    self._instance_local, body_q, kind, self._world_to_camera,
                     wp.vec4(*self.camera.intrinsics()), 1.0e-6, write_ids,
                 ],
                 outputs=[self._depth, self._ids],

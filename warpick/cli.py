@@ -62,8 +62,23 @@ def _decompose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_sensor(path: Path | None):
+    """The pinhole camera of a camera file, in the bin's frame (``None`` without a file)."""
+    if path is None:
+        return None
+    from ._files import read_mapping
+    from .camera import BinPose, Camera, PinholeCamera
+
+    doc = read_mapping(path, what="camera description")
+    camera = Camera.from_dict(doc, source=str(path))
+    if not isinstance(camera, PinholeCamera):
+        raise WarpickError(f"{path}: --camera simulates a pinhole depth sensor; this is an {camera.kind} camera")
+    return camera.in_bin_frame(BinPose.from_dict(doc.get("bin"), source=str(path)))
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from .pick import TrialConfig
+    from .sensor import DepthNoise
     from .piles import PileConfig, summarize
     from .scene import SolverConfig
     from .proxy import Proxy
@@ -80,6 +95,7 @@ def _simulate(args: argparse.Namespace) -> int:
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
+        sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),
     ).for_parts(parts)
     if args.ray is not None:
         from .cluster import simulate_on_ray
@@ -150,6 +166,13 @@ def _inspect(args: argparse.Namespace) -> int:
     stats = [p["info"]["stats"] for s in shards for p in s.piles.values()
              if p.get("info") and p["info"].get("ok", True) and p["info"].get("stats")]
     print(_stats_line(summarize(stats)))
+    sensed = [p["info"]["sensor"] for s in shards for p in s.piles.values() if p.get("info") and p["info"].get("sensor")]
+    if sensed:
+        import numpy as np
+
+        camera = sensed[0]["camera"]
+        print(f"seen through a {camera['width_px']} x {camera['height_px']} px pinhole sensor in {len(sensed)} piles: "
+              f"median {np.median([x['filled_share'] for x in sensed]):.0%} of the bin filled (unseen)")
     if args.png is not None:
         from .viz import save_trials_picture
 
@@ -175,46 +198,68 @@ def _export(args: argparse.Namespace) -> int:
 
 def _plan(args: argparse.Namespace) -> int:
     import time
+    from dataclasses import replace
 
     import numpy as np
 
-    from .planner import STATUS, Planner
+    from .camera import BinPose, Camera, PinholeCamera
+    from .planner import Planner
 
     planner = Planner.load(args.planner)
-    depth = _read_depth(args.depth, args.depth_scale)
-    tick = time.perf_counter()
-    out = planner(depth, min_p=args.min_p, camera=args.camera)
-    ms = (time.perf_counter() - tick) * 1000
-    u, v, yaw, p = (float(x) for x in out["best"])
-    status = STATUS[int(out["status"])]
-    top_mm = float(out["top_height_m"]) * 1000
-    from .camera import OrthoCamera
+    camera, bin_pose = None, None
+    if args.camera is not None:
+        from ._files import read_mapping
 
-    size = planner.metadata["pixel_size_m"]
-    h, w = planner.metadata["image_hw_px"]
-    x_m, y_m, _ = (float(c) for c in OrthoCamera(w, h, size, position_m=(0.0, 0.0, 0.0)).pixel_to_world(u, v, 0.0))
-    result = {"status": status, "u_px": u, "v_px": v, "x_m": x_m, "y_m": y_m, "yaw_rad": yaw, "p_success": p,
-              "top_height_m": None if np.isnan(top_mm) else round(top_mm / 1000, 6),
-              "candidates": int(out["grasps"].shape[0]), "ms": round(ms, 1)}
+        doc = read_mapping(args.camera, what="camera description")
+        if "u_axis_world" in doc:  # a height map's description: checked against the planner's
+            planner.check_camera(doc, source=str(args.camera))
+        else:
+            camera = Camera.from_dict(doc, source=str(args.camera))
+            bin_pose = BinPose.from_dict(doc.get("bin"), source=str(args.camera))
+    raw = _read_depth(args.depth)
+    pinhole = isinstance(camera, PinholeCamera)
+    if pinhole and args.depth_scale is not None:
+        camera = replace(camera, depth_scale_m=args.depth_scale)
+    if not pinhole and np.issubdtype(raw.dtype, np.integer):
+        scale = 0.001 if args.depth_scale is None else args.depth_scale
+        depth = raw.astype(np.float32) * np.float32(scale)
+        depth[raw == 0] = np.nan  # 0 = no return
+        raw = depth
+    tick = time.perf_counter()
+    plan = planner.plan(raw, camera=camera, bin_pose=bin_pose, min_p=args.min_p,
+                        max_filled_share=args.max_filled_share)
+    ms = (time.perf_counter() - tick) * 1000
+    best = plan.best
+    result = {**plan.to_dict(candidates=args.json), "ms": round(ms, 1)}
     if args.json:
         import json
 
         print(json.dumps(result))
-    elif status == "empty":
-        print(f"nothing to pick: the tray is empty (the highest surface is {top_mm:.1f} mm above the floor, "
-              f"under the planner's {planner.metadata['empty_height_m'] * 1000:g} mm)  [{ms:.0f} ms]")
-    elif status == "below_min_p":
-        print(f"nothing to pick: the best grasp's p(success) {p:.3f} is below --min-p {args.min_p:g} "
-              f"(u {u:.1f} px, v {v:.1f} px, yaw {yaw:.3f} rad)  [{ms:.0f} ms]")
     else:
-        print(f"best grasp: u {u:.1f} px, v {v:.1f} px (x {x_m:+.4f} m, y {y_m:+.4f} m from the image centre), "
-              f"yaw {yaw:.3f} rad, p(success) {p:.3f}  [{result['candidates']} candidates, {ms:.0f} ms]")
+        filled = "" if plan.filled_share is None else f"; {plan.filled_share:.1%} of the bin filled"
+        if plan.status == "empty":
+            top_mm = (plan.top_height_m or 0.0) * 1000
+            print(f"nothing to pick: the tray is empty (the highest surface is {top_mm:.1f} mm above the floor, "
+                  f"under the planner's {planner.metadata['empty_height_m'] * 1000:g} mm)  [{ms:.0f} ms{filled}]")
+        elif plan.status == "unseen":
+            print(f"nothing to pick: every candidate's fingers would land where the camera saw nothing  "
+                  f"[{ms:.0f} ms{filled}]")
+        elif plan.status == "below_min_p":
+            print(f"nothing to pick: the best grasp's p(success) {best['p_success']:.3f} is below --min-p "
+                  f"{args.min_p:g} (x {best['x_m']:+.4f} m, y {best['y_m']:+.4f} m, yaw {best['yaw_rad']:.3f} rad)"
+                  f"  [{ms:.0f} ms{filled}]")
+        else:
+            print(f"best grasp: x {best['x_m']:+.4f} m, y {best['y_m']:+.4f} m, z {best['z_m']:+.4f} m (finger tips), "
+                  f"yaw {best['yaw_rad']:.3f} rad, opening {best['opening_m'] * 1000:g} mm, p(success) "
+                  f"{best['p_success']:.3f} (u {best['u_px']:.1f} px, v {best['v_px']:.1f} px)  "
+                  f"[{result['candidates']} candidates, {ms:.0f} ms{filled}]")
     if args.out is not None:
         from .viz import save_plan_picture
 
         _check_writable(args.out)
-        save_plan_picture(args.out, np.asarray(depth), out["grasps"].numpy(),
-                          opening_px=planner.metadata["opening_m"] / size)
+        save_plan_picture(args.out, plan.height_map, plan.raw["grasps"].numpy(),
+                          opening_px=planner.metadata["opening_m"] / planner.metadata["pixel_size_m"],
+                          filled=None if plan.filled_share is None else plan.filled_mask)
         if not args.json:
             print(f"wrote {args.out}")
     return 0
@@ -344,7 +389,8 @@ def _add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int | No
                         help="gripper file, YAML or JSON (default: data/grippers/default.yaml's gripper)")
 
 
-def _read_depth(path: Path, depth_scale: float):
+def _read_depth(path: Path):
+    """A depth image as stored: .npy as saved (float metres), a 16-bit PNG as its integer units."""
     import numpy as np
 
     if not path.exists():
@@ -358,14 +404,15 @@ def _read_depth(path: Path, depth_scale: float):
             raw = np.array(Image.open(path))
             if raw.dtype != np.uint16:
                 raise WarpickError(f"{path}: a depth PNG must be 16-bit (got {raw.dtype})")
-            depth = raw.astype(np.float32) * depth_scale
-            depth[raw == 0] = np.nan  # 0 = no return
+            depth = raw
         else:
             raise WarpickError(f"{path}: depth must be .npy (metres) or a 16-bit .png")
     except WarpickError:
         raise
     except Exception as exc:
         raise WarpickError(f"{path}: cannot read depth ({type(exc).__name__}: {exc})") from None
+    if np.issubdtype(depth.dtype, np.integer):
+        return depth
     return np.ascontiguousarray(depth, dtype=np.float32) if depth.dtype != np.float32 else depth
 
 
@@ -484,6 +531,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="trial contact buffer to start with: X times the settled contacts of the parts a trial "
                           "simulates (default: TrialConfig's; a full one starts the running trials over in a "
                           "larger one)")
+    sim.add_argument("--camera", type=Path, metavar="camera.json",
+                     help="render each pile through this pinhole depth sensor (its pose in the world, the file's "
+                     "bin pose placing the tray) and reproject its image into the orthographic one, holes filled as "
+                     "warpick plan --camera fills them")
+    sim.add_argument("--depth-noise", choices=["stereo", "ideal"],
+                     help="sensor noise of the depth images (stereo: noise growing with range, dropouts at edges, "
+                     "holes; of the --camera image when given)")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
     sim.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
                      help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "
@@ -521,13 +575,20 @@ def build_parser() -> argparse.ArgumentParser:
                          "the planner's empty height above the floor) or the best p(success) is below --min-p; "
                          "with --json the answer's status is grasp, empty or below_min_p.")
     pln.add_argument("planner", type=Path, help="planner.pt from warpick export")
-    pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png")
-    pln.add_argument("--depth-scale", type=float, default=0.001, help="metres per PNG unit (0.001)")
-    pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the candidates and the best grasp")
-    pln.add_argument("--json", action="store_true", help="print the best grasp as JSON")
+    pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png (sensor units; 0: no depth)")
+    pln.add_argument("--depth-scale", type=float, metavar="M", help="metres per PNG unit (default: the pinhole "
+                     "camera's depth_scale_m, else 0.001)")
+    pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the height map, the candidates and the best "
+                     "grasp (filled cells hatched)")
+    pln.add_argument("--json", action="store_true", help="print the answer as JSON: the best grasp in the world "
+                     "and every candidate ranked")
     pln.add_argument("--camera", type=Path, metavar="camera.json",
-                     help="the image's camera (kind, size, pixel size, u/v axes in the world; JSON or YAML): "
-                     "refused unless it is the planner's")
+                     help="the depth image's camera (JSON or YAML): a pinhole sensor (intrinsics or a profile, "
+                     "distortion, depth units, camera_to_world, optional bin pose), whose image is reprojected over "
+                     "the bin, or an orthographic height map's description, refused unless it is the planner's")
+    pln.add_argument("--max-filled-share", type=float, default=0.75, metavar="S",
+                     help="refuse a pinhole image that leaves more of the bin unseen than this (0.75); a candidate "
+                     "whose fingers would land on more than a quarter unseen cells is never the best")
     pln.add_argument("--min-p", type=float, default=0.0, metavar="P",
                      help="below this best p(success) answer 'nothing to pick' (0-1; default 0: always a grasp)")
     pln.set_defaults(run=_plan)

@@ -46,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .camera import BinPose, Camera, OrthoCamera
 from .errors import WarpickError
 from .features import FeatureConfig, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers, heights, surface_m
 from .model import GraspCNN, NetConfig
@@ -94,6 +95,8 @@ FORMAT = "warpick.planner"
 FORMAT_VERSION = 1
 STATUS = ("grasp", "empty", "below_min_p")
 """The planner's ``status`` codes, in order: pick ``best``; the tray is empty; the best p is below ``min_p``."""
+PLAN_STATUS = STATUS + ("unseen",)
+""":meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see."""
 
 
 @dataclass(frozen=True)
@@ -303,7 +306,7 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "floor_depth_m": features.floor_depth_m, "empty_height_m": empty_height_m, "despeckle": features.despeckle,
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
         "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
-        "depth_range_m": list(depth_range_m),
+        "depth_range_m": list(depth_range_m), "descent": descent_rule(), "reprojection": reprojection_rule(),
         "scoring": "whole_image" if planner.whole_image else "per_position", "lattice_px": planner.lattice_px,
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
@@ -313,6 +316,25 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
     }
     metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
     return planner, metadata
+
+
+def descent_rule() -> dict:
+    """The simulator's finger-tip target rule (:func:`warpick.pick.plan_descent`), for the metadata:
+    ``z = max(h - grasp_depth_m, min_tip_height_m)``, ``h`` the highest surface within
+    ``centre_radius_m`` of the grasp centre [m]."""
+    from .pick import TrialConfig
+
+    rule = TrialConfig()
+    return {"centre_radius_m": rule.centre_radius_m, "grasp_depth_m": rule.grasp_depth_m,
+            "min_tip_height_m": rule.min_tip_height_m}
+
+
+def reprojection_rule() -> dict:
+    """How a pinhole image becomes the planner's map (:func:`warpick.sensor.reproject`), for ports of
+    it (the C++ example): the depth-step rule of its surface and the hole filling."""
+    from .sensor import MAX_EDGE_PX, MIN_STEP_M
+
+    return {"max_edge_px": MAX_EDGE_PX, "min_step_m": MIN_STEP_M, "holes": "nearest seen cell (Euclidean)"}
 
 
 def planner_camera(image_hw: tuple[int, int], pixel_size_m: float) -> dict:
@@ -331,6 +353,39 @@ def export_planner(checkpoint: str | Path, out: str | Path, **kwargs) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.jit.save(scripted, str(out), _extra_files={METADATA_FILE: json.dumps(metadata, indent=1, default=str)})
     return metadata
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """A planner's answer in the world (:meth:`Planner.plan`): ``status`` (:data:`PLAN_STATUS`: pick
+    ``best`` only when it is ``grasp``), the best grasp and every candidate ranked (by p, those
+    over unseen cells last), each a dict of ``x_m, y_m`` (the grasp centre), ``z_m`` (the finger
+    tips' target height), ``yaw_rad`` (in [0, π), the jaw's closing direction from the world x
+    axis), ``opening_m``, ``p_success``, the height map's ``u_px, v_px`` and ``unseen_share`` (of
+    the open fingers' footprints); the highest surface above the floor [m]; the height map scored;
+    for a pinhole image, the shares of the bin filled and in view."""
+
+    status: str
+    best: dict
+    ranked: list
+    top_height_m: float | None
+    height_map: np.ndarray
+    filled_share: float | None
+    view_share: float | None
+    bin_pose: BinPose
+    raw: dict
+    filled_mask: np.ndarray | None = None
+    """bool [H, W]: the cells of ``height_map`` that were filled (pinhole images)."""
+
+    def to_dict(self, *, candidates: bool = True) -> dict:
+        doc = {"status": self.status, "frame": "world", **self.best,
+               "top_height_m": None if self.top_height_m is None else round(self.top_height_m, 6),
+               "filled_share": None if self.filled_share is None else round(self.filled_share, 4),
+               "view_share": None if self.view_share is None else round(self.view_share, 4),
+               "bin": self.bin_pose.to_dict(), "candidates": len(self.ranked)}
+        if candidates:
+            doc["ranked"] = self.ranked
+        return doc
 
 
 class Planner:
@@ -382,7 +437,157 @@ class Planner:
         except ValueError as exc:
             raise WarpickError(str(exc)) from None
 
-    def check_camera(self, camera: dict | str | Path) -> None:
+    def grid_camera(self) -> OrthoCamera:
+        """The orthographic top-down camera of the height map the planner reads, in the bin frame
+        (floor at z = 0, the camera ``floor_depth_m`` above it; 0.5 m when unrecorded)."""
+        h, w = self.metadata["image_hw_px"]
+        floor = self.metadata.get("floor_depth_m") or 0.5
+        return OrthoCamera(int(w), int(h), float(self.metadata["pixel_size_m"]), position_m=(0.0, 0.0, float(floor)))
+
+    def plan(self, depth, *, camera: Camera | dict | str | Path | None = None, bin_pose: BinPose | None = None,
+             min_p: float = 0.0, max_filled_share: float = 0.75, min_view_share: float = 0.95,
+             max_unseen_under_fingers: float = 0.25) -> GraspPlan:
+        """The best grasp and every candidate, ranked, in the world [m, rad].
+
+        Args:
+            depth: without ``camera``, or with the planner's own orthographic camera, the height
+                map the planner reads (float32 metres; NaN: no depth, a hole filled from the
+                nearest cell with depth and counted as unseen); with a pinhole camera, the
+                sensor's depth image (integer units of its ``depth_scale_m``, 0: no depth; or
+                float metres), reprojected over the bin (:func:`warpick.sensor.reproject`).
+            camera: a :class:`~warpick.camera.Camera`, or a camera description (dict, or a JSON /
+                YAML file, whose ``bin`` entry is the bin's pose unless ``bin_pose`` is given).
+            bin_pose: where the bin is in the world (default: the file's, else the world's origin).
+            max_filled_share: refuse an image of which more of the bin's map than this was not
+                seen (occluded, outside the view, missing depth) and had to be filled.
+            min_view_share: refuse a camera that sees less of the bin's floor than this.
+            max_unseen_under_fingers: a candidate whose open fingers would descend onto more
+                unseen (filled) cells than this share is never the best; when every candidate is
+                such, ``status`` is ``unseen``: nothing to pick from this view.
+        """
+        from .camera import PinholeCamera
+        from .sensor import bin_view_share, fill_holes, reproject, sensor_depth_m
+
+        for name, share in (("max_filled_share", max_filled_share), ("min_view_share", min_view_share),
+                            ("max_unseen_under_fingers", max_unseen_under_fingers)):
+            if not 0.0 <= share <= 1.0:
+                raise WarpickError(f"{name} must be a share in [0, 1], got {share}")
+        source = "camera description"
+        if isinstance(camera, (str, Path)):
+            from ._files import read_mapping
+
+            source, camera = str(camera), read_mapping(camera, what="camera description")
+        if isinstance(camera, dict) and "u_axis_world" in camera:  # a height map's description (check_camera)
+            self.check_camera(camera, source=source)
+            camera = None
+        if isinstance(camera, dict):
+            if bin_pose is None:
+                bin_pose = BinPose.from_dict(camera.get("bin"), source=source)
+            camera = Camera.from_dict(camera, source=source)
+        bin_pose = BinPose() if bin_pose is None else bin_pose
+        grid = self.grid_camera()
+        filled_share, view_share, filled_mask = None, None, None
+        if isinstance(camera, PinholeCamera):
+            sensor = sensor_depth_m(np.asarray(depth), camera)
+            view_share = bin_view_share(camera, grid, bin_pose=bin_pose)
+            if view_share < min_view_share:
+                raise WarpickError(f"the bin is outside the camera's view: {view_share:.0%} of its floor is inside the "
+                                   f"{camera.width_px} x {camera.height_px} image (at least {min_view_share:.0%} must "
+                                   "be; check camera_to_world and the bin pose)")
+            heights = reproject(sensor, camera, grid, bin_pose=bin_pose)
+            filled_share, filled_mask = heights.filled_share, heights.filled
+            if filled_share > max_filled_share:
+                raise WarpickError(f"{filled_share:.0%} of the bin was not seen by the camera (occluded, outside the "
+                                   f"view or without depth) and would be filled; at most {max_filled_share:.0%} may be")
+            depth = torch.from_numpy(heights.depth_m)
+        else:
+            if isinstance(camera, OrthoCamera):
+                self.check_camera({"kind": camera.kind, "width_px": camera.width_px, "height_px": camera.height_px,
+                                   "pixel_size_m": camera.pixel_size_m, "u_axis_world": [1.0, 0.0, 0.0],
+                                   "v_axis_world": [0.0, -1.0, 0.0]})
+            elif camera is not None:
+                raise WarpickError(f"camera must be a Camera, a camera description or its file, got "
+                                   f"{type(camera).__name__}")
+            # A height map's holes (NaN): unseen, filled as a reprojected image's are.
+            heights = torch.as_tensor(depth)
+            if heights.dim() == 2 and heights.dtype == torch.float32 and bool(torch.isnan(heights).any()):
+                seen = ~torch.isnan(heights).numpy()
+                filled_share, filled_mask = float(1.0 - seen.mean()), ~seen
+                if filled_share > max_filled_share:
+                    raise WarpickError(f"{filled_share:.0%} of the height map has no depth and would be filled; at "
+                                       f"most {max_filled_share:.0%} may be")
+                depth = torch.from_numpy(fill_holes(heights.numpy(), seen))
+        out = self(depth, min_p=min_p)
+        return self._grasps(out, torch.as_tensor(depth).numpy(), grid, bin_pose, filled_share, view_share,
+                            filled_mask, max_unseen_under_fingers, min_p)
+
+    def _grasps(self, out: dict, height_map: np.ndarray, grid: OrthoCamera, bin_pose: BinPose,
+                filled_share: float | None, view_share: float | None, filled_mask: np.ndarray | None,
+                max_unseen_under_fingers: float, min_p: float) -> GraspPlan:
+        """The module's answer in the world: each candidate's position, finger-tip height by the
+        simulator's descent rule (:func:`warpick.pick.plan_descent`), yaw, opening, p and the share
+        of its fingers' footprints the camera did not see; the best is the most probable of those
+        whose share is at most ``max_unseen_under_fingers``."""
+        rule = self.metadata.get("descent") or descent_rule()  # planners exported before it was recorded
+        grasps = out["grasps"].numpy().astype(np.float64)
+        floor = grid.position_m[2]
+        surface = floor - np.where(np.isnan(height_map), floor, height_map)  # heights above the floor [m]
+        radius_px = rule["centre_radius_m"] / grid.pixel_size_m
+        vv, uu = np.mgrid[0 : height_map.shape[0], 0 : height_map.shape[1]]
+        tops = {}
+        for u, v in {(float(u), float(v)) for u, v in grasps[:, :2]}:
+            r0, r1 = max(0, int(math.floor(v - radius_px))), int(math.ceil(v + radius_px)) + 1
+            c0, c1 = max(0, int(math.floor(u - radius_px))), int(math.ceil(u + radius_px)) + 1
+            near = (uu[r0:r1, c0:c1] - u) ** 2 + (vv[r0:r1, c0:c1] - v) ** 2 <= radius_px**2
+            window = surface[r0:r1, c0:c1][near]
+            tops[(u, v)] = float(window.max()) if window.size else 0.0
+        top = np.array([tops[(float(u), float(v))] for u, v in grasps[:, :2]])
+        tip = np.maximum(top - rule["grasp_depth_m"], rule["min_tip_height_m"])
+        points = grid.pixel_to_world(grasps[:, 0], grasps[:, 1], floor)
+        points[:, 2] = tip
+        world = bin_pose.bin_to_world(points)
+        yaw = bin_pose.yaw_to_world(grasps[:, 2])
+        opening = float(self.metadata["opening_m"])
+        unseen = (np.zeros(len(grasps)) if filled_mask is None
+                  else self._unseen_under_fingers(grasps, filled_mask, opening, grid.pixel_size_m))
+        eligible = unseen <= max_unseen_under_fingers
+        order = np.lexsort((-grasps[:, 3], ~eligible))  # the eligible first, each part by p
+        ranked = [{"x_m": round(float(world[k, 0]), 6), "y_m": round(float(world[k, 1]), 6),
+                   "z_m": round(float(world[k, 2]), 6), "yaw_rad": round(float(yaw[k]), 6), "opening_m": opening,
+                   "p_success": round(float(grasps[k, 3]), 6), "u_px": float(grasps[k, 0]), "v_px": float(grasps[k, 1]),
+                   "unseen_share": round(float(unseen[k]), 4)}
+                  for k in order]
+        top_height = float(out["top_height_m"])
+        status = STATUS[int(out["status"])]
+        if status == "grasp" and not eligible.any():
+            status = "unseen"
+        elif status == "grasp" and ranked[0]["p_success"] < min_p:
+            status = "below_min_p"
+        return GraspPlan(status=status, best=ranked[0], ranked=ranked,
+                         top_height_m=None if math.isnan(top_height) else top_height, height_map=height_map,
+                         filled_share=filled_share, view_share=view_share, bin_pose=bin_pose, raw=out,
+                         filled_mask=filled_mask)
+
+    def _unseen_under_fingers(self, grasps: np.ndarray, filled: np.ndarray, opening_m: float,
+                              pixel_m: float) -> np.ndarray:
+        """Share of each candidate's two open fingers' footprints [m] over filled cells ([N])."""
+        gripper = self.metadata["gripper"]
+        thickness, width = float(gripper["finger_thickness_m"]), float(gripper["finger_width_m"])
+        along = np.linspace(opening_m / 2, opening_m / 2 + thickness, 4)
+        across = np.linspace(-width / 2, width / 2, 7)
+        a, c = np.meshgrid(np.concatenate([along, -along]), across)
+        a, c = a.ravel(), c.ravel()  # gripper frame: along the closing axis, across it [m]
+        u, v, yaw = grasps[:, :1], grasps[:, 1:2], grasps[:, 2:3]
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        # World x along the image's u, world y against v.
+        cols = np.rint(u + (a * cos - c * sin) / pixel_m).astype(np.int64)
+        rows = np.rint(v - (a * sin + c * cos) / pixel_m).astype(np.int64)
+        inside = (cols >= 0) & (cols < filled.shape[1]) & (rows >= 0) & (rows < filled.shape[0])
+        hit = np.where(inside, filled[np.clip(rows, 0, filled.shape[0] - 1), np.clip(cols, 0, filled.shape[1] - 1)],
+                       False)
+        return hit.mean(axis=1)
+
+    def check_camera(self, camera: dict | str | Path, *, source: str | None = None) -> None:
         """Refuse an image whose camera description differs from the one the planner reads.
 
         The description (a dict, or a JSON / YAML file of one) states ``kind`` (``orthographic``),
@@ -391,7 +596,7 @@ class Planner:
         tell (an image flipped, transposed or of another pixel size scores, wrongly). The error
         names the field and, for the axes, the fix.
         """
-        source = "the camera description"
+        source = source or "the camera description"
         if not isinstance(camera, dict):
             source = str(camera)
             from ._files import read_mapping

@@ -18,13 +18,13 @@ from __future__ import annotations
 import signal
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .camera import DepthNoise, OrthoCamera
+from .camera import OrthoCamera, PinholeCamera
 from .errors import WarpickError
 from .log import PARTIAL_SUFFIX, partial_path
 from .mesh import Part
@@ -32,6 +32,7 @@ from .pick import TrialConfig, TrialResult
 from .gripper import Gripper
 from .piles import PileConfig
 from .scene import SolverConfig
+from .sensor import DepthNoise
 from .tray import Tray
 
 
@@ -63,6 +64,12 @@ class SimulateConfig:
     position_noise_m: float = 0.005
     random_share: float = 0.0
     depth_noise: DepthNoise | None = None
+    """Noise of the depth images: of the sensor's image with ``sensor``, else of the orthographic one."""
+    sensor: PinholeCamera | None = None
+    """A depth sensor in the bin frame (tray floor's centre at the origin): each pile is rendered through it,
+    its image made noisy (``depth_noise``) and reprojected into the orthographic image
+    (:func:`warpick.sensor.reproject`, holes filled), so the training images have its view, its
+    occlusions and its holes. Its distortion is not simulated."""
     tray: Tray = Tray()
     gripper: Gripper = Gripper()
     solver: SolverConfig = SolverConfig()
@@ -71,7 +78,6 @@ class SimulateConfig:
 
     def for_parts(self, parts: Sequence[Part]) -> SimulateConfig:
         """This config with its part count fixed: ``counts``, ``part_count``, or from the fill level."""
-        from dataclasses import replace
 
         from .piles import count_for_fill
 
@@ -369,6 +375,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
     renderer = scene.depth_renderer(camera)
+    sensor_renderer = None if config.sensor is None else scene.depth_renderer(replace(config.sensor, distortion=()))
     statistics = PileStatistics(scene, config=config.pile)
     metadata = {
         "config": config.to_dict(),
@@ -421,9 +428,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                         grasps.append([])
                         continue
                     tick = time.perf_counter()
-                    depth = renderer.render(pile.poses)
-                    if config.depth_noise is not None:
-                        depth = config.depth_noise.apply(depth, np.random.default_rng([config.seed, batch[w], 2]))
+                    depth, seen = _pile_depth(pile, renderer, sensor_renderer, camera, config,
+                                              np.random.default_rng([config.seed, batch[w], 2]))
                     points.append(heights_from_depth(depth, camera))
                     report.timings_s["render"] += time.perf_counter() - tick
                     if logged:
@@ -436,7 +442,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                                                     position_noise_m=config.position_noise_m,
                                                     random_share=config.random_share))
                         unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
-                                        "info": _pile_info(pile, scene, camera, config, stats)}
+                                        "info": {**_pile_info(pile, scene, camera, config, stats), **seen}}
                         if not grasps[w]:
                             write(w)
                     else:
@@ -464,6 +470,25 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 write(w)
             writer.close(complete=False)
     return report
+
+
+def _pile_depth(pile, renderer, sensor_renderer, camera: OrthoCamera, config: SimulateConfig,
+                rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+    """A settled pile's orthographic depth image [m], through the sensor when there is one, and
+    what the pile's info records of the sensor's view."""
+    if sensor_renderer is None:
+        depth = renderer.render(pile.poses)
+        if config.depth_noise is not None:
+            depth = config.depth_noise.apply(depth, rng)
+        return depth, {}
+    from .sensor import reproject
+
+    image = sensor_renderer.render(pile.poses)
+    if config.depth_noise is not None:
+        image = config.depth_noise.apply(image, rng)
+    heights = reproject(image, sensor_renderer.camera, camera)
+    return heights.depth_m, {"sensor": {"camera": config.sensor.to_dict(), "filled_share": heights.filled_share,
+                                        "view_share": heights.view_share}}
 
 
 def _pile_info(pile, scene, camera, config: SimulateConfig, stats: dict | None = None) -> dict:

@@ -127,12 +127,18 @@ def save_confusion_picture(path: str | Path, ours: dict, paper: dict) -> Path:
     return _save(fig, path)
 
 
-def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray, *, opening_px: float) -> Path:
-    """Depth with every candidate's segment coloured by p(success): above 0.9 yellow, the best red."""
+def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray, *, opening_px: float,
+                      filled: np.ndarray | None = None) -> Path:
+    """Depth with every candidate's segment coloured by p(success): above 0.9 yellow, the best red;
+    ``filled`` (bool, the image's shape): cells the camera did not see, tinted blue."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 6))
     image = ax.imshow(depth_m, cmap="gray_r")
     fig.colorbar(image, ax=ax, label="depth [m]")
+    if filled is not None and filled.any():
+        overlay = np.zeros((*filled.shape, 4))
+        overlay[filled] = (0.2, 0.4, 1.0, 0.45)
+        ax.imshow(overlay, interpolation="nearest")
     cmap = plt.get_cmap("cool")
     best = int(np.argmax(grasps[:, 3]))
     for k in np.argsort(grasps[:, 3]):  # best drawn last

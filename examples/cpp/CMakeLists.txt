@@ -1,6 +1,6 @@
 # Build:  cmake -S examples/cpp -B build/cpp -DCMAKE_PREFIX_PATH="$(python -c 'import torch; print(torch.utils.cmake_prefix_path)')"
 #         cmake --build build/cpp
-# Run:    build/cpp/plan_grasp planner.pt depth.npy
+# Run:    build/cpp/plan_grasp planner.pt depth.npy [min_p] [--camera camera.json]
 cmake_minimum_required(VERSION 3.18)
 project(warpick_plan_grasp CXX)
 set(CMAKE_CXX_STANDARD 17)
