@@ -208,9 +208,9 @@ def reproject(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, *,
     if depth.shape != (camera.height_px, camera.width_px):
         raise WarpickError(f"the depth image is {depth.shape[1]} x {depth.shape[0]} px but the camera's intrinsics "
                            f"are for {camera.width_px} x {camera.height_px} px")
-    points, faces = surface_mesh(depth, camera, grid, bin_pose=bin_pose, max_edge_px=max_edge_px)
+    *columns, faces = _surface(depth, camera, grid, bin_pose, max_edge_px, MIN_STEP_M)
     view_share, gap = _view(camera, grid, bin_pose)
-    cells = _draw_top_down(points, faces, grid, device)
+    cells = _draw_top_down(columns, faces, grid, device)
     seen = np.isfinite(cells)
     if not seen.any():
         raise WarpickError("no depth pixel falls over the bin: is the bin in the camera's view? "
@@ -237,21 +237,33 @@ def surface_mesh(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, 
     column and row [cells], depth below the map's camera [m]) of the pixels in the image's window
     over the map, and the triangles (int32 [F, 3]) of its 2 × 2 pixel blocks, but for those with a
     pixel without depth or an edge longer than ``max_edge_px`` pixel footprints and ``min_step_m``."""
+    *columns, faces = _surface(np.asarray(depth_m, dtype=np.float32), camera, grid, bin_pose, max_edge_px, min_step_m)
+    return np.stack([c.ravel() for c in columns], axis=1), faces
+
+
+def _surface(depth_m, camera, grid, bin_pose, max_edge_px, min_step_m) -> tuple:
+    """:func:`surface_mesh` as the vertices' columns, rows and depths (three float32 [h, w] of the
+    window) and the triangles."""
     (ru, rv, rd), (c0, r0, b0) = _rays_in_bin(camera, bin_pose, grid)
     h, w = depth_m.shape
-    z = depth_m.ravel()
-    valid = np.isfinite(z) & (z > 0)
-    z = np.where(valid, z, np.float32(0.0))
-    col, row = ru * z, rv * z
-    col += c0
-    row += r0
-    over = (valid & (col >= -1) & (col <= grid.width_px) & (row >= -1) & (row <= grid.height_px)).reshape(h, w)
-    rows, cols = np.flatnonzero(over.any(axis=1)), np.flatnonzero(over.any(axis=0))
+    # The image's window over the map: found on every 4th pixel, widened by 4 pixels.
+    k = 4
+    zs = depth_m[::k, ::k]
+    over = np.isfinite(zs) & (zs > 0)
+    zs = np.where(over, zs, np.float32(0.0))
+    cs = ru.reshape(h, w)[::k, ::k] * zs + c0
+    rs = rv.reshape(h, w)[::k, ::k] * zs + r0
+    over &= (cs >= -1) & (cs <= grid.width_px) & (rs >= -1) & (rs <= grid.height_px)
+    rows, cols = np.flatnonzero(over.any(axis=1)) * k, np.flatnonzero(over.any(axis=0)) * k
     if len(rows) == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
-    window = (slice(max(rows[0] - 1, 0), min(rows[-1] + 2, h)), slice(max(cols[0] - 1, 0), min(cols[-1] + 2, w)))
-    cc, rr = col.reshape(h, w)[window], row.reshape(h, w)[window]
-    ok, zz = valid.reshape(h, w)[window], z.reshape(h, w)[window]
+        empty = np.zeros((0, 0), np.float32)
+        return empty, empty, empty, np.zeros((0, 3), np.int32)
+    window = (slice(max(rows[0] - k, 0), min(rows[-1] + k + 1, h)), slice(max(cols[0] - k, 0), min(cols[-1] + k + 1, w)))
+    zz = depth_m[window]
+    ok = np.isfinite(zz) & (zz > 0)
+    zz = np.where(ok, zz, np.float32(0.0))
+    cc = ru.reshape(h, w)[window] * zz + c0
+    rr = rv.reshape(h, w)[window] * zz + r0
     bb = rd.reshape(h, w)[window] * zz + b0  # depth below the map's camera (the kernel drops <= 0)
     s2 = np.float32(grid.pixel_size_m ** 2)
 
@@ -265,17 +277,19 @@ def surface_mesh(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, 
     shared = ok[b] & ok[c] & (bc <= limit)
     first = shared & ok[a] & (ab <= limit) & (ac <= limit)
     second = shared & ok[d] & (bd <= limit) & (cd <= limit)
-    ww = zz.shape[1]
-    blocks_first, blocks_second = np.flatnonzero(first), np.flatnonzero(second)
+    ww = np.int32(zz.shape[1])
+    blocks_first, blocks_second = np.flatnonzero(first).astype(np.int32), np.flatnonzero(second).astype(np.int32)
     ia = (blocks_first // (ww - 1)) * ww + blocks_first % (ww - 1)
     ib = (blocks_second // (ww - 1)) * ww + blocks_second % (ww - 1) + 1
-    faces = np.concatenate([np.stack([ia, ia + 1, ia + ww], axis=1), np.stack([ib, ib + ww, ib + ww - 1], axis=1)])
-    vertices = np.stack([cc.ravel(), rr.ravel(), bb.ravel()], axis=1)
-    return vertices, faces.astype(np.int32)
+    faces = np.empty((len(ia) + len(ib), 3), dtype=np.int32)
+    faces[: len(ia), 0], faces[: len(ia), 1], faces[: len(ia), 2] = ia, ia + 1, ia + ww
+    faces[len(ia) :, 0], faces[len(ia) :, 1], faces[len(ia) :, 2] = ib, ib + ww, ib + ww - 1
+    return cc, rr, bb, faces
 
 
-def _draw_top_down(vertices: np.ndarray, faces: np.ndarray, grid: OrthoCamera, device) -> np.ndarray:
-    """Depth [m] of a mesh in the map's coordinates (:func:`surface_mesh`), NaN where no triangle is."""
+def _draw_top_down(columns, faces: np.ndarray, grid: OrthoCamera, device) -> np.ndarray:
+    """Depth [m] of a mesh in the map's coordinates (its vertices' columns, rows and depths below the
+    map's camera: :func:`_surface`), NaN where no triangle is."""
     if len(faces) == 0:
         return np.full((grid.height_px, grid.width_px), np.nan, dtype=np.float32)
     from . import _warp
@@ -285,7 +299,7 @@ def _draw_top_down(vertices: np.ndarray, faces: np.ndarray, grid: OrthoCamera, d
     with wp.ScopedDevice(wp.get_device(device)):
         depth = wp.full((grid.height_px, grid.width_px), np.inf, dtype=float)
         wp.launch(draw_height_triangles, dim=len(faces),
-                  inputs=[*(wp.array(np.ascontiguousarray(vertices[:, k]), dtype=float) for k in range(3)),
+                  inputs=[*(wp.array(np.ascontiguousarray(c, dtype=np.float32).ravel(), dtype=float) for c in columns),
                           wp.array(faces, dtype=wp.int32, ndim=2)], outputs=[depth])
         cells = depth.numpy()
     return np.where(np.isfinite(cells), cells, np.nan).astype(np.float32)
