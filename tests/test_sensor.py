@@ -265,6 +265,8 @@ def test_the_planner_answers_the_same_grasp_from_an_oblique_camera(bin_scene, pl
     plan = planner.plan(image, camera=_in_world(camera, BIN), bin_pose=BIN)
     assert plan.status == reference.status == "grasp" and 0.0 < plan.filled_share < 0.5
     assert plan.best["unseen_share"] <= 0.25 and max(c["unseen_share"] for c in plan.ranked) > 0.25
+    u, v, yaw, p = plan.raw["grasps"][plan.best_index].tolist()
+    assert (u, v, p) == pytest.approx((plan.best["u_px"], plan.best["v_px"], plan.best["p_success"]), abs=1e-6)
     a, b = reference.best, plan.best
     assert math.hypot(a["x_m"] - b["x_m"], a["y_m"] - b["y_m"]) <= 0.003 and a["yaw_rad"] == b["yaw_rad"]
     part = ids[round(a["v_px"]), round(a["u_px"])]

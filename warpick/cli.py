@@ -259,7 +259,7 @@ def _plan(args: argparse.Namespace) -> int:
         _check_writable(args.out)
         save_plan_picture(args.out, plan.height_map, plan.raw["grasps"].numpy(),
                           opening_px=planner.metadata["opening_m"] / planner.metadata["pixel_size_m"],
-                          filled=None if plan.filled_share is None else plan.filled_mask)
+                          filled=plan.filled_mask, best=plan.best_index)
         if not args.json:
             print(f"wrote {args.out}")
     return 0

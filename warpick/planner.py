@@ -376,6 +376,8 @@ class GraspPlan:
     raw: dict
     filled_mask: np.ndarray | None = None
     """bool [H, W]: the cells of ``height_map`` that were filled (pinhole images)."""
+    best_index: int = 0
+    """Which row of ``raw["grasps"]`` the best is."""
 
     def to_dict(self, *, candidates: bool = True) -> dict:
         doc = {"status": self.status, "frame": "world", **self.best,
@@ -566,7 +568,7 @@ class Planner:
         return GraspPlan(status=status, best=ranked[0], ranked=ranked,
                          top_height_m=None if math.isnan(top_height) else top_height, height_map=height_map,
                          filled_share=filled_share, view_share=view_share, bin_pose=bin_pose, raw=out,
-                         filled_mask=filled_mask)
+                         filled_mask=filled_mask, best_index=int(order[0]))
 
     def _unseen_under_fingers(self, grasps: np.ndarray, filled: np.ndarray, opening_m: float,
                               pixel_m: float) -> np.ndarray:

@@ -128,9 +128,10 @@ def save_confusion_picture(path: str | Path, ours: dict, paper: dict) -> Path:
 
 
 def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray, *, opening_px: float,
-                      filled: np.ndarray | None = None) -> Path:
-    """Depth with every candidate's segment coloured by p(success): above 0.9 yellow, the best red;
-    ``filled`` (bool, the image's shape): cells the camera did not see, tinted blue."""
+                      filled: np.ndarray | None = None, best: int | None = None) -> Path:
+    """Depth with every candidate's segment coloured by p(success): above 0.9 yellow, the best
+    (``best``, a row of ``grasps``; default the most probable) red; ``filled`` (bool, the image's
+    shape): cells the camera did not see, tinted blue."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 6))
     image = ax.imshow(depth_m, cmap="gray_r")
@@ -140,8 +141,8 @@ def save_plan_picture(path: str | Path, depth_m: np.ndarray, grasps: np.ndarray,
         overlay[filled] = (0.2, 0.4, 1.0, 0.45)
         ax.imshow(overlay, interpolation="nearest")
     cmap = plt.get_cmap("cool")
-    best = int(np.argmax(grasps[:, 3]))
-    for k in np.argsort(grasps[:, 3]):  # best drawn last
+    best = int(np.argmax(grasps[:, 3])) if best is None else int(best)
+    for k in [*(k for k in np.argsort(grasps[:, 3]) if k != best), best]:  # the best drawn last
         u, v, yaw, p = grasps[k]
         du, dv = np.cos(-yaw) * opening_px / 2, np.sin(-yaw) * opening_px / 2  # image angle = -yaw
         colour = "red" if k == best else ("yellow" if p > 0.9 else cmap(float(p)))
