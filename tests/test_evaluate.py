@@ -16,10 +16,10 @@ from warpick.camera import OrthoCamera
 from warpick.cli import main
 from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
-from warpick.experiments import unrealistic_grips
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.pick import heights_from_depth
+from warpick.replay import unrealistic_grips
 from warpick.tray import Tray
 
 
@@ -197,7 +197,7 @@ def test_bad_evaluation_input_is_named(tmp_path, capsys):
 def test_replay_with_the_exact_shape_repeats_a_grasp_from_the_same_pose():
     from scipy.spatial.transform import Rotation
 
-    from warpick.experiments import replay
+    from warpick.replay import replay
     from warpick.piles import settle
     from warpick.scene import Scene
 
@@ -219,3 +219,21 @@ def test_report_needs_results(tmp_path, capsys):
     assert "no experiment results in" in capsys.readouterr().err
     assert main(["experiment", "--out", str(tmp_path)]) == 2
     assert "name an experiment (or all), or give --report" in capsys.readouterr().err
+
+
+def test_the_experiments_networks_come_from_the_bundled_configs(tmp_path):
+    from dataclasses import replace
+
+    from warpick.experiments import SIZES, Context
+    from warpick.train import training_config
+
+    for network in ("cpu-small", "paper"):
+        ctx = Context(tmp_path, replace(SIZES["quick"], network=network), progress=False, seed=3)
+        config = ctx.train_config(["a.mcap"], ["b.mcap"], epochs=2, test_per_class=None)
+        bundled = training_config(network)
+        assert config["model"] == bundled["model"] and config["seed_everything"] == 3
+        assert config["data"] == {**bundled["data"], "paths": ["a.mcap"], "test_paths": ["b.mcap"],
+                                  "test_per_class": None, "seed": 3}
+        assert config["trainer"]["max_epochs"] == 2 and config["trainer"]["logger"] is False
+    with pytest.raises(WarpickError, match="no training configuration 'tiny'; bundled: cpu-small, demo, paper"):
+        training_config("tiny")

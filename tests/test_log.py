@@ -146,3 +146,26 @@ def test_signals(tmp_path, sig, finished):
     shard = read_shard(path if finished else partial_path(path))
     assert shard.truncated is (not finished)
     assert len(shard.trials) >= 1000 and "p" in shard.piles
+
+
+def test_mix_shards_takes_each_tray_from_one_run(tmp_path):
+    """A seeded share of the trays from the box run, the rest from the exact run, trials with their tray."""
+    from warpick.log import ShardWriter, mix_shards, read_shard
+
+    runs = {}
+    for name in ("box", "exact"):
+        path = tmp_path / f"{name}.mcap"
+        with ShardWriter(path, metadata={"run": name}) as writer:
+            for k in range(10):
+                writer.write_pile(f"p{k}", np.full((4, 4), 0.5 if name == "box" else 0.4, np.float32),
+                                  {"pile_id": f"p{k}", "source": name}, time_ns=k)
+                writer.write_trial({"pile_id": f"p{k}", "trial_index": 0, "source": name, "success": name == "box"},
+                                   time_ns=k)
+        runs[name] = [path]
+    mixed = read_shard(mix_shards(runs["box"], runs["exact"], 0.3, tmp_path / "mixed.mcap", seed=0))
+    sources = {pid: pile["info"]["source"] for pid, pile in mixed.piles.items()}
+    assert len(sources) == 10 and sum(s == "box" for s in sources.values()) == 3
+    assert all(t["source"] == sources[t["pile_id"]] for t in mixed.trials) and len(mixed.trials) == 10
+    assert all(pile["depth"][0, 0] == np.float32(0.5 if sources[pid] == "box" else 0.4) for pid, pile in mixed.piles.items())
+    again = read_shard(mix_shards(runs["box"], runs["exact"], 0.3, tmp_path / "again.mcap", seed=0))
+    assert {pid: p["info"]["source"] for pid, p in again.piles.items()} == sources

@@ -335,3 +335,26 @@ def test_warpick_train_bad_input_is_one_line_and_status_2(tmp_path, capsys, case
     expected = {"no files": "no MCAP files given", "no match": "no files match", "not mcap": "junk.mcap: not a warpick",
                 "one class": "only successes", "missing checkpoint": "absent.ckpt: file not found"}[case]
     assert len(err) == 1 and err[0].startswith("warpick-train: error: ") and expected in err[0]
+
+
+def test_cnn_scores_of_trial_records_are_the_planners_scores(tmp_path):
+    """cnn_scores (the experiments' score of a logged trial) = the exported planner's p at that candidate."""
+    import torch
+
+    from warpick.planner import Planner, export_planner
+    from warpick.train import GraspModule, cnn_scores
+
+    from test_planner import FEATURES, NET, _depth, _save_checkpoint
+
+    checkpoint = _save_checkpoint(tmp_path / "m.ckpt", NET, FEATURES)
+    export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64))
+    module = GraspModule(**{k: v for k, v in NET.to_dict().items()}).eval()
+    saved = torch.load(checkpoint, weights_only=False)
+    module.net.load_state_dict({k[len("net."):]: v for k, v in saved["state_dict"].items()})
+    module.features = FEATURES
+    depth = _depth()
+    grasps = Planner.load(tmp_path / "p.pt")(depth)["grasps"].numpy()
+    picked = grasps[:: 37]
+    records = [({"u_px": float(u), "v_px": float(v), "yaw_rad": float(yaw), "opening_m": 0.05}, depth.numpy())
+               for u, v, yaw, _ in picked]
+    np.testing.assert_allclose(cnn_scores(module, records), picked[:, 3], atol=1e-5)

@@ -55,6 +55,8 @@ class Sizes:
     loop_attempts: int = 12
     single_trays: int = 40
     single_epochs: int = 8
+    network: str = "cpu-small"
+    """The training configuration of every model (``configs/NAME.yaml``)."""
 
 
 SIZES = {
@@ -119,25 +121,28 @@ class Context:
     def dataset_report(self, paths: list[Path]) -> dict:
         return json.loads((paths[0].parent / "done.json").read_text())
 
-    def train(self, name: str, train_paths, test_paths, *, epochs: int, test_per_class: int | None) -> dict:
-        """Train the CPU-small CNN (``warpick-train fit``), test it on ``test_paths``; reused when done."""
-        from .model import CPU_SMALL
+    def train_config(self, train_paths, test_paths, *, epochs: int, test_per_class: int | None) -> dict:
+        """The ``warpick-train fit`` configuration of a model: ``configs/{sizes.network}.yaml``, its
+        model and data settings kept, the run's own (seed, paths, epochs, one best checkpoint, no
+        logger) over it."""
+        from .train import training_config
 
-        net = CPU_SMALL
-        config = {
-            "seed_everything": self.seed,
-            "trainer": {"max_epochs": epochs, "accelerator": "cpu", "devices": 1, "logger": False,
-                        "enable_progress_bar": self.progress, "log_every_n_steps": 10,
-                        "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                                       "init_args": {"monitor": "val/f1", "mode": "max", "save_top_k": 1,
-                                                     "filename": "best"}}]},
-            "model": {"kernels": list(net.kernels), "strides": list(net.strides), "paddings": list(net.paddings),
-                      "channels": list(net.channels), "fc": net.fc, "dropout": net.dropout, "lr": 1e-3,
-                      "optimizer": "adam", "scheduler": "cosine"},
-            "data": {"paths": [str(p) for p in train_paths], "test_paths": [str(p) for p in test_paths],
-                     "test_per_class": test_per_class, "batch_size": 64, "val_fraction": 0.1, "balance": "subsample",
-                     "augment": 4, "crop_px": 250, "input_px": net.input_px, "seed": self.seed},
-        }
+        config = training_config(self.sizes.network)
+        config["seed_everything"] = self.seed
+        config["trainer"] = {**config.get("trainer", {}), "max_epochs": epochs, "logger": False,
+                             "enable_progress_bar": self.progress,
+                             "callbacks": [{"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                                            "init_args": {"monitor": "val/f1", "mode": "max", "save_top_k": 1,
+                                                          "filename": "best"}}]}
+        config["trainer"].pop("default_root_dir", None)
+        config["data"] = {**config.get("data", {}), "paths": [str(p) for p in train_paths],
+                          "test_paths": [str(p) for p in test_paths], "test_per_class": test_per_class,
+                          "seed": self.seed}
+        return config
+
+    def train(self, name: str, train_paths, test_paths, *, epochs: int, test_per_class: int | None) -> dict:
+        """Train a model (:meth:`train_config`), test it on ``test_paths``; reused when done."""
+        config = self.train_config(train_paths, test_paths, epochs=epochs, test_per_class=test_per_class)
         # The key leaves out whether bars are shown (kept at True, as the first runs hashed it).
         folder = self.work / f"{name}-{_key({**config, 'trainer': {**config['trainer'], 'enable_progress_bar': True}})}"
         done = folder / "done.json"
@@ -147,7 +152,7 @@ class Context:
         folder.mkdir(parents=True, exist_ok=True)
         config["trainer"]["default_root_dir"] = str(folder)
         (folder / "config.yaml").write_text(json.dumps(config, indent=1))  # JSON is YAML
-        self.say(f"{name}: training the CPU-small CNN for {epochs} epochs")
+        self.say(f"{name}: training the {self.sizes.network} CNN for {epochs} epochs")
         from .train import run_cli
 
         tick = time.perf_counter()
@@ -160,7 +165,7 @@ class Context:
         dm = cli.datamodule
         result = {"checkpoint": best, "train_wall_s": round(wall_s, 1), "table": table, "epochs": epochs,
                   "train_trials": int(len(dm.train_indices)), "val_trials": int(len(dm.val_indices)),
-                  "test_trials": int(len(dm.test_indices)), "augment": 4}
+                  "test_trials": int(len(dm.test_indices)), "augment": config["data"].get("augment")}
         done.write_text(json.dumps(result, indent=1))
         return result
 
@@ -267,80 +272,10 @@ def table2(ctx: Context) -> dict:
 # --- 3. the approximation analysis (a) ----------------------------------------------------------
 
 
-def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
-                      samples: int = 20000) -> list[tuple[dict, np.ndarray]]:
-    """Successful trials whose fingers stopped wider than the exact part is along the closing line.
-
-    For each success, the exact mesh (at the settled pose) is sampled, and its width along the
-    closing axis is measured over the points inside the finger's width and below the surface
-    by the descent depth; a grip opening more than ``tolerance_m`` wider than that means the
-    fingers closed on box volume the part lacks. Returns (grip record, the pile's depth [m]).
-    """
-    from scipy.spatial.transform import Rotation
-
-    from .log import read_shards
-
-    out = []
-    for shard in read_shards(shards):
-        for t in shard.trials:
-            if not t["success"]:
-                continue
-            info = shard.piles[t["pile_id"]]["info"]
-            (part,) = info["parts"]  # isolated: one part per tray
-            mesh = parts_by_name[part["name"]].mesh
-            points = mesh.sample(samples, seed=int(t["trial_index"]))
-            world = Rotation.from_quat(part["quat_xyzw"]).apply(points) + part["position_m"]
-            c, s_ = np.cos(t["yaw_rad"]), np.sin(t["yaw_rad"])
-            d = world[:, :2] - [t["x_m"], t["y_m"]]
-            along, across = d[:, 0] * c + d[:, 1] * s_, -d[:, 0] * s_ + d[:, 1] * c
-            gripped = (np.abs(across) <= 0.01) & (world[:, 2] >= t["z_stop_m"])
-            width = float(np.ptp(along[gripped])) if gripped.sum() > 1 else 0.0
-            record = {k: t[k] for k in ("pile_id", "trial_index", "x_m", "y_m", "u_px", "v_px", "yaw_rad", "opening_m",
-                                        "grip_opening_m")}
-            record.update(part=part["name"], exact_width_m=width, unrealistic=t["grip_opening_m"] - width > tolerance_m,
-                          pose=[*part["position_m"], *part["quat_xyzw"]], camera=info["camera"])
-            out.append((record, shard.piles[t["pile_id"]]["depth"]))
-    return out
-
-
-def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "reference", worlds: int = 32,
-           gripper=None) -> list[bool]:
-    """Run each grip's grasp again on its tray with the part's ``proxy`` geometry (by default the
-    exact shape's fine decomposition), from the same pose and depth image, with ``gripper`` (a
-    :class:`~warpick.gripper.Gripper`, default the default one): did it succeed?"""
-    from .gripper import Gripper
-    from .camera import camera_from_dict
-    from .pick import Grasp, TrialRunner, heights_from_depth
-    from .piles import Pile
-    from .scene import Scene
-
-    if not grips:
-        return []
-    n = min(worlds, len(grips))
-    scene = Scene([part], part_count=1, worlds=n, proxy=proxy, gripper=Gripper() if gripper is None else gripper)
-    runner = TrialRunner(scene)
-    out: list[bool] = []
-    for start in range(0, len(grips), n):
-        batch = grips[start : start + n]
-        piles, grasps, points = [], [], []
-        for w in range(n):
-            if w < len(batch):
-                g, depth = batch[w]
-                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.array([g["pose"]], dtype=float)))
-                grasps.append(Grasp(g["x_m"], g["y_m"], g["yaw_rad"], g["opening_m"]))
-                points.append(heights_from_depth(depth, camera_from_dict(g["camera"])))
-            else:  # an idle world
-                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.zeros((1, 7)), ok=False))
-                grasps.append(None)
-                points.append(np.zeros((1, 1, 3)))
-        results = runner.run(piles, grasps, points)
-        out += [bool(results[w].success) for w in range(len(batch))]
-    return out
-
-
 def approximation(ctx: Context) -> dict:
     """Isolated hex prisms and elliptic cylinders in the box simulation: unrealistic successes."""
-    from .train import GraspModule
+    from .replay import replay, unrealistic_grips
+    from .train import GraspModule, cnn_scores
     from .viz import save_bars_picture
 
     s = ctx.sizes
@@ -369,19 +304,6 @@ def approximation(ctx: Context) -> dict:
     return {"paper": {"successes": 200, "unrealistic": 15, "note": "most scored low by the CNN"}, "parts": results}
 
 
-def cnn_scores(module, grips: list[tuple[dict, np.ndarray]]) -> list[float]:
-    """p(success) of a trained :class:`~warpick.train.GraspModule` for each (grip record, pile depth [m])."""
-    import torch
-
-    from .features import depth_crops, gripper_images
-
-    with torch.no_grad():
-        return [float(module.net.success_probability(
-            depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
-            gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
-            for g, d in grips]
-
-
 def _scored(grips: list[dict], chosen) -> dict:
     """Count and CNN scores of the chosen grips (and the mean score of the others)."""
     picked = [g["cnn_p_success"] for g in grips if chosen(g)]
@@ -398,34 +320,12 @@ SHARES = tuple(range(0, 101, 10))
 """Shares [%] of box-approximated trays in the training data (the paper's x axis)."""
 
 
-def mix_shards(box_shards, exact_shards, share: float, out: Path, seed: int) -> Path:
-    """One shard holding, for each tray index, the box-simulated tray (a seeded ``share`` of the
-    indices) or the exact-simulated one; both runs dropped the same trays."""
-    from .log import ShardWriter, read_shards
-
-    box = [sh for sh in read_shards(box_shards)]
-    exact = [sh for sh in read_shards(exact_shards)]
-    ids = sorted({pid for sh in exact for pid in sh.piles})
-    rng = np.random.default_rng(seed)
-    boxed = set(rng.permutation(ids)[: int(round(share * len(ids)))].tolist())
-    metadata = {k: v for k, v in exact[0].metadata.items() if k != "schema_version"}
-    metadata["mixed"] = json.dumps({"box_share": share, "boxed_trays": len(boxed), "trays": len(ids)})
-    with ShardWriter(out, metadata=metadata) as writer:
-        for source, keep in ((box, lambda pid: pid in boxed), (exact, lambda pid: pid not in boxed)):
-            for sh in source:
-                for pid, pile in sh.piles.items():
-                    if keep(pid) and pile.get("info") is not None and "depth" in pile:
-                        writer.write_pile(pid, pile["depth"], pile["info"], time_ns=0)
-                for t in sh.trials:
-                    if keep(t["pile_id"]) and t["pile_id"] in sh.piles and "depth" in sh.piles[t["pile_id"]]:
-                        writer.write_trial(t, time_ns=0)
-    return out
-
-
 def approximation_share(ctx: Context) -> dict:
     """A single part on the tray; the CNN trained with a share of box-approximated trays scores
     grasps that succeeded only on the box's phantom volume (the paper: right below ~30 %)."""
-    from .train import GraspModule
+    from .log import mix_shards
+    from .replay import replay, unrealistic_grips
+    from .train import GraspModule, cnn_scores
     from .viz import save_curve_picture
 
     s = ctx.sizes

@@ -383,3 +383,25 @@ def iter_trials(paths: Iterable[str | Path]) -> Iterator[TrialSample]:
             if pile is None or "depth" not in pile or pile.get("info") is None:
                 continue  # the pile's records were in the lost chunk
             yield TrialSample(trial, pile["depth"], pile["info"], path)
+
+
+def mix_shards(box_shards, exact_shards, share: float, out: Path, seed: int) -> Path:
+    """One shard holding, for each tray index, the box-simulated tray (a seeded ``share`` of the
+    indices) or the exact-simulated one; both runs dropped the same trays."""
+    box = [sh for sh in read_shards(box_shards)]
+    exact = [sh for sh in read_shards(exact_shards)]
+    ids = sorted({pid for sh in exact for pid in sh.piles})
+    rng = np.random.default_rng(seed)
+    boxed = set(rng.permutation(ids)[: int(round(share * len(ids)))].tolist())
+    metadata = {k: v for k, v in exact[0].metadata.items() if k != "schema_version"}
+    metadata["mixed"] = json.dumps({"box_share": share, "boxed_trays": len(boxed), "trays": len(ids)})
+    with ShardWriter(out, metadata=metadata) as writer:
+        for source, keep in ((box, lambda pid: pid in boxed), (exact, lambda pid: pid not in boxed)):
+            for sh in source:
+                for pid, pile in sh.piles.items():
+                    if keep(pid) and pile.get("info") is not None and "depth" in pile:
+                        writer.write_pile(pid, pile["depth"], pile["info"], time_ns=0)
+                for t in sh.trials:
+                    if keep(t["pile_id"]) and t["pile_id"] in sh.piles and "depth" in sh.piles[t["pile_id"]]:
+                        writer.write_trial(t, time_ns=0)
+    return out

@@ -167,6 +167,18 @@ class GraspModule(L.LightningModule):
         self.gripper = checkpoint.get("warpick_gripper")
 
 
+def cnn_scores(module, grips: list[tuple[dict, np.ndarray]]) -> list[float]:
+    """p(success) of a trained :class:`GraspModule` for each (trial record with ``u_px``, ``v_px``,
+    ``yaw_rad``, ``opening_m``; its pile's depth image [m]): the network on the trial's own crop."""
+    from .features import depth_crops, gripper_images
+
+    with torch.no_grad():
+        return [float(module.net.success_probability(
+            depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
+            gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
+            for g, d in grips]
+
+
 def confusion_table(cm: torch.Tensor) -> dict:
     """TP/FP/FN/TN, precision, recall and F from a binary confusion matrix [[TN, FP], [FN, TP]]."""
     tn, fp, fn, tp = (int(x) for x in cm.flatten().tolist())
@@ -187,6 +199,20 @@ def format_table_ii(ours: dict, paper: dict = PAPER_TABLE_II) -> str:
         f"     (paper: {paper['precision']:.3f}, {paper['recall']:.3f}, {paper['F']:.3f})",
     ]
     return "\n".join(rows)
+
+
+def training_config(name: str) -> dict:
+    """A bundled training configuration (``configs/NAME.yaml``: ``cpu-small``, ``paper``, ``demo``)
+    as the mapping ``warpick-train fit --config`` reads."""
+    from importlib.resources import files
+
+    import yaml
+
+    path = files("warpick.configs") / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.name[: -len(".yaml")] for p in files("warpick.configs").iterdir() if p.name.endswith(".yaml"))
+        raise WarpickError(f"no training configuration {name!r}; bundled: {', '.join(known)}")
+    return yaml.safe_load(path.read_text())
 
 
 def main(args: list[str] | None = None) -> None:
