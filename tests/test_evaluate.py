@@ -237,3 +237,20 @@ def test_the_experiments_networks_come_from_the_bundled_configs(tmp_path):
         assert config["trainer"]["max_epochs"] == 2 and config["trainer"]["logger"] is False
     with pytest.raises(WarpickError, match="no training configuration 'tiny'; bundled: cpu-small, demo, paper"):
         training_config("tiny")
+
+
+def test_replaying_logged_trials_with_their_own_geometry_repeats_their_outcomes(tmp_path):
+    """replay_trials on whole piles: the same proxy gives the logged outcomes back; the parts must be the run's."""
+    from warpick.replay import replay_trials
+    from warpick.simulate import SimulateConfig, simulate
+
+    parts = [p for p in warpick.bundled_parts() if p.name in ("hex_prism", "hex_nut")]
+    config = SimulateConfig(piles=2, trials_per_pile=4, worlds=2, part_count=4, image_px=64, seed=5)
+    simulate(parts, tmp_path / "run.mcap", config, progress=False)
+    again = replay_trials([tmp_path / "run.mcap"], parts, proxy="boxes", select=lambda t: True, worlds=4)
+    assert len(again) == 8
+    assert all(t["success"] == ok for t, ok in again)  # the same physics from the same state
+    assert any(ok for _, ok in again) and any(t["success"] for t, _ in again)
+    assert replay_trials([tmp_path / "run.mcap"], parts, select=lambda t: False) == []
+    with pytest.raises(WarpickError, match="give the run's parts in its order"):
+        replay_trials([tmp_path / "run.mcap"], parts[::-1], proxy="boxes", limit=1)

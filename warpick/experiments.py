@@ -55,6 +55,8 @@ class Sizes:
     loop_attempts: int = 12
     single_trays: int = 40
     single_epochs: int = 8
+    replay_successes: int = 48
+    """Successes of each approximated proxy in ``boxes`` run again with the exact shapes."""
     network: str = "cpu-small"
     """The training configuration of every model (``configs/NAME.yaml``)."""
 
@@ -63,7 +65,7 @@ SIZES = {
     "full": Sizes(),
     "quick": Sizes(part_count=6, boxes_piles=4, boxes_trials=4, train_piles=12, test_piles=6, trials_per_pile=8,
                    test_per_class=None, epochs=2, reference_train_piles=8, isolated_successes=12, loop_trays=2,
-                   loop_parts=3, loop_attempts=3, single_trays=4, single_epochs=1),
+                   loop_parts=3, loop_attempts=3, single_trays=4, single_epochs=1, replay_successes=4),
 }
 
 
@@ -202,8 +204,12 @@ class Context:
 
 def boxes(ctx: Context) -> dict:
     """Same piles and trial rule with 1, 2, 5, 10, 20 boxes per part (the paper's), 5, 10, 20 refined
-    boxes, hulls and the reference; with each variant's mean excess over the pile's part types."""
+    boxes, hulls and the reference; with each variant's mean excess over the pile's part types and,
+    for the approximations, the share of their successes that fail when the same grasp is run
+    again with the exact shapes from the same pose (:func:`warpick.replay.replay_trials`)."""
+    from .evaluate import wilson_interval
     from .proxy import REFERENCE_MAX_PARTS, Proxy, proxy_approximation
+    from .replay import replay_trials
     from .viz import save_tradeoff_picture
 
     parts, s = ctx.parts(), ctx.sizes
@@ -219,7 +225,14 @@ def boxes(ctx: Context) -> dict:
         approximations = [proxy_approximation(p.mesh, proxy, max_boxes=n) for p in parts]
         shapes = [a.shape_count for a in approximations]
         label = f"{proxy} <= {n}" if Proxy(proxy).collides_boxes else proxy
-        rows.append({"proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
+        exact = {}
+        if proxy != "reference":
+            again = replay_trials(paths, parts, limit=s.replay_successes, gripper=ctx.gripper)
+            failed = sum(not ok for _, ok in again)
+            exact = {"replayed_successes": len(again), "exact_failures": failed,
+                     "exact_fail_share": round(failed / len(again), 3) if again else None,
+                     "exact_fail_ci95": [round(x, 3) for x in wilson_interval(failed, len(again))] if again else None}
+        rows.append({**exact, "proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
                      "mean_shapes": round(float(np.mean(shapes)), 2),
                      "mean_excess": round(float(np.mean([a.excess for a in approximations])), 3), "trials": done["trials"],
                      "success_rate": round(done["successes"] / max(done["trials"], 1), 3),

@@ -50,30 +50,104 @@ def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "referenc
            gripper=None) -> list[bool]:
     """Run each grip's grasp again on its tray with the part's ``proxy`` geometry (by default the
     exact shape's fine decomposition), from the same pose and depth image, with ``gripper`` (a
-    :class:`~warpick.gripper.Gripper`, default the default one): did it succeed?"""
-    from .gripper import Gripper
+    :class:`~warpick.gripper.Gripper`, default the default one): did it succeed? (Trays of one part:
+    :func:`unrealistic_grips`' records; whole piles: :func:`replay_trials`.)"""
     from .camera import camera_from_dict
-    from .pick import Grasp, TrialRunner, heights_from_depth
-    from .piles import Pile
-    from .scene import Scene
 
     if not grips:
         return []
-    n = min(worlds, len(grips))
-    scene = Scene([part], part_count=1, worlds=n, proxy=proxy, gripper=Gripper() if gripper is None else gripper)
+    scene = _scene([part], np.ones(1, dtype=int), min(worlds, len(grips)), proxy, gripper, None)
+    jobs = [(g, np.zeros(1, dtype=int), np.array([g["pose"]], dtype=float), None, depth, camera_from_dict(g["camera"]))
+            for g, depth in grips]
+    return _rerun(scene, jobs)
+
+
+def replay_trials(shards, parts, *, proxy: str = "reference", select=None, limit: int | None = None,
+                  worlds: int = 16, gripper=None) -> list[tuple[dict, bool]]:
+    """Logged trials run again on their own settled piles — the same poses, the same depth image,
+    the same grasp — with every part's ``proxy`` geometry (by default the exact shape's fine
+    decomposition): ``(trial record, success)`` for each trial ``select`` keeps (default: the
+    successes), at most ``limit``, in the shards' order.
+
+    ``parts``: the run's part types in the order ``warpick simulate`` was given them (each pile
+    records its parts' names and type indices; a mismatch is an error). Answers the issue's
+    question of the approximation: which box-simulation successes fail with the exact shape.
+    """
+    from .camera import camera_from_dict
+    from .errors import WarpickError
+    from .log import read_shards
+    from .scene import expand_counts
+    from .tray import Tray
+
+    select = select or (lambda t: bool(t["success"]))
+    jobs, layout, tray = [], None, None
+    for shard in read_shards(shards):
+        for t in shard.trials:
+            pile = shard.piles.get(t["pile_id"], {})
+            info = pile.get("info")
+            if not select(t) or info is None or "depth" not in pile:
+                continue
+            types = np.array([p["type_index"] for p in info["parts"]], dtype=int)
+            for p, k in zip(info["parts"], types):
+                if k >= len(parts) or parts[k].name != p["name"]:
+                    raise WarpickError(f"{shard.path}: pile {t['pile_id']} has {p['name']} as part type {k}; the parts "
+                                       f"given are {[q.name for q in parts]} (give the run's parts in its order)")
+            if layout is None:
+                layout, tray = types, Tray(**info["tray"])
+                counts = np.bincount(types, minlength=len(parts))
+                if np.array_equal(expand_counts(parts, None, len(types)), types):
+                    counts = None  # --part-count's layout: the types in turn
+                elif not np.array_equal(expand_counts(parts, counts, len(types)), types):
+                    raise WarpickError(f"{shard.path}: its piles' parts are laid out neither by --part-count nor by "
+                                       "--counts; they cannot be replayed")
+            elif not np.array_equal(types, layout):
+                raise WarpickError(f"{shard.path}: pile {t['pile_id']} has another layout of parts than the first "
+                                   "pile; replay one run at a time")
+            poses = np.array([[*p["position_m"], *p["quat_xyzw"]] for p in info["parts"]], dtype=float)
+            present = np.array([p.get("present", True) for p in info["parts"]], dtype=bool)
+            jobs.append((t, types, poses, present, pile["depth"], camera_from_dict(info["camera"])))
+            if limit is not None and len(jobs) >= limit:
+                break
+        if limit is not None and len(jobs) >= limit:
+            break
+    if not jobs:
+        return []
+    scene = _scene(parts, counts, min(worlds, len(jobs)), proxy, gripper, tray, part_count=len(layout))
+    return list(zip([job[0] for job in jobs], _rerun(scene, jobs)))
+
+
+def _scene(parts, counts, worlds: int, proxy: str, gripper, tray, *, part_count: int = 1):
+    from .gripper import Gripper
+    from .scene import Scene
+    from .tray import Tray
+
+    return Scene(parts, counts=None if counts is None else [int(c) for c in counts], part_count=part_count,
+                 worlds=worlds, proxy=proxy, gripper=Gripper() if gripper is None else gripper,
+                 tray=Tray() if tray is None else tray)
+
+
+def _rerun(scene, jobs) -> list[bool]:
+    """Each job's grasp on its pile in ``scene``, ``worlds`` at a time: success or not. A job is
+    (grasp record with ``x_m, y_m, yaw_rad, opening_m``, part types, poses [N, 7], present or
+    None, depth image [m], its camera)."""
+    from .pick import Grasp, TrialRunner, heights_from_depth
+    from .piles import Pile
+
     runner = TrialRunner(scene)
+    n = scene.world_count
+    names = [scene.parts[k].name for k in scene.part_types]
     out: list[bool] = []
-    for start in range(0, len(grips), n):
-        batch = grips[start : start + n]
+    for start in range(0, len(jobs), n):
+        batch = jobs[start : start + n]
         piles, grasps, points = [], [], []
         for w in range(n):
             if w < len(batch):
-                g, depth = batch[w]
-                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.array([g["pose"]], dtype=float)))
+                g, types, poses, present, depth, camera = batch[w]
+                piles.append(Pile(w, 0, names, types, poses, present=present))
                 grasps.append(Grasp(g["x_m"], g["y_m"], g["yaw_rad"], g["opening_m"]))
-                points.append(heights_from_depth(depth, camera_from_dict(g["camera"])))
+                points.append(heights_from_depth(depth, camera))
             else:  # an idle world
-                piles.append(Pile(w, 0, [part.name], np.zeros(1, dtype=int), np.zeros((1, 7)), ok=False))
+                piles.append(Pile(w, 0, names, np.array(scene.part_types), np.zeros((len(names), 7)), ok=False))
                 grasps.append(None)
                 points.append(np.zeros((1, 1, 3)))
         results = runner.run(piles, grasps, points)

@@ -49,11 +49,19 @@ def _boxes_section(doc: dict) -> list[str]:
     lines = ["## 1. Calculation time against the number of boxes (the paper's trade-off figure)", "",
              f"The same workload for every proxy: {s['boxes_piles']} piles of {s['part_count']} parts "
              f"({', '.join(doc['parts'])}), {s['boxes_trials']} trials each, one core, same seeds.", "",
-             "| collision shapes | mean shapes / part | trials | success rate | pick wall s / trial | settle s / pile |",
-             "|---|---|---|---|---|---|"]
+             "| collision shapes | mean shapes / part | trials | success rate | pick wall s / trial | settle s / pile "
+             "| successes failing with the exact shapes (95 % CI, n) |",
+             "|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
+        share = r.get("exact_fail_share")
+        exact = ("—" if share is None else
+                 f"{share:.2f} ({r['exact_fail_ci95'][0]:.2f}–{r['exact_fail_ci95'][1]:.2f}, {r['replayed_successes']})")
         lines.append(f"| {r['label']} | {r['mean_shapes']} | {r['trials']} | {r['success_rate']:.3f} | "
-                     f"{r['pick_s_per_trial']:.3f} | {r['settle_s_per_pile']:.2f} |")
+                     f"{r['pick_s_per_trial']:.3f} | {r['settle_s_per_pile']:.2f} | {exact} |")
+    if any("exact_fail_share" in r for r in doc["rows"]):
+        lines += ["", "The last column: the first successes of each approximation run again on their own settled "
+                  "piles with every part's exact shape (the reference geometry), from the same poses, depth image "
+                  "and grasp (`warpick.replay.replay_trials`)."]
     return lines
 
 
