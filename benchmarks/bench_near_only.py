@@ -53,7 +53,8 @@ def main() -> None:
     import warpick
     from warpick.camera import OrthoCamera
     from warpick.evaluate import wilson_interval
-    from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
+    from warpick.camera import heights_from_depth
+    from warpick.pick import TrialConfig, TrialRunner, sample_grasps
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize
     from warpick.scene import Scene
     from warpick.simulate import DEFAULT_FILL

@@ -12,13 +12,12 @@ import torch.nn.functional as F
 
 import warpick
 from warpick import WarpickError
-from warpick.camera import OrthoCamera
+from warpick.camera import OrthoCamera, heights_from_depth
 from warpick.cli import main
 from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
-from warpick.pick import heights_from_depth
 from warpick.replay import unrealistic_grips
 from warpick.tray import Tray
 

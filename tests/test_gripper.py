@@ -13,7 +13,8 @@ from warpick.camera import OrthoCamera
 from warpick.errors import WarpickError
 from warpick.gripper import Gripper
 from warpick.mesh import Part
-from warpick.pick import Grasp, TrialRunner, heights_from_depth
+from warpick.camera import heights_from_depth
+from warpick.pick import Grasp, TrialRunner
 from warpick.piles import settle
 from warpick.scene import Scene, SolverConfig
 

@@ -10,7 +10,8 @@ from scipy.spatial.transform import Rotation
 
 import warpick
 from warpick.camera import OrthoCamera
-from warpick.pick import Grasp, TrialRunner, heights_from_depth, plan_descent, sample_grasps, TrialConfig
+from warpick.camera import heights_from_depth
+from warpick.pick import Grasp, TrialRunner, plan_descent, sample_grasps, TrialConfig
 from warpick.piles import settle
 from warpick.scene import Scene
 

@@ -191,7 +191,8 @@ def test_thin_parts_rest_on_others_at_half_their_thickness(parts):
 
 def test_near_only_trials_agree_with_simulating_every_part(stacked):
     """The near-only rule (neighbours, what rests on them, their supports) on a stacked pile."""
-    from warpick.pick import TrialConfig, TrialRunner, heights_from_depth, sample_grasps
+    from warpick.camera import heights_from_depth
+    from warpick.pick import TrialConfig, TrialRunner, sample_grasps
 
     scene, piles = stacked
     camera = OrthoCamera(100, 100, 0.001)

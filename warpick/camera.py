@@ -309,6 +309,12 @@ class BinPose:
         return {"floor_centre_m": list(self.floor_centre_m), "yaw_rad": self.yaw_rad}
 
 
+def heights_from_depth(depth_m: np.ndarray, camera: Camera) -> np.ndarray:
+    """World points [m] of every pixel of a depth image [H, W] ([H, W, 3]); NaN depth gives NaN points."""
+    vv, uu = np.mgrid[0 : depth_m.shape[0], 0 : depth_m.shape[1]]
+    return camera.pixel_to_world(uu, vv, depth_m)
+
+
 def camera_from_dict(doc: dict) -> Camera:
     """Inverse of ``camera.to_dict()`` (also reads the file format; :meth:`Camera.from_dict`)."""
     return Camera.from_dict(doc)

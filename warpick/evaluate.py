@@ -22,10 +22,11 @@ from typing import Sequence
 
 import numpy as np
 
+from .camera import heights_from_depth
 from .errors import WarpickError
 from .gripper import Gripper
 from .mesh import Part
-from .pick import Grasp, TrialConfig, heights_from_depth
+from .pick import Grasp, TrialConfig
 from .piles import PileConfig, settle
 from .policies import Policy, View
 

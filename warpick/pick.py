@@ -163,18 +163,12 @@ class TrialResult:
     it left out included) or come to rest again (``TrialConfig.rest_speed_m_s``)."""
 
 
-def heights_from_depth(depth_m: np.ndarray, camera) -> np.ndarray:
-    """World points [m] of every pixel ([H, W, 3]); NaN depth gives NaN points."""
-    vv, uu = np.mgrid[0 : depth_m.shape[0], 0 : depth_m.shape[1]]
-    return camera.pixel_to_world(uu, vv, depth_m)
-
-
 def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: TrialConfig, *,
                  pile: Pile | None = None) -> tuple[float, float, float]:
     """(z_start, z_target, surface height at the grasp) [m] of the finger tips by the module's descent rule.
 
     Args:
-        points_m: world points of the depth image's pixels [H, W, 3] (:func:`heights_from_depth`).
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
         pile: the settled pile; given, the start also clears its collision proxies.
     """
     g = scene.gripper
@@ -403,7 +397,7 @@ class TrialRunner:
         Args:
             piles: the settled pile of each world.
             grasps: the grasps to try on each world's pile, in order.
-            points: world points of each pile's depth image [H, W, 3] (:func:`heights_from_depth`).
+            points: world points of each pile's depth image [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
         """
         from .kernels.gripper import gripper_step, record_lift_heights
 

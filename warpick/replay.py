@@ -130,7 +130,8 @@ def _rerun(scene, jobs) -> list[bool]:
     """Each job's grasp on its pile in ``scene``, ``worlds`` at a time: success or not. A job is
     (grasp record with ``x_m, y_m, yaw_rad, opening_m``, part types, poses [N, 7], present or
     None, depth image [m], its camera)."""
-    from .pick import Grasp, TrialRunner, heights_from_depth
+    from .camera import heights_from_depth
+    from .pick import Grasp, TrialRunner
     from .piles import Pile
 
     runner = TrialRunner(scene)

@@ -358,7 +358,8 @@ class _Progress:
 def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> SimulateReport:
     from . import __version__
     from .log import ShardWriter
-    from .pick import TrialRunner, heights_from_depth, sample_grasps
+    from .camera import heights_from_depth
+    from .pick import TrialRunner, sample_grasps
     from .piles import PileStatistics, settle
     from .scene import Scene
 
