@@ -61,7 +61,9 @@ def _boxes_section(doc: dict) -> list[str]:
     if any("exact_fail_share" in r for r in doc["rows"]):
         lines += ["", "The last column: the first successes of each approximation run again on their own settled "
                   "piles with every part's exact shape (the reference geometry), from the same poses, depth image "
-                  "and grasp (`warpick.replay.replay_trials`)."]
+                  "and grasp (`warpick.replay.replay_trials`). A pile settled on the approximation does not rest on "
+                  "the exact shapes, whose parts start up to the phantom gap above their supports and sag during the "
+                  "trial: read the share as an upper bound on what the phantom volume costs."]
     return lines
 
 
