@@ -396,3 +396,24 @@ def test_a_height_maps_holes_are_filled_and_kept_from_the_fingers(bin_scene, pla
     assert plan.best["unseen_share"] <= 0.25 and np.isfinite(plan.height_map).all()
     with pytest.raises(WarpickError, match="of the height map has no depth and would be filled; at most 75%"):
         planner.plan(np.where(np.arange(64)[None, :] < 56, np.nan, heights).astype(np.float32))
+
+
+def test_flying_pixels_in_a_sensor_image_move_neither_the_map_nor_the_grasp(bin_scene, planner_file):
+    """0.1 % of the pixels replaced by returns 15-25 cm in front of the surface: isolated points
+    join no triangle (their edges are depth steps), so the map and the answer stay as they were."""
+    planner = Planner.load(planner_file)
+    camera = _oblique(tilt_rad=math.radians(25))
+    depth = _render(bin_scene, camera)
+    rng = np.random.default_rng(7)
+    spiked = depth.copy()
+    spots = rng.random(depth.shape) < 0.001
+    spiked[spots] = depth[spots] - rng.uniform(0.15, 0.25, spots.sum())
+    grid = OrthoCamera(125, 125, 0.002, position_m=(0.0, 0.0, 0.5))
+    clean, noisy = reproject(depth, camera, grid), reproject(spiked, camera, grid)
+    changed = np.abs(noisy.depth_m - clean.depth_m) > 1e-6
+    assert spots.sum() > 50 and changed.mean() <= 0.01  # only the few cells whose seen pixels were replaced
+    nearer = noisy.depth_m < clean.depth_m - 1e-6
+    assert not (nearer & noisy.seen).any()  # no surface in the air; the holes left are filled from beside them
+    assert (np.abs(noisy.depth_m - clean.depth_m)[noisy.seen] <= 1e-6).mean() >= 0.999
+    a, b = planner.plan(depth, camera=camera).best, planner.plan(spiked, camera=camera).best
+    assert (a["u_px"], a["v_px"], a["yaw_rad"]) == (b["u_px"], b["v_px"], b["yaw_rad"])
