@@ -571,15 +571,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(run=_export)
 
     pln = sub.add_parser("plan", help="plan a grasp on a depth image with an exported planner",
-                         description="Print the best grasp, or 'nothing to pick' when the tray is empty (no surface "
-                         "the planner's empty height above the floor) or the best p(success) is below --min-p; "
-                         "with --json the answer's status is grasp, empty or below_min_p.")
+                         description="Print the best grasp in the world (with --camera, the robot's frame), or "
+                         "'nothing to pick' when the tray is empty (no surface the planner's empty height above the "
+                         "floor), the best p(success) is below --min-p, or every candidate's fingers would land where "
+                         "the camera saw nothing; with --json the answer's status is grasp, empty, below_min_p or "
+                         "unseen, beside every candidate ranked.")
     pln.add_argument("planner", type=Path, help="planner.pt from warpick export")
     pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png (sensor units; 0: no depth)")
     pln.add_argument("--depth-scale", type=float, metavar="M", help="metres per PNG unit (default: the pinhole "
                      "camera's depth_scale_m, else 0.001)")
     pln.add_argument("--out", type=Path, metavar="plan.png", help="draw the height map, the candidates and the best "
-                     "grasp (filled cells hatched)")
+                     "grasp (unseen, filled cells tinted blue)")
     pln.add_argument("--json", action="store_true", help="print the answer as JSON: the best grasp in the world "
                      "and every candidate ranked")
     pln.add_argument("--camera", type=Path, metavar="camera.json",
@@ -587,7 +589,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "distortion, depth units, camera_to_world, optional bin pose), whose image is reprojected over "
                      "the bin, or an orthographic height map's description, refused unless it is the planner's")
     pln.add_argument("--max-filled-share", type=float, default=0.75, metavar="S",
-                     help="refuse a pinhole image that leaves more of the bin unseen than this (0.75); a candidate "
+                     help="refuse an image that leaves more of the bin unseen (holes) than this (0.75); a candidate "
                      "whose fingers would land on more than a quarter unseen cells is never the best")
     pln.add_argument("--min-p", type=float, default=0.0, metavar="P",
                      help="below this best p(success) answer 'nothing to pick' (0-1; default 0: always a grasp)")
