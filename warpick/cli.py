@@ -66,14 +66,13 @@ def _load_sensor(path: Path | None):
     """The pinhole camera of a camera file, in the bin's frame (``None`` without a file)."""
     if path is None:
         return None
-    from ._files import read_mapping
-    from .camera import BinPose, Camera, PinholeCamera
+    from .camera import PinholeCamera
+    from .camera_file import read_camera
 
-    doc = read_mapping(path, what="camera description")
-    camera = Camera.from_dict(doc, source=str(path))
+    camera, bin_pose = read_camera(path)
     if not isinstance(camera, PinholeCamera):
         raise WarpickError(f"{path}: --camera simulates a pinhole depth sensor; this is an {camera.kind} camera")
-    return camera.in_bin_frame(BinPose.from_dict(doc.get("bin"), source=str(path)))
+    return camera.in_bin_frame(bin_pose)
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -202,29 +201,16 @@ def _plan(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .camera import BinPose, Camera, PinholeCamera
     from .planner import Planner
+    from .sensor import metres_from_units
 
     planner = Planner.load(args.planner)
-    camera, bin_pose = None, None
-    if args.camera is not None:
-        from ._files import read_mapping
-
-        doc = read_mapping(args.camera, what="camera description")
-        if "u_axis_world" in doc:  # a height map's description: checked against the planner's
-            planner.check_camera(doc, source=str(args.camera))
-        else:
-            camera = Camera.from_dict(doc, source=str(args.camera))
-            bin_pose = BinPose.from_dict(doc.get("bin"), source=str(args.camera))
+    camera, bin_pose = planner.resolve_camera(args.camera)  # None: the planner's own height map
     raw = _read_depth(args.depth)
-    pinhole = isinstance(camera, PinholeCamera)
-    if pinhole and args.depth_scale is not None:
+    if camera is not None and args.depth_scale is not None:
         camera = replace(camera, depth_scale_m=args.depth_scale)
-    if not pinhole and np.issubdtype(raw.dtype, np.integer):
-        scale = 0.001 if args.depth_scale is None else args.depth_scale
-        depth = raw.astype(np.float32) * np.float32(scale)
-        depth[raw == 0] = np.nan  # 0 = no return
-        raw = depth
+    if camera is None and np.issubdtype(raw.dtype, np.integer):
+        raw = metres_from_units(raw, 0.001 if args.depth_scale is None else args.depth_scale)
     tick = time.perf_counter()
     plan = planner.plan(raw, camera=camera, bin_pose=bin_pose, min_p=args.min_p,
                         max_filled_share=args.max_filled_share)

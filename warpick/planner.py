@@ -47,6 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .camera import BinPose, Camera, OrthoCamera
+from .camera_file import read_camera
 from .errors import WarpickError
 from .features import FeatureConfig, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers, heights, surface_m
 from .model import GraspCNN, NetConfig
@@ -446,6 +447,35 @@ class Planner:
         floor = self.metadata.get("floor_depth_m") or 0.5
         return OrthoCamera(int(w), int(h), float(self.metadata["pixel_size_m"]), position_m=(0.0, 0.0, float(floor)))
 
+    def resolve_camera(self, camera: Camera | dict | str | Path | None, *,
+                       bin_pose: BinPose | None = None) -> tuple[Camera | None, BinPose]:
+        """The camera of an image (``None``: the planner's own height map) and the bin's pose.
+
+        ``camera``: a :class:`~warpick.camera.Camera`, a camera description (a dict, or its JSON /
+        YAML file; its ``bin`` entry is the bin's pose unless ``bin_pose`` is given), or ``None``.
+        An orthographic camera, or a height map's description (``u_axis_world`` ...), is checked
+        against the planner's (:meth:`check_camera`) and answered as ``None``.
+        """
+        from .camera import PinholeCamera
+
+        source = "camera description"
+        if isinstance(camera, (str, Path)):
+            from ._files import read_mapping
+
+            source, camera = str(camera), read_mapping(camera, what="camera description")
+        if isinstance(camera, dict) and "u_axis_world" in camera:
+            self.check_camera(camera, source=source)
+            camera = None
+        if isinstance(camera, dict):
+            camera, described_bin = read_camera(camera, source=source)
+            bin_pose = described_bin if bin_pose is None else bin_pose
+        if isinstance(camera, OrthoCamera):
+            self.check_camera(planner_camera((camera.height_px, camera.width_px), camera.pixel_size_m), source=source)
+            camera = None
+        elif camera is not None and not isinstance(camera, PinholeCamera):
+            raise WarpickError(f"camera must be a Camera, a camera description or its file, got {type(camera).__name__}")
+        return camera, BinPose() if bin_pose is None else bin_pose
+
     def plan(self, depth, *, camera: Camera | dict | str | Path | None = None, bin_pose: BinPose | None = None,
              min_p: float = 0.0, max_filled_share: float = 0.75, min_view_share: float = 0.95,
              max_unseen_under_fingers: float = 0.25) -> GraspPlan:
@@ -474,19 +504,7 @@ class Planner:
                             ("max_unseen_under_fingers", max_unseen_under_fingers)):
             if not 0.0 <= share <= 1.0:
                 raise WarpickError(f"{name} must be a share in [0, 1], got {share}")
-        source = "camera description"
-        if isinstance(camera, (str, Path)):
-            from ._files import read_mapping
-
-            source, camera = str(camera), read_mapping(camera, what="camera description")
-        if isinstance(camera, dict) and "u_axis_world" in camera:  # a height map's description (check_camera)
-            self.check_camera(camera, source=source)
-            camera = None
-        if isinstance(camera, dict):
-            if bin_pose is None:
-                bin_pose = BinPose.from_dict(camera.get("bin"), source=source)
-            camera = Camera.from_dict(camera, source=source)
-        bin_pose = BinPose() if bin_pose is None else bin_pose
+        camera, bin_pose = self.resolve_camera(camera, bin_pose=bin_pose)
         grid = self.grid_camera()
         filled_share, view_share, filled_mask = None, None, None
         if isinstance(camera, PinholeCamera):
@@ -503,13 +521,6 @@ class Planner:
                                    f"view or without depth) and would be filled; at most {max_filled_share:.0%} may be")
             depth = torch.from_numpy(heights.depth_m)
         else:
-            if isinstance(camera, OrthoCamera):
-                self.check_camera({"kind": camera.kind, "width_px": camera.width_px, "height_px": camera.height_px,
-                                   "pixel_size_m": camera.pixel_size_m, "u_axis_world": [1.0, 0.0, 0.0],
-                                   "v_axis_world": [0.0, -1.0, 0.0]})
-            elif camera is not None:
-                raise WarpickError(f"camera must be a Camera, a camera description or its file, got "
-                                   f"{type(camera).__name__}")
             # A height map's holes (NaN): unseen, filled as a reprojected image's are.
             heights = torch.as_tensor(depth)
             if heights.dim() == 2 and heights.dtype == torch.float32 and bool(torch.isnan(heights).any()):
@@ -535,13 +546,12 @@ class Planner:
         floor = grid.position_m[2]
         surface = floor - np.where(np.isnan(height_map), floor, height_map)  # heights above the floor [m]
         radius_px = rule["centre_radius_m"] / grid.pixel_size_m
-        vv, uu = np.mgrid[0 : height_map.shape[0], 0 : height_map.shape[1]]
         tops = {}
         for u, v in {(float(u), float(v)) for u, v in grasps[:, :2]}:
-            r0, r1 = max(0, int(math.floor(v - radius_px))), int(math.ceil(v + radius_px)) + 1
-            c0, c1 = max(0, int(math.floor(u - radius_px))), int(math.ceil(u + radius_px)) + 1
-            near = (uu[r0:r1, c0:c1] - u) ** 2 + (vv[r0:r1, c0:c1] - v) ** 2 <= radius_px**2
-            window = surface[r0:r1, c0:c1][near]
+            r0, r1 = max(0, int(math.floor(v - radius_px))), min(height_map.shape[0], int(math.ceil(v + radius_px)) + 1)
+            c0, c1 = max(0, int(math.floor(u - radius_px))), min(height_map.shape[1], int(math.ceil(u + radius_px)) + 1)
+            vv, uu = np.mgrid[r0:r1, c0:c1]
+            window = surface[r0:r1, c0:c1][(uu - u) ** 2 + (vv - v) ** 2 <= radius_px**2]
             tops[(u, v)] = float(window.max()) if window.size else 0.0
         top = np.array([tops[(float(u), float(v))] for u, v in grasps[:, :2]])
         tip = np.maximum(top - rule["grasp_depth_m"], rule["min_tip_height_m"])

@@ -95,7 +95,8 @@ class DepthNoise:
 
 
 def depth_edges(depth_m: np.ndarray, jump_m: float) -> np.ndarray:
-    """Pixels with a 4-neighbour more than ``jump_m`` nearer or farther, or with no return (bool)."""
+    """Pixels with depth that have a 4-neighbour more than ``jump_m`` nearer or farther, or one
+    without depth (bool)."""
     d = np.where(np.isnan(depth_m), np.inf, depth_m)
     edge = np.zeros(d.shape, dtype=bool)
     with np.errstate(invalid="ignore"):
@@ -132,20 +133,12 @@ def sensor_depth_m(image: np.ndarray, camera: PinholeCamera, *, source: str = "d
     image = np.asarray(image)
     if image.ndim != 2:
         raise WarpickError(f"{source}: a depth image has one channel [rows, columns], got shape {list(image.shape)}")
-    if image.shape != (camera.height_px, camera.width_px):
-        raise WarpickError(f"{source}: the image is {image.shape[1]} x {image.shape[0]} px but the camera's intrinsics "
-                           f"are for {camera.width_px} x {camera.height_px} px")
-    if np.issubdtype(image.dtype, np.integer):
-        depth = image.astype(np.float32) * np.float32(camera.depth_scale_m)
-        depth[image <= 0] = np.nan
-        units = f"units of depth_scale_m {camera.depth_scale_m:g} m"
-    elif np.issubdtype(image.dtype, np.floating):
-        depth = image.astype(np.float32)
-        with np.errstate(invalid="ignore"):
-            depth[~(depth > 0)] = np.nan
-        units = "metres"
-    else:
+    _check_image_size(image, camera, source)
+    if not (np.issubdtype(image.dtype, np.integer) or np.issubdtype(image.dtype, np.floating)):
         raise WarpickError(f"{source}: depth must be integer sensor units or float metres, got {image.dtype}")
+    depth = metres_from_units(image, camera.depth_scale_m)
+    units = (f"units of depth_scale_m {camera.depth_scale_m:g} m" if np.issubdtype(image.dtype, np.integer)
+             else "metres")
     valid = depth[np.isfinite(depth)]
     if valid.size == 0:
         raise WarpickError(f"{source}: no pixel has depth")
@@ -156,6 +149,27 @@ def sensor_depth_m(image: np.ndarray, camera: PinholeCamera, *, source: str = "d
         raise WarpickError(f"{source}: read as {units}, its median depth is {median:.4g} m, which cannot be a bin "
                            f"seen by a depth sensor ({hint})")
     return depth
+
+
+def metres_from_units(image: np.ndarray, depth_scale_m: float) -> np.ndarray:
+    """A depth image as float32 metres, NaN for no depth: integer images (16-bit PNGs) are
+    ``depth_scale_m`` metres per unit with 0 for no depth; float images are metres already, 0,
+    negative or NaN for no depth."""
+    image = np.asarray(image)
+    if np.issubdtype(image.dtype, np.integer):
+        depth = image.astype(np.float32) * np.float32(depth_scale_m)
+        depth[image <= 0] = np.nan
+        return depth
+    depth = image.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        depth[~(depth > 0)] = np.nan
+    return depth
+
+
+def _check_image_size(image: np.ndarray, camera: PinholeCamera, source: str) -> None:
+    if image.shape != (camera.height_px, camera.width_px):
+        raise WarpickError(f"{source}: the image is {image.shape[1]} x {image.shape[0]} px but the camera's intrinsics "
+                           f"are for {camera.width_px} x {camera.height_px} px")
 
 
 @dataclass(frozen=True)
@@ -189,26 +203,24 @@ MIN_STEP_M = 0.004
 
 
 def reproject(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, *,
-              bin_pose: BinPose = BinPose(), max_edge_px: float = MAX_EDGE_PX, device=None) -> HeightMap:
+              bin_pose: BinPose = BinPose(), device=None) -> HeightMap:
     """A pinhole depth image [m] (:func:`sensor_depth_m`) as the height map ``grid`` sees over the bin.
 
     The image's pixels are points (camera → world → bin frame); neighbouring pixels make two
-    triangles per 2 × 2 block, except across depth steps (an edge longer than ``max_edge_px``
+    triangles per 2 × 2 block, except across depth steps (an edge longer than :data:`MAX_EDGE_PX`
     pixel footprints and than :data:`MIN_STEP_M`) and where a pixel has no depth. The triangles
     are drawn top-down into the map (``kernels/raycast.py``, ``draw_height_triangles``): each
-    cell gets the nearest surface at its centre, interpolated between the sensor's samples. Cells no triangle covers
-    (occluded, outside the view, no depth) are holes, filled with the depth of the nearest seen
-    cell.
+    cell gets the nearest surface at its centre, interpolated between the sensor's samples. Cells
+    no triangle covers (occluded, outside the view, no depth) are holes, filled with the depth of
+    the nearest seen cell.
 
     ``grid``: the orthographic top-down camera of the map, in the bin frame (the planner's: its
     metadata's image size and pixel size, centred over the floor at ``floor_depth_m``).
     ``bin_pose``: where the bin is in the camera pose's world.
     """
     depth = np.asarray(depth_m, dtype=np.float32)
-    if depth.shape != (camera.height_px, camera.width_px):
-        raise WarpickError(f"the depth image is {depth.shape[1]} x {depth.shape[0]} px but the camera's intrinsics "
-                           f"are for {camera.width_px} x {camera.height_px} px")
-    *columns, faces = _surface(depth, camera, grid, bin_pose, max_edge_px, MIN_STEP_M)
+    _check_image_size(depth, camera, "the depth image")
+    *columns, faces = _surface(depth, camera, grid, bin_pose)
     view_share, gap = _view(camera, grid, bin_pose)
     cells = _draw_top_down(columns, faces, grid, device)
     seen = np.isfinite(cells)
@@ -231,19 +243,11 @@ def fill_holes(depth_m: np.ndarray, seen: np.ndarray) -> np.ndarray:
     return np.asarray(depth_m, dtype=np.float32)[rows, cols]
 
 
-def surface_mesh(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, *, bin_pose: BinPose = BinPose(),
-                 max_edge_px: float = MAX_EDGE_PX, min_step_m: float = MIN_STEP_M) -> tuple[np.ndarray, np.ndarray]:
-    """The sensor's surface over the map, in the map's coordinates: the vertices (float32 [N, 3]:
-    column and row [cells], depth below the map's camera [m]) of the pixels in the image's window
-    over the map, and the triangles (int32 [F, 3]) of its 2 × 2 pixel blocks, but for those with a
-    pixel without depth or an edge longer than ``max_edge_px`` pixel footprints and ``min_step_m``."""
-    *columns, faces = _surface(np.asarray(depth_m, dtype=np.float32), camera, grid, bin_pose, max_edge_px, min_step_m)
-    return np.stack([c.ravel() for c in columns], axis=1), faces
-
-
-def _surface(depth_m, camera, grid, bin_pose, max_edge_px, min_step_m) -> tuple:
-    """:func:`surface_mesh` as the vertices' columns, rows and depths (three float32 [h, w] of the
-    window) and the triangles."""
+def _surface(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, bin_pose: BinPose) -> tuple:
+    """The sensor's surface over the map, in the map's coordinates: the vertices' columns, rows
+    [cells] and depths below the map's camera [m] (three float32 [h, w]: the image's window over
+    the map) and the triangles (int32 [F, 3]) of its 2 × 2 pixel blocks, but for those with a pixel
+    without depth or an edge longer than :data:`MAX_EDGE_PX` pixel footprints and :data:`MIN_STEP_M`."""
     (ru, rv, rd), (c0, r0, b0) = _rays_in_bin(camera, bin_pose, grid)
     h, w = depth_m.shape
     # The image's window over the map: found on every 4th pixel, widened by 4 pixels.
@@ -272,7 +276,7 @@ def _surface(depth_m, camera, grid, bin_pose, max_edge_px, min_step_m) -> tuple:
 
     top, bottom, left, right = slice(None, -1), slice(1, None), slice(None, -1), slice(1, None)
     a, b, c, d = (top, left), (top, right), (bottom, left), (bottom, right)
-    limit = np.maximum(np.float32(max_edge_px / min(camera.fx_px, camera.fy_px)) * zz[a], np.float32(min_step_m)) ** 2
+    limit = np.maximum(np.float32(MAX_EDGE_PX / min(camera.fx_px, camera.fy_px)) * zz[a], np.float32(MIN_STEP_M)) ** 2
     ab, ac, bc, bd, cd = length2(a, b), length2(a, c), length2(b, c), length2(b, d), length2(c, d)
     shared = ok[b] & ok[c] & (bc <= limit)
     first = shared & ok[a] & (ab <= limit) & (ac <= limit)

@@ -80,6 +80,21 @@ class JsonParser {
     throw std::runtime_error(source_ + ": not valid JSON (" + what + " at character " + std::to_string(i_) + ")");
   }
   void skip() { while (i_ < s_.size() && std::isspace(static_cast<unsigned char>(s_[i_]))) ++i_; }
+  // The items of an object or a list, each read by `item`, separated by ',' up to `close`;
+  // i_ is at the opening bracket.
+  template <typename Item>
+  void read_items(char close, Item item) {
+    ++i_;
+    skip();
+    if (i_ < s_.size() && s_[i_] == close) { ++i_; return; }
+    while (true) {
+      item();
+      skip();
+      if (i_ < s_.size() && s_[i_] == ',') { ++i_; continue; }
+      if (i_ < s_.size() && s_[i_] == close) { ++i_; return; }
+      fail(std::string("expected ',' or '") + close + "'");
+    }
+  }
   Json read() {
     skip();
     if (i_ >= s_.size()) fail("unexpected end");
@@ -87,34 +102,20 @@ class JsonParser {
     char c = s_[i_];
     if (c == '{') {
       v.kind = Json::kObject;
-      ++i_;
-      skip();
-      if (i_ < s_.size() && s_[i_] == '}') { ++i_; return v; }
-      while (true) {
+      read_items('}', [&] {
         skip();
         std::string key = read_string();
         skip();
         if (i_ >= s_.size() || s_[i_] != ':') fail("expected ':'");
         ++i_;
         v.fields[key] = read();
-        skip();
-        if (i_ < s_.size() && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < s_.size() && s_[i_] == '}') { ++i_; return v; }
-        fail("expected ',' or '}'");
-      }
+      });
+      return v;
     }
     if (c == '[') {
       v.kind = Json::kArray;
-      ++i_;
-      skip();
-      if (i_ < s_.size() && s_[i_] == ']') { ++i_; return v; }
-      while (true) {
-        v.items.push_back(read());
-        skip();
-        if (i_ < s_.size() && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < s_.size() && s_[i_] == ']') { ++i_; return v; }
-        fail("expected ',' or ']'");
-      }
+      read_items(']', [&] { v.items.push_back(read()); });
+      return v;
     }
     if (c == '"') { v.kind = Json::kString; v.text = read_string(); return v; }
     for (const char* word : {"true", "false", "null", "NaN"}) {
