@@ -296,6 +296,9 @@ def test_the_planner_refuses_what_a_camera_cannot_give(bin_scene, planner_file):
         planner.plan(depth.T, camera=camera)
     with pytest.raises(WarpickError, match="cannot be a bin"):
         planner.plan(depth * 1000, camera=camera)
+    with pytest.raises(WarpickError, match=r"no depth pixel falls over the bin, though 100% of its floor is in the "
+                                           r"camera's view: are the depths in the camera's units"):
+        planner.plan(depth * 10, camera=camera)  # a depth scale ten times too large: plausible metres, wrong ones
 
 
 def _save_png(path, image: np.ndarray) -> str:

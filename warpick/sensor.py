@@ -225,6 +225,10 @@ def reproject(depth_m: np.ndarray, camera: PinholeCamera, grid: OrthoCamera, *,
     cells = _draw_top_down(columns, faces, grid, device)
     seen = np.isfinite(cells)
     if not seen.any():
+        if view_share > 0.5:  # the bin is in view: the depths put every point elsewhere
+            raise WarpickError(f"no depth pixel falls over the bin, though {view_share:.0%} of its floor is in the "
+                               f"camera's view: are the depths in the camera's units (depth_scale_m "
+                               f"{camera.depth_scale_m:g} m)?")
         raise WarpickError("no depth pixel falls over the bin: is the bin in the camera's view? "
                            "(check camera_to_world and the bin pose)")
     return HeightMap(fill_holes(cells, seen), seen, view_share, gap)
