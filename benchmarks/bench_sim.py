@@ -36,6 +36,8 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, default=32)
     parser.add_argument("--parts-per-pile", type=int, default=None, help="default: from the default fill")
     parser.add_argument("--device", default=None, help="Warp device (cuda:0 on a GPU; default: Warp's default)")
+    parser.add_argument("--no-capture", action="store_true",
+                        help="launch every kernel from Python each step (SolverConfig.capture_steps off), to compare")
     args = parser.parse_args()
 
     import numpy as np
@@ -44,21 +46,22 @@ def main() -> None:
     from warpick.camera import OrthoCamera
     from warpick.piles import drop_poses
     from warpick.piles import summarize
-    from warpick.scene import Scene
+    from warpick.scene import Scene, SolverConfig
     from warpick.simulate import SimulateConfig, simulate
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
     parts = [by_name[n] for n in PARTS]
     config = SimulateConfig(piles=args.piles, trials_per_pile=args.trials_per_pile, worlds=args.worlds,
-                            part_count=args.parts_per_pile, seed=1).for_parts(parts)
+                            part_count=args.parts_per_pile, seed=1,
+                            solver=SolverConfig(capture_steps=not args.no_capture)).for_parts(parts)
     # Warm-up: compile every kernel once, outside the timings.
     with tempfile.TemporaryDirectory() as tmp:
         simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=1,
-                 part_count=config.part_count), progress=False, device=args.device)
+                 part_count=config.part_count, solver=config.solver), progress=False, device=args.device)
         report = simulate(parts, Path(tmp) / "bench.mcap", config, progress=False, device=args.device)
 
     # Reference pile: one world, the same part count, stepped 1 simulated second after the drop.
-    scene = Scene(parts, part_count=config.part_count, worlds=1, device=args.device)
+    scene = Scene(parts, part_count=config.part_count, worlds=1, solver=config.solver, device=args.device)
     scene.set_part_poses(drop_poses(scene, 0)[None])
     for _ in range(10):
         scene.step()
@@ -95,6 +98,7 @@ def main() -> None:
         "wall_s_per_sim_s_one_pile": round(wall_per_sim, 3),
         "depth_500x500_ms": round(render_ms, 2),
         "worlds": args.worlds,
+        "capture_steps": config.solver.capture_steps,
         "peer": PEER,
         "ratio_trials_vs_peer": round(report.trials / hours / PEER["trials_per_core_hour"], 3),
         "python": sys.version.split()[0],

@@ -161,3 +161,44 @@ def test_trials_find_contacts_within_their_own_gap_and_give_the_settles_back(lon
     np.testing.assert_allclose(scene.model.shape_gap.numpy(), SolverConfig().rigid_gap_m)
     with pytest.raises(warpick.WarpickError, match="contact gap must be >"):
         scene.use_contact_gap(0.0005)
+
+
+def test_recorded_steps_replay_the_same_physics():
+    """Steps replayed from a recorded launch list (``SolverConfig.capture_steps``) are the steps
+    Python launches one by one, bit for bit: a stacked settle, queued trials with sleeping and
+    near-only parts (new buffers, a new gripper callable each run), and a settle after a pick."""
+    from warpick.scene import SolverConfig
+
+    parts = {p.name: p for p in warpick.bundled_parts()}
+    camera = OrthoCamera(100, 100, 0.0025)
+
+    def run(capture: bool):
+        scene = Scene([parts["hex_nut"], parts["l_bracket"]], part_count=4, worlds=2,
+                      solver=SolverConfig(capture_steps=capture))
+        piles = settle(scene, [3, 4])
+        for iterations in (10, 10, 30, 30, 10):  # plain steps after a settle (its 30 iterations), then others
+            scene.solver.iterations = iterations
+            scene.step()
+        stepped = scene.state.body_q.numpy().copy()
+        renderer = scene.depth_renderer(camera)
+        points = [heights_from_depth(renderer.render(p.poses), camera) for p in piles]
+        rng = np.random.default_rng(0)
+        queues = [sample_grasps(p, scene, 2, rng, position_noise_m=0.004) for p in piles]
+        runner = TrialRunner(scene)
+        results = sorted(runner.run_queues(piles, queues, points), key=lambda r: r[:2])
+        first = [r for w, k, r in results if k == 0]
+        again = runner.run(piles, [queues[0][0], None], points)  # another run: a new gripper callable
+        poses = np.stack([r.final_poses for r in first])
+        resettled = settle(scene, [3, 4], poses=poses, asleep=np.stack([r.asleep for r in first]))
+        return piles, [r for *_, r in results], again[0], resettled, stepped
+
+    replayed, launched = run(True), run(False)
+    for a, b in zip(replayed[0] + replayed[3], launched[0] + launched[3]):
+        assert a.ok and b.ok
+        np.testing.assert_array_equal(a.poses, b.poses)
+    assert len(replayed[1]) == len(launched[1]) == 4
+    for a, b in zip(replayed[1] + [replayed[2]], launched[1] + [launched[2]]):
+        assert (a.kind, a.sim_s, a.lifted_count) == (b.kind, b.sim_s, b.lifted_count)
+        np.testing.assert_array_equal(a.final_poses, b.final_poses)
+    assert replayed[2].kind == replayed[1][0].kind
+    np.testing.assert_array_equal(replayed[4], launched[4])

@@ -88,6 +88,12 @@ class SolverConfig:
     broad_phase: str = "sap"
     """Newton's broad phase: ``explicit`` (every shape pair of a world tested each step), ``sap``
     (sweep and prune) or ``nxn``."""
+    capture_steps: bool = True
+    """Record a step's kernel launches once (Warp's graph capture: a CUDA graph on a GPU, a replayed
+    launch list on the CPU) and replay it for every later step with the same settings. The
+    physics is bit-identical; what it saves is Python's per-launch work (packing the arguments of
+    the step's ~80 launches), most of a trial step's time on a CPU. ``False``: launch every kernel
+    from Python, every step."""
 
     def contacts_for(self, proxy: str, shapes_per_part: int = 1) -> int:
         """The contact buffer capacity per body for a proxy kind (``boxes``, ``refined``, ``hulls``,
@@ -233,6 +239,10 @@ class Scene:
             angular_damping=s.angular_damping,
         )
         self.state, self._next = model.state(), model.state()
+        self._first = self.state
+        self._graphs: dict[tuple, object] = {}
+        """Recorded steps (:attr:`SolverConfig.capture_steps`) by the settings they depend on."""
+        self._graph_owner = None
         self.control = model.control()
         self.contacts_per_body = s.contacts_for(self.proxy.value, max(p.shape_count for p in self.proxy_shapes))
         self._buffers: dict[int, tuple] = {}
@@ -373,7 +383,37 @@ class Scene:
             self.world_part_sep.fill_(1.0e6)
 
     def step(self, before_collide=None) -> None:
-        """One physics step of every world: ``before_collide(state)``, contacts, separations, solve."""
+        """One physics step of every world: ``before_collide(state)``, contacts, separations, solve.
+
+        ``before_collide`` must only launch kernels on arrays that stay the same from step to step
+        (with :attr:`SolverConfig.capture_steps` its launches are recorded with the step's and
+        replayed); a new callable is recorded anew.
+        """
+        if not self.solver_config.capture_steps:
+            self._step(before_collide)
+            return
+        wp = self.wp
+        # What the recorded launches depend on: the callable, the solver's iterations (a settle
+        # runs more), the sleeping settings (scalars and launches), the contact buffer and gap,
+        # and which of the two states is current.
+        key = (self.solver.iterations, self.sleeping, self.rest, self.contact_capacity, self.contact_gap_m,
+               self.state is self._first)
+        if before_collide is not self._graph_owner:
+            self._graphs.clear()  # the last run's callable and its graphs go
+            self._graph_owner = before_collide
+        graph = self._graphs.get(key)
+        if graph is None:
+            wp.capture_begin(device=self.device)
+            try:
+                self._step(before_collide)  # recorded, not run: the states are swapped as after a step
+            finally:
+                graph = wp.capture_end(device=self.device)
+            self._graphs[key] = graph
+        else:
+            self.state, self._next = self._next, self.state
+        wp.capture_launch(graph)
+
+    def _step(self, before_collide) -> None:
         from .kernels.contact import contact_separations
 
         from .kernels.sleep import box_tray_separations, fall_asleep, wake_near_boxes, wake_on_contact
