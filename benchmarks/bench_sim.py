@@ -24,8 +24,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 
-PEER = {"trials_per_core_hour": 1713, "note": "PyBullet peer, 60-part stacked bin in the 25 cm tray, as measured "
-        "beside an earlier run; rerun it beside this one for the ratio"}
+PEER = {"trials_per_core_hour": 965, "note": "PyBullet peer, 60-part stacked bin in the 25 cm tray, as measured "
+        "beside an earlier run of this benchmark; rerun it beside this one for the ratio"}
 PARTS = ["hex_prism", "elliptic_cylinder", "l_bracket", "hex_nut", "pipe_tee"]
 
 
