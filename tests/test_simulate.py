@@ -273,3 +273,49 @@ def test_piles_seen_through_a_sensor_are_its_reprojected_noisy_view(tmp_path, ca
     assert main(["simulate", "--parts", prism, "--piles", "1", "--camera", str(ortho),
                  "--out", str(tmp_path / "x.mcap")]) == 2
     assert "--camera simulates a pinhole depth sensor" in capsys.readouterr().err
+
+
+def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(tmp_path, capsys):
+    """``--policy planner.pt``: the planner's best candidate first, then the best that is no repeat
+    of it (checked against the planner's raw scores on the logged image); the rest sampled."""
+    import math
+
+    import torch
+
+    from warpick.features import FeatureConfig
+    from warpick.planner import Planner, export_planner
+
+    from test_sensor import _height_seeking_checkpoint
+
+    features = FeatureConfig(crop_px=32, input_px=32, pixel_size_m=0.25 / 64, floor_depth_m=0.5)
+    planner_path = tmp_path / "p.pt"
+    export_planner(_height_seeking_checkpoint(tmp_path / "m.ckpt", features), planner_path, image_hw=(64, 64))
+    out, nut = tmp_path / "run.mcap", str(ROOT / "data" / "parts" / "hex_nut.obj")
+    args = ["simulate", "--parts", nut, "--part-count", "4", "--piles", "1", "--trials-per-pile", "4", "--worlds", "1",
+            "--image-px", "64", "--quiet"]
+    assert main([*args, "--out", str(out), "--policy", str(planner_path)]) == 0
+    shard = read_shard(out)
+    policy = json.loads(shard.metadata["policy"])
+    assert policy["name"] == "cnn:p" and len(policy["weights_sha256"]) == 64
+    trials = sorted(shard.trials, key=lambda t: t["trial_index"])
+    assert [t["grasp_source"] for t in trials] == ["cnn:p", "cnn:p", "sampled", "sampled"]
+    depth = shard.piles[trials[0]["pile_id"]]["depth"]
+    raw = Planner.load(planner_path)(torch.from_numpy(depth))["grasps"].numpy()  # u, v, yaw, p per candidate
+    order = np.argsort(-raw[:, 3], kind="stable")
+    best = raw[order[0]]
+    assert (trials[0]["u_px"], trials[0]["v_px"]) == pytest.approx((best[0], best[1]), abs=0.6)
+    assert trials[0]["yaw_rad"] == pytest.approx(best[2])
+    pixel = 0.25 / 64
+    distinct = [c for c in raw[order[1:]] if math.hypot(c[0] - best[0], c[1] - best[1]) * pixel > 0.01
+                or abs((c[2] - best[2] + math.pi / 2) % math.pi - math.pi / 2) > math.pi / 16]
+    assert (trials[1]["u_px"], trials[1]["v_px"], trials[1]["yaw_rad"]) == pytest.approx(tuple(distinct[0][:3]), abs=0.6)
+    # Bad policies: one line naming the problem, nothing written.
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "nonsense"]) == 2
+    assert "policy 'nonsense' is neither a baseline (random, top_most, graspability) nor a planner file" in (
+        capsys.readouterr().err)
+    assert main([*args[:-3], "--image-px", "32", "--quiet", "--out", str(tmp_path / "x.mcap"),
+                 "--policy", str(planner_path)]) == 2
+    assert "made for [64, 64] px images" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "random", "--policy-share", "1.5"]) == 2
+    assert "policy share must lie between 0 and 1" in capsys.readouterr().err
+    assert not (tmp_path / "x.mcap").exists()

@@ -92,6 +92,7 @@ def _simulate(args: argparse.Namespace) -> int:
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
+        policy=args.policy, policy_share=args.policy_share,
         gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
         sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),
@@ -511,6 +512,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     sim.add_argument("--image-px", type=_positive_int, default=500, help="depth image size in pixels (500)")
     sim.add_argument("--random-share", type=float, default=0.0, help="share of uniformly random grasps (0)")
+    sim.add_argument("--policy", metavar="planner.pt|NAME",
+                     help="aim --policy-share of each pile's trials with this policy: an exported planner (its best "
+                     "distinct candidates in order: on-policy data) or a baseline (random: the planner's candidate "
+                     "grid; graspability; top_most)")
+    sim.add_argument("--policy-share", type=float, default=0.5, metavar="S",
+                     help="with --policy: the share of each pile's trials it aims (0.5); the rest are sampled")
     sim.add_argument("--contacts-per-body", type=_positive_int, metavar="N",
                      help="contact buffer per body while settling (default: from the parts' collision shapes)")
     sim.add_argument("--contact-headroom", type=_positive_float, metavar="X",

@@ -106,6 +106,7 @@ TRIAL_SCHEMA = {
         "lifted_count": {"type": "integer"},
         "kind": {"enum": ["success", "miss", "slip", "multi", "blocked", "palm", "unstable"]},
         "proxy": {"type": "string"},
+        "grasp_source": {"type": "string", "description": "what aimed the grasp: sampled, or the run's policy"},
         "timings": {"type": "object", "description": "sim_s (simulated), wall_s [s]"},
     },
     "required": ["schema_version", "pile_id", "x_m", "y_m", "yaw_rad", "success", "kind"],

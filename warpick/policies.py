@@ -251,3 +251,18 @@ class PlannerPolicy:
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy}
 """The baselines by name (each built with its defaults)."""
+
+
+def policy_from_spec(spec: str | Path, *, threads: int | None = None) -> Policy:
+    """A baseline by name (:data:`POLICIES`) or, for anything else, the exported planner at that path
+    (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core)."""
+    if str(spec) in POLICIES:
+        return POLICIES[str(spec)]()
+    path = Path(spec)
+    if not path.is_file():
+        raise WarpickError(f"policy {str(spec)!r} is neither a baseline ({', '.join(POLICIES)}) nor a planner file")
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(int(threads))
+    return PlannerPolicy(path)

@@ -63,6 +63,14 @@ class SimulateConfig:
     """Width and height of the orthographic depth image covering the tray interior."""
     position_noise_m: float = 0.005
     random_share: float = 0.0
+    policy: str | None = None
+    """Where ``policy_share`` of each pile's trials are aimed (:func:`warpick.policies.policy_from_spec`):
+    a baseline's name (``random``: the planner's candidate grid; ``graspability``; ``top_most``) or an
+    exported planner's path, whose best candidates are tried in order, each one not a repeat of
+    those before (:func:`~warpick.policies.first_untried`): on-policy data, the false positives a
+    planner acts on. ``None``: every trial is sampled as the paper's data collection does."""
+    policy_share: float = 0.5
+    """With ``policy``: the share of each pile's trials it picks (rounded); the rest are sampled."""
     depth_noise: DepthNoise | None = None
     """Noise of the depth images: of the sensor's image with ``sensor``, else of the orthographic one."""
     sensor: PinholeCamera | None = None
@@ -152,6 +160,12 @@ def simulate(
         raise WarpickError(f"seed must be >= 0, got {config.seed}")
     if not 0.0 <= config.random_share <= 1.0:
         raise WarpickError(f"random share must lie between 0 and 1 (a share of the trials), got {config.random_share}")
+    if not 0.0 <= config.policy_share <= 1.0:
+        raise WarpickError(f"policy share must lie between 0 and 1 (a share of the trials), got {config.policy_share}")
+    if config.policy is not None:
+        from .policies import policy_from_spec
+
+        policy_from_spec(config.policy).check(gripper=config.gripper, camera=config.camera())
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -375,6 +389,11 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     )
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
+    policy = None
+    if config.policy is not None:
+        from .policies import policy_from_spec
+
+        policy = policy_from_spec(config.policy, threads=1)  # one core per worker
     renderer = scene.depth_renderer(camera)
     sensor_renderer = None if config.sensor is None else scene.depth_renderer(replace(config.sensor, distortion=()))
     statistics = PileStatistics(scene, config=config.pile)
@@ -385,6 +404,9 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
         "parts": [{"name": p.name, "mesh_sha256": p.sha256, "density_kg_m3": p.density_kg_m3, "source": str(p.source)}
                   for p in parts],
         "pile_indices": [int(i) for i in pile_indices],
+        "policy": None if policy is None else {
+            "name": policy.name, "weights_sha256": getattr(policy, "planner", None) and policy.planner.metadata.get(
+                "weights_sha256")},
         "versions": _versions(),
         "warpick": __version__,
     }
@@ -411,6 +433,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 piles = settle(scene, seeds, config=config.pile)
                 report.timings_s["settle"] += time.perf_counter() - tick
                 points, grasps = [], []
+                sources: dict[int, list[str]] = {}
                 pile_ids = [f"{config.seed}-{i:06d}" for i in batch]
                 for w, pile in enumerate(piles):
                     logged = w < len(batch)
@@ -439,9 +462,11 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                         report.pile_stats.append(stats)
                         report.timings_s["stats"] += time.perf_counter() - tick
                         rng = np.random.default_rng([config.seed, batch[w], 1])
-                        grasps.append(sample_grasps(pile, scene, config.trials_per_pile, rng,
-                                                    position_noise_m=config.position_noise_m,
-                                                    random_share=config.random_share))
+                        aimed = _policy_grasps(policy, config, depth, camera, points[-1], pile, scene, rng)
+                        grasps.append(aimed + sample_grasps(pile, scene, config.trials_per_pile - len(aimed), rng,
+                                                            position_noise_m=config.position_noise_m,
+                                                            random_share=config.random_share))
+                        sources[w] = [policy.name for _ in aimed] + ["sampled"] * (len(grasps[w]) - len(aimed))
                         unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
                                         "info": {**_pile_info(pile, scene, camera, config, stats), **seen}}
                         if not grasps[w]:
@@ -452,7 +477,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 for w, k, result in runner.run_queues(piles, grasps, points):
                     report.timings_s["pick"] += time.perf_counter() - tick
                     rec = unwritten[w]
-                    rec["trials"].append(_trial_record(pile_ids[w], k, result, camera, config))
+                    rec["trials"].append(_trial_record(pile_ids[w], k, result, camera, config, sources[w][k]))
                     report.trials += 1
                     report.successes += int(result.success)
                     report.kinds[result.kind] += 1
@@ -516,7 +541,21 @@ def _pile_info(pile, scene, camera, config: SimulateConfig, stats: dict | None =
     }
 
 
-def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: SimulateConfig) -> dict:
+def _policy_grasps(policy, config: SimulateConfig, depth, camera, points, pile, scene, rng) -> list:
+    """The trials ``config.policy`` aims at a pile: its choices one after the other, each told the
+    ones before as failed, so a deterministic policy gives its best distinct candidates in order."""
+    if policy is None:
+        return []
+    from .policies import View
+
+    view = View(depth, camera, points, pile, scene, rng)
+    for _ in range(int(round(config.policy_share * config.trials_per_pile))):
+        view.failed.append(policy(view))
+    return view.failed
+
+
+def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: SimulateConfig,
+                  source: str = "sampled") -> dict:
     surface_z = r.z_stop_m + r.descent_depth_m
     u, v = camera.world_to_pixel(np.array([r.grasp.x_m, r.grasp.y_m, surface_z]))
     return {
@@ -537,6 +576,7 @@ def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: Simu
         "kind": r.kind,
         "blocked": r.blocked,
         "proxy": config.proxy,
+        "grasp_source": source,
         "timings": {"sim_s": r.sim_s, "wall_s": r.wall_s},
     }
 
