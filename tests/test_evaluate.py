@@ -253,3 +253,32 @@ def test_replaying_logged_trials_with_their_own_geometry_repeats_their_outcomes(
     assert replay_trials([tmp_path / "run.mcap"], parts, select=lambda t: False) == []
     with pytest.raises(WarpickError, match="give the run's parts in its order"):
         replay_trials([tmp_path / "run.mcap"], parts[::-1], proxy="boxes", limit=1)
+
+
+def test_a_settle_after_a_pick_that_fails_with_sleepers_is_run_again_awake(monkeypatch):
+    """The failed tray settles again from the same poses with every part awake and its run goes on;
+    a second failure ends the run with its reason."""
+    import warpick.evaluate as evaluate
+
+    calls, real = [], evaluate.settle
+
+    def settle(scene, seeds, **kwargs):
+        piles = real(scene, seeds, **kwargs)
+        asleep = kwargs.get("asleep")
+        calls.append(None if asleep is None else asleep.copy())
+        if asleep is not None and (asleep[0].any() or fail_awake) and len(calls) <= fail_first:
+            piles[0].ok, piles[0].reason = False, "penetration 9.9 mm between collision shapes (more than 1 mm)"
+        return piles
+
+    monkeypatch.setattr(evaluate, "settle", settle)
+    config = ClosedLoopConfig(piles=1, part_count=3, max_attempts=2, proxy="boxes", seed=5, max_failures_in_row=None)
+    parts = _parts("hex_prism")
+    fail_first, fail_awake = 2, False  # the first settle after the pick fails with sleepers; the awake one passes
+    (tray,) = closed_loop(parts, [_MissEveryTime()], config, progress=False).metrics["policies"]["floor"]["trays"]
+    assert calls[0] is None and calls[1][0].any() and not calls[2][0].any(), "settled again with every part awake"
+    assert tray["settle_retries"] >= 1 and len(tray["kinds"]) == 2 and tray["ended"] == "budget"
+    calls.clear()
+    fail_first, fail_awake = 99, True  # it fails awake too: the run ends with the pile's reason
+    (tray,) = closed_loop(parts, [_MissEveryTime()], config, progress=False).metrics["policies"]["floor"]["trays"]
+    assert tray["ended"] == "pile failed: penetration 9.9 mm between collision shapes (more than 1 mm)"
+    assert tray["settle_retries"] == 1 and len(tray["kinds"]) == 1

@@ -79,6 +79,8 @@ class TrayRun:
     ended: str = ""
     """Why the run stopped: ``empty``, ``failures`` (``max_failures_in_row`` in a row), ``budget``
     or the pile's failure."""
+    settle_retries: int = 0
+    """Settles after a pick that failed with the resting parts asleep and were run again awake."""
 
 
 @dataclass
@@ -183,6 +185,17 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 bar.update(1)
         # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
         piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=resting & present)
+        retry = [w for w in active if not piles[w].ok and (resting[w] & present[w]).any()]
+        if retry:
+            # A sleeping part is immovable: a woken part pressed against sleepers can stay pressed in
+            # (penetration past the pile's limit). Those trays settle again from the same poses with
+            # every part awake; the others keep their first settle.
+            asleep = resting & present
+            asleep[retry] = False
+            again = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=asleep)
+            for w in retry:
+                piles[w] = again[w]
+                runs[w].settle_retries += 1
         for w in active:
             runs[w].removed += int((present[w] & ~piles[w].present).sum())  # fell out while settling again
             present[w] &= piles[w].present
@@ -249,6 +262,7 @@ def _metrics(runs: Sequence[TrayRun]) -> dict:
                       "first_attempt_success": _share(int(sum(first)), len(first)),
                       "clearance": _share(successes, parts)},
         "emptied_trays": sum(r.ended == "empty" for r in runs),
+        "settle_retries": sum(r.settle_retries for r in runs),
         "ended": dict(sorted(ended.items())),
         "outcomes": dict(sorted(kinds.items())),
         "failures": {k: v for k, v in sorted(kinds.items()) if k != "success"},
