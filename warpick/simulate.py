@@ -389,11 +389,13 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     )
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
-    policy = None
+    policy = planner_sha256 = None
     if config.policy is not None:
-        from .policies import policy_from_spec
+        from .policies import PlannerPolicy, policy_from_spec
 
         policy = policy_from_spec(config.policy, threads=1)  # one core per worker
+        if isinstance(policy, PlannerPolicy):
+            planner_sha256 = policy.planner.metadata.get("weights_sha256")
     renderer = scene.depth_renderer(camera)
     sensor_renderer = None if config.sensor is None else scene.depth_renderer(replace(config.sensor, distortion=()))
     statistics = PileStatistics(scene, config=config.pile)
@@ -404,9 +406,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
         "parts": [{"name": p.name, "mesh_sha256": p.sha256, "density_kg_m3": p.density_kg_m3, "source": str(p.source)}
                   for p in parts],
         "pile_indices": [int(i) for i in pile_indices],
-        "policy": None if policy is None else {
-            "name": policy.name, "weights_sha256": getattr(policy, "planner", None) and policy.planner.metadata.get(
-                "weights_sha256")},
+        "policy": None if policy is None else {"name": policy.name, "weights_sha256": planner_sha256},
         "versions": _versions(),
         "warpick": __version__,
     }
@@ -554,8 +554,7 @@ def _policy_grasps(policy, config: SimulateConfig, depth, camera, points, pile, 
     return view.failed
 
 
-def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: SimulateConfig,
-                  source: str = "sampled") -> dict:
+def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: SimulateConfig, source: str) -> dict:
     surface_z = r.z_stop_m + r.descent_depth_m
     u, v = camera.world_to_pixel(np.array([r.grasp.x_m, r.grasp.y_m, surface_z]))
     return {
