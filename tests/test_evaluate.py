@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -189,6 +190,11 @@ def test_bad_evaluation_input_is_named(tmp_path, capsys):
     assert "unknown baseline 'oracle'; use any of random, top_most, graspability" in capsys.readouterr().err
     assert main(["evaluate", "--parts", part, "--baselines", "--planner", str(tmp_path / "none.pt")]) == 2
     assert "none.pt: not a planner TorchScript file" in capsys.readouterr().err
+    (tmp_path / "taken").write_text("a file, not a folder")
+    assert main(["evaluate", "--parts", part, "--baselines", "random", "--store", str(tmp_path / "taken"),
+                 "--part-count", "1", "--trays", "1", "--quiet"]) == 2
+    assert "taken: cannot make the store folder" in capsys.readouterr().err
+    assert (tmp_path / "taken").read_text() == "a file, not a folder"
     assert main(["experiment", "tabel2", "--out", str(tmp_path)]) == 2
     assert "unknown experiment 'tabel2'; use one of boxes, table2" in capsys.readouterr().err
 
@@ -282,3 +288,58 @@ def test_a_settle_after_a_pick_that_fails_with_sleepers_is_run_again_awake(monke
     (tray,) = closed_loop(parts, [_MissEveryTime()], config, progress=False).metrics["policies"]["floor"]["trays"]
     assert tray["ended"] == "pile failed: penetration 9.9 mm between collision shapes (more than 1 mm)"
     assert tray["settle_retries"] == 1 and len(tray["kinds"]) == 1
+
+
+def test_worker_processes_and_a_store_give_the_same_trays_and_a_stopped_run_resumes(tmp_path, monkeypatch):
+    """Two trays, one per task: two worker processes writing a store give the metrics of a plain
+    in-process run; a rerun reuses every stored task; a corrupt task file is run again (warned);
+    a run stopped after its first task resumes from it; another config is not served stored tasks."""
+    import warpick.evaluate as evaluate
+
+    parts = _parts("hex_prism", "l_bracket")
+    config = ClosedLoopConfig(piles=2, part_count=2, max_attempts=2, proxy="boxes", seed=7, trays_per_run=1)
+    timings = ("wall_s", "decision_s_per_attempt")
+    untimed = lambda r: {k: v for k, v in r.metrics["policies"]["top_most"].items() if k not in timings}  # noqa: E731
+    plain = closed_loop(parts, [TopMostPolicy()], config, progress=False)
+    together = closed_loop(parts, [TopMostPolicy()], replace(config, trays_per_run=2),
+                           progress=False)
+    assert untimed(together) == untimed(plain), "a tray's run does not depend on the trays simulated beside it"
+    store = tmp_path / "store"
+    parallel = closed_loop(parts, [TopMostPolicy()], config, workers=2, store=store, progress=False)
+    assert untimed(parallel) == untimed(plain)
+    assert len(list(store.glob("*.json"))) == len(list(store.glob("*.npz"))) == 2
+
+    real, calls = evaluate._run_task, []
+
+    def counted(*args, **kwargs):
+        calls.append(args[3])  # the task's trays
+        if stop_at is not None and len(calls) == stop_at:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluate, "_run_task", counted)
+    stop_at = None
+    again = closed_loop(parts, [TopMostPolicy()], config, store=store, progress=False)
+    assert calls == [] and untimed(again) == untimed(plain)
+    for mine, theirs in zip(again.first_depths, plain.first_depths):
+        np.testing.assert_array_equal(mine, theirs)
+    broken = sorted(store.glob("*trays1-1-*.json"))[0]
+    broken.write_text('{"format": "warpick.closed_loop_task", "trays": [')  # cut short, as by a full disk
+    with pytest.warns(UserWarning, match="not reused"):
+        repaired = closed_loop(parts, [TopMostPolicy()], config, store=store, progress=False)
+    assert calls == [[1]] and untimed(repaired) == untimed(plain)
+    assert json.loads(broken.read_text())["trays_index"] == [1]
+
+    calls.clear()
+    fresh, stop_at = tmp_path / "stopped", 2
+    with pytest.raises(KeyboardInterrupt):
+        closed_loop(parts, [TopMostPolicy()], config, store=fresh, progress=False)
+    assert len(list(fresh.glob("*.json"))) == 1, "the finished task was kept"
+    calls.clear()
+    stop_at = None
+    resumed = closed_loop(parts, [TopMostPolicy()], config, store=fresh, progress=False)
+    assert calls == [[1]] and untimed(resumed) == untimed(plain)
+    calls.clear()
+    other = replace(config, seed=8)
+    closed_loop(parts, [TopMostPolicy()], other, store=fresh, progress=False)
+    assert calls == [[0], [1]], "another seed: nothing stored is reused"

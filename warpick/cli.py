@@ -281,8 +281,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     config = ClosedLoopConfig(piles=args.trays, part_count=part_count or 1, max_attempts=args.attempts,
                               max_failures_in_row=args.failures_in_row or None,
                               proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
-                              pile=PileConfig(method=args.drop), gripper=_load_gripper(args))
-    report = closed_loop(parts, policies, config, progress=not args.quiet)
+                              trays_per_run=args.trays_per_run, pile=PileConfig(method=args.drop),
+                              gripper=_load_gripper(args))
+    report = closed_loop(parts, policies, config, workers=args.workers, store=args.store, progress=not args.quiet)
     metrics = report.metrics
     ci = lambda m, k: f"{m[k]:.3f} ({m['intervals'][k]['ci95'][0]:.2f}-{m['intervals'][k]['ci95'][1]:.2f})"  # noqa: E731
     print(f"{'policy':18s} {'succ/attempt':>18s} {'first-attempt':>18s} {'clearance':>18s} {'attempts':>8s} "
@@ -596,7 +597,13 @@ def build_parser() -> argparse.ArgumentParser:
         "Wilson intervals, failures by kind and how the trays' runs ended.")
     _add_pile_arguments(evl, part_count=None)
     evl.set_defaults(part_count=None)
-    evl.add_argument("--trays", type=_positive_int, default=4, help="trays, simulated together (4)")
+    evl.add_argument("--trays", type=_positive_int, default=4, help="trays, each picked by every policy (4)")
+    evl.add_argument("--trays-per-run", type=_positive_int, default=4, metavar="K",
+                     help="trays simulated together: one policy on K trays is one task (4)")
+    evl.add_argument("--workers", type=_positive_int, default=1, metavar="W",
+                     help="processes sharing the tasks, one per core (1); the results do not depend on W")
+    evl.add_argument("--store", type=Path, metavar="DIR",
+                     help="keep each finished task here; a rerun with the same settings reuses them (resume)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")
     evl.add_argument("--failures-in-row", type=_int_at_least(0), default=3,
                      help="a tray's run ends after this many failed attempts in a row (3; 0: only the budget)")

@@ -15,9 +15,13 @@ decision time per attempt and the wall time.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -28,7 +32,7 @@ from .gripper import Gripper
 from .mesh import Part
 from .pick import Grasp, TrialConfig
 from .piles import PileConfig, settle
-from .policies import Policy, View
+from .policies import Policy, View, policy_identity
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,9 @@ class ClosedLoopConfig:
     max_boxes: int = 10
     seed: int = 0
     counts: tuple[int, ...] | None = None
+    trays_per_run: int = 4
+    """Trays simulated together, one world each: one policy on one run is a task for a worker
+    (:func:`closed_loop`). Tray ``i``'s seed is the same in any run."""
     trial: TrialConfig = field(default_factory=TrialConfig)
     pile: PileConfig = field(default_factory=PileConfig)
     gripper: Gripper = field(default_factory=Gripper)
@@ -94,53 +101,122 @@ class ClosedLoopReport:
 
 
 def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: ClosedLoopConfig = ClosedLoopConfig(), *,
-                progress: bool = True, device=None) -> ClosedLoopReport:
-    """Run every policy on the same ``config.piles`` seeded trays."""
-    from .camera import OrthoCamera
-    from .pick import TrialRunner
-    from .scene import Scene
-    from .simulate import _progress_bar, pile_seed
+                workers: int = 1, store: str | Path | None = None, progress: bool = True,
+                device=None) -> ClosedLoopReport:
+    """Run every policy on the same ``config.piles`` seeded trays.
 
-    if config.piles < 1 or config.part_count < 1 or config.budget < 1:
-        raise WarpickError("piles, part count and attempts must all be >= 1")
+    The trays are simulated in runs of ``config.trays_per_run`` (one world each); one policy on one
+    run is a task. ``workers`` processes (one per core) share the tasks; the results do not depend
+    on how many. ``store``: a folder that keeps each finished task (:class:`TaskStore`); a later
+    call with the same parts, config and policy reuses it, so a run that was stopped or killed
+    resumes from what it finished, and a policy added later faces the same trays without the others
+    being run again.
+    """
+    from .camera import OrthoCamera
+    from .simulate import _progress_bar
+
+    if config.piles < 1 or config.part_count < 1 or config.budget < 1 or config.trays_per_run < 1:
+        raise WarpickError("piles, part count, attempts and trays per run must all be >= 1")
     if config.max_failures_in_row is not None and config.max_failures_in_row < 1:
         raise WarpickError(f"failures in a row must be >= 1 (or None), got {config.max_failures_in_row}")
+    if workers < 1:
+        raise WarpickError(f"workers must be >= 1, got {workers}")
     for policy in policies:
         if not isinstance(policy, Policy):
             raise WarpickError(f"{policy!r} is not a policy: it needs a name, check(gripper=, camera=) and "
                                "__call__(view) (warpick.policies.Policy)")
+    if len({p.name for p in policies}) != len(policies):
+        raise WarpickError(f"policy names must differ: {[p.name for p in policies]}")
     camera = OrthoCamera()
     for policy in policies:
         policy.check(gripper=config.gripper, camera=camera)
-    scene = Scene(parts, counts=config.counts, part_count=config.part_count, worlds=config.piles, proxy=config.proxy,
-                  max_boxes=config.max_boxes, gripper=config.gripper, device=device)
-    runner = TrialRunner(scene, config.trial)
-    renderer = scene.depth_renderer(camera)
-    seeds = [pile_seed(config.seed, i) for i in range(config.piles)]
-    if len({p.name for p in policies}) != len(policies):
-        raise WarpickError(f"policy names must differ: {[p.name for p in policies]}")
-    report = {"config": config.to_dict(), "parts": [p.name for p in parts], "policies": {}}
+    task_store = TaskStore(store, parts, config) if store is not None else None
+    runs = [list(range(i, min(i + config.trays_per_run, config.piles)))
+            for i in range(0, config.piles, config.trays_per_run)]
+    tasks = [(k, trays) for k in range(len(policies)) for trays in runs]
+    done: dict[int, _TaskResult] = {}
+    if task_store is not None:
+        for i, (k, trays) in enumerate(tasks):
+            found = task_store.load(policies[k], trays)
+            if found is not None:
+                done[i] = found
     bar = _progress_bar(len(policies) * config.piles * config.budget, progress, desc="closed loop", unit="pick")
-    first_depths: list[np.ndarray] = []
-    for policy in policies:
-        tick = time.perf_counter()
-        runs, policy_s = _run_policy(policy, scene, runner, camera, renderer, seeds, config, bar, first_depths)
-        report["policies"][policy.name] = {**_metrics(runs), "decision_s_per_attempt": policy_s,
-                                           "wall_s": round(time.perf_counter() - tick, 2),
-                                           "trays": [asdict(r) for r in runs]}
-    if bar is not None:
-        bar.close()
+    if bar is not None and done:
+        bar.update(sum(len(tasks[i][1]) * config.budget for i in done))
+    todo = [i for i in range(len(tasks)) if i not in done]
+    tick = bar.update if bar is not None else (lambda n: None)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            scenes: dict[int, tuple] = {}
+            for i in todo:
+                k, trays = tasks[i]
+                done[i] = _run_task(parts, policies[k], config, trays, scenes, camera, device, tick)
+                if task_store is not None:
+                    task_store.save(policies[k], trays, done[i])
+        else:
+            done.update(_run_task_workers(parts, policies, config, tasks, todo, min(workers, len(todo)), store,
+                                          camera, device, tick))
+    finally:
+        if bar is not None:
+            bar.close()
+    report = {"config": config.to_dict(), "parts": [p.name for p in parts], "policies": {}}
+    first_depths: list[np.ndarray | None] = [None] * config.piles
+    for k, policy in enumerate(policies):
+        results = [done[i] for i, (j, _) in enumerate(tasks) if j == k]
+        trays = [run for r in results for run in r.trays]
+        asked = sum(r.asked for r in results)
+        for r, indices in zip(results, runs):
+            for t, depth in zip(indices, r.first_depths):
+                if first_depths[t] is None:
+                    first_depths[t] = depth
+        report["policies"][policy.name] = {
+            **_metrics(trays), "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
+            "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
     return ClosedLoopReport(report, first_depths, camera)
 
 
-def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLoopConfig, bar, first_depths):
+@dataclass
+class _TaskResult:
+    """One policy on one run of trays."""
+
+    trays: list[TrayRun]
+    first_depths: list[np.ndarray | None]
+    """Each tray's depth before its first pick (None: the pile failed to settle)."""
+    thinking_s: float
+    """The policy's decision time, all attempts together [s]."""
+    asked: int
+    wall_s: float
+    """The task's wall time on one core [s]."""
+
+
+def _run_task(parts, policy, config: ClosedLoopConfig, trays: list[int], scenes: dict, camera, device,
+              tick) -> _TaskResult:
+    """One policy on trays ``trays`` (tray indices of the config's seeds), simulated together;
+    ``scenes`` caches a scene per world count between tasks."""
+    from .pick import TrialRunner
+    from .scene import Scene
+
+    n = len(trays)
+    if n not in scenes:
+        scene = Scene(parts, counts=config.counts, part_count=config.part_count, worlds=n, proxy=config.proxy,
+                      max_boxes=config.max_boxes, gripper=config.gripper, device=device)
+        scenes[n] = (scene, TrialRunner(scene, config.trial), scene.depth_renderer(camera))
+    scene, runner, renderer = scenes[n]
+    start = time.perf_counter()
+    runs, depths, thinking_s, asked = _run_policy(policy, scene, runner, camera, renderer, trays, config, tick)
+    return _TaskResult(runs, depths, thinking_s, asked, time.perf_counter() - start)
+
+
+def _run_policy(policy, scene, runner, camera, renderer, trays, config: ClosedLoopConfig, tick):
+    from .simulate import pile_seed
+
     n = scene.world_count
-    if not first_depths:
-        first_depths.extend([None] * n)
+    seeds = [pile_seed(config.seed, t) for t in trays]
+    first_depths: list[np.ndarray | None] = [None] * n
     piles = settle(scene, seeds, config=config.pile)
     runs = [TrayRun(int(s), int(p.present.sum())) for s, p in zip(seeds, piles)]
     present = np.stack([p.present for p in piles])  # parts that fell out while settling are not in the tray
-    rng = np.random.default_rng([config.seed, 99])
+    rngs = [np.random.default_rng([config.seed, 99, t]) for t in trays]  # a tray's own: the same in any run
     failed: list[list[Grasp]] = [[] for _ in range(n)]
     thinking_s, asked = 0.0, 0
     for w, p in enumerate(piles):
@@ -156,9 +232,9 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
             if first_depths[w] is None:
                 first_depths[w] = depth
             points[w] = heights_from_depth(depth, camera)
-            tick = time.perf_counter()
-            grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rng, failed[w]))
-            thinking_s += time.perf_counter() - tick
+            tick_s = time.perf_counter()
+            grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rngs[w], failed[w]))
+            thinking_s += time.perf_counter() - tick_s
             asked += 1
         results = runner.run(piles, grasps, points)
         poses = np.stack([p.poses for p in piles])
@@ -181,8 +257,7 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 run.ended = "failures"
             elif len(run.kinds) >= config.budget:
                 run.ended = "budget"
-            if bar is not None:
-                bar.update(1)
+            tick(1)
         # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
         piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=resting & present)
         retry = [w for w in active if not piles[w].ok and (resting[w] & present[w]).any()]
@@ -203,9 +278,152 @@ def _run_policy(policy, scene, runner, camera, renderer, seeds, config: ClosedLo
                 runs[w].ended = f"pile failed: {piles[w].reason}"
     for run in runs:
         run.ended = run.ended or "budget"
-    if bar is not None:  # trays that ended early skip the rest of their budget
-        bar.update(n * config.budget - sum(len(r.kinds) for r in runs))
-    return runs, round(thinking_s / max(asked, 1), 4)
+    tick(n * config.budget - sum(len(r.kinds) for r in runs))  # trays that ended early skip the rest of their budget
+    return runs, first_depths, thinking_s, asked
+
+
+# --- tasks in worker processes, and the store that keeps them -----------------------------------
+
+
+def _run_task_workers(parts, policies, config, tasks, todo, workers, store, camera, device, tick) -> dict:
+    """The tasks ``todo`` shared by ``workers`` spawned processes; each worker saves what it finishes
+    to the store itself, so a parent that is stopped or killed loses no finished task."""
+    import multiprocessing as mp
+    import queue as queues
+
+    ctx = mp.get_context("spawn")  # Warp and Newton hold threads and device state: never fork them
+    jobs, answers = ctx.Queue(), ctx.Queue()
+    for i in todo:
+        jobs.put((i, *tasks[i]))
+    for _ in range(workers):
+        jobs.put(None)
+    procs = [ctx.Process(target=_task_worker, args=(parts, policies, config, str(store) if store else None,
+                                                     camera, device, jobs, answers), daemon=True)
+             for _ in range(workers)]
+    for proc in procs:
+        proc.start()
+    done: dict[int, _TaskResult] = {}
+    try:
+        while len(done) < len(todo):
+            try:
+                kind, i, value = answers.get(timeout=0.5)
+            except queues.Empty:
+                if all(proc.exitcode is not None for proc in procs):
+                    codes = sorted({proc.exitcode for proc in procs})
+                    raise WarpickError(f"closed loop: the workers stopped (exit codes {codes}) with {len(todo) - len(done)} "
+                                       "tasks unfinished" + ("; finished tasks are kept in the store, a rerun "
+                                                             "resumes" if store else "")) from None
+                continue
+            if kind == "pick":
+                tick(value)
+            elif kind == "error":
+                raise value
+            else:
+                done[i] = value
+    finally:
+        for proc in procs:
+            if proc.is_alive() and len(done) < len(todo):
+                proc.terminate()
+        for proc in procs:
+            proc.join()
+    return done
+
+
+def _task_worker(parts, policies, config, store, camera, device, jobs, answers) -> None:
+    """A worker process: takes tasks from ``jobs`` until ``None``, answers ``(kind, task, value)``."""
+    try:
+        import torch
+
+        torch.set_num_threads(1)  # one core per worker (the planner's and the graspability index's convolutions)
+        task_store = TaskStore(store, parts, config) if store is not None else None
+        scenes: dict[int, tuple] = {}
+        while (job := jobs.get()) is not None:
+            i, k, trays = job
+            result = _run_task(parts, policies[k], config, trays, scenes, camera, device,
+                               lambda n: answers.put(("pick", i, n)))
+            if task_store is not None:
+                task_store.save(policies[k], trays, result)
+            answers.put(("task", i, result))
+    except BaseException as exc:  # noqa: BLE001 - every failure is reported to the parent
+        try:
+            answers.put(("error", -1, exc))
+        except Exception:  # an exception that does not pickle
+            answers.put(("error", -1, WarpickError(f"closed-loop worker: {type(exc).__name__}: {exc}")))
+
+
+class TaskStore:
+    """Finished closed-loop tasks in a folder, one ``.json`` (tray runs, times) and one ``.npz``
+    (first depths) per task, each named by a key of everything its result depends on: warpick's
+    version, the parts (names and mesh checksums), the config and the policy (its name, type and
+    settings; a planner by its weights' checksum). A file that is unreadable or whose key differs
+    is not used: the task runs again (with a warning) and replaces it. A policy whose code changes
+    under the same name and settings is not noticed: give it another name, or another folder.
+    """
+
+    FORMAT = "warpick.closed_loop_task"
+
+    def __init__(self, folder: str | Path, parts: Sequence[Part], config: ClosedLoopConfig):
+        from . import __version__
+
+        self.folder = Path(folder)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise WarpickError(f"{self.folder}: cannot make the store folder ({exc.strerror or exc})") from None
+        self._base = {"format": self.FORMAT, "warpick": __version__, "config": config.to_dict(),
+                      "parts": [[p.name, p.sha256] for p in parts]}
+
+    def key(self, policy: Policy, trays: Sequence[int]) -> str:
+        doc = {**self._base, "policy": policy_identity(policy), "trays": list(map(int, trays))}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+    def paths(self, policy: Policy, trays: Sequence[int]) -> tuple[Path, Path]:
+        name = "".join(c if c.isalnum() or c in "-_" else "_" for c in policy.name)
+        stem = f"{name}-trays{trays[0]}-{trays[-1]}-{self.key(policy, trays)[:12]}"
+        return self.folder / f"{stem}.json", self.folder / f"{stem}.npz"
+
+    def load(self, policy: Policy, trays: Sequence[int]) -> _TaskResult | None:
+        """The stored result of this task, or None (not stored, or unusable: warned)."""
+        import warnings
+
+        doc_path, depth_path = self.paths(policy, trays)
+        if not doc_path.exists():
+            return None
+        try:
+            doc = json.loads(doc_path.read_text())
+            if doc.get("format") != self.FORMAT or doc.get("key") != self.key(policy, trays):
+                raise ValueError("written for another task")
+            runs = [TrayRun(**r) for r in doc["trays"]]
+            with np.load(depth_path, allow_pickle=False) as z:
+                depths, settled = z["first_depths"], z["settled"]
+            if len(runs) != len(trays) or len(settled) != len(trays):
+                raise ValueError("holds another number of trays")
+            first = [d if ok else None for d, ok in zip(depths, settled)]
+            return _TaskResult(runs, first, float(doc["thinking_s"]), int(doc["asked"]), float(doc["wall_s"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            warnings.warn(f"{doc_path}: not reused ({exc}); the task runs again", stacklevel=2)
+            return None
+
+    def save(self, policy: Policy, trays: Sequence[int], result: _TaskResult) -> None:
+        """Write one finished task: the depths first, then the document that marks it finished
+        (each written to a temporary file and renamed, so a killed writer leaves nothing half-written)."""
+        doc_path, depth_path = self.paths(policy, trays)
+        shape = next((d.shape for d in result.first_depths if d is not None), (0, 0))
+        depths = np.stack([d if d is not None else np.zeros(shape, np.float32) for d in result.first_depths])
+        settled = np.array([d is not None for d in result.first_depths])
+        doc = {"format": self.FORMAT, "key": self.key(policy, trays), "policy": policy.name, "trays_index": list(trays),
+               "trays": [asdict(r) for r in result.trays], "thinking_s": result.thinking_s, "asked": result.asked,
+               "wall_s": result.wall_s}
+        try:
+            tmp = depth_path.with_name(depth_path.name + f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, first_depths=depths.astype(np.float32), settled=settled)
+            os.replace(tmp, depth_path)
+            tmp = doc_path.with_name(doc_path.name + f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(doc, indent=1) + "\n")
+            os.replace(tmp, doc_path)
+        except OSError as exc:
+            raise WarpickError(f"{doc_path}: cannot write a finished task ({exc.strerror or exc})") from None
 
 
 HEADLINE = ("first_attempt_success", "successes_per_attempt", "clearance")

@@ -76,6 +76,23 @@ class Policy(Protocol):
         """The grasp to try on the tray ``view`` shows."""
 
 
+def policy_identity(policy: Policy) -> dict:
+    """What a policy's choices depend on, JSON-ready: its name, type and settings (its attributes
+    that are numbers, strings or lists of them); for a planner, its metadata (the weights'
+    checksum, candidate grid, features and gripper) instead of the loaded network. The closed loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
+    settings = {}
+    for key, value in sorted(vars(policy).items()):
+        if isinstance(value, (bool, int, float, str)) or (
+                isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
+            settings[key] = value
+    if isinstance(policy, PlannerPolicy):
+        settings = {"planner": policy.planner.metadata}  # its weights' checksum, grid, features, gripper
+    elif isinstance(policy, RandomPolicy):
+        g = policy.grid
+        settings["grid"] = [g.yaws, g.rows, g.cols]
+    return {"name": policy.name, "type": f"{type(policy).__module__}.{type(policy).__qualname__}", "settings": settings}
+
+
 class _Baseline:
     """A policy made for any gripper and camera (it reads both from the view)."""
 
@@ -224,6 +241,12 @@ class PlannerPolicy:
         self.planner = Planner.load(self.path)
         self.name = name or f"cnn:{self.path.stem}"
         self.opening_m = float(self.planner.metadata["opening_m"])
+
+    def __getstate__(self) -> dict:  # a TorchScript module does not pickle: a worker process loads the file again
+        return {"path": str(self.path), "name": self.name}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["path"], name=state["name"])
 
     def check(self, *, gripper, camera) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, or another image."""
