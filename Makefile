@@ -22,14 +22,15 @@ DEMO_PARTS := data/parts/hex_prism.obj data/parts/hex_nut.obj data/parts/l_brack
 WARPICK    := $(VENV)/bin/warpick
 DEMO       := out/demo
 
-# The main job, end to end on the bundled parts (about 8-10 minutes on 2 cores): decompose, simulate a
-# small data set and a held-out one, train the CPU-small CNN, export the planner, then let it pick
-# fresh trays it never saw (against the baselines) and plan on one of them.
+# The main job, end to end on the bundled parts (about 7-8 minutes on 2 cores): decompose the demo parts,
+# simulate a small data set on stacked bins (a share of it aimed by the graspability index) and a held-out
+# one, train the CPU-small CNN, export the planner, then let it pick fresh trays it never saw (against
+# two baselines) and plan on one of them.
 demo: $(VENV)/.installed
-	$(WARPICK) decompose data/parts/*.obj --out $(DEMO)/decomposition.json --preview $(DEMO)/preview.png
-	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 40 --trials-per-pile 16 --workers 2 \
-		--random-share 0.2 --seed 1 --out $(DEMO)/train.mcap --overwrite
-	$(WARPICK) simulate --parts $(DEMO_PARTS) --part-count 12 --piles 8 --trials-per-pile 16 --workers 2 \
+	$(WARPICK) decompose $(DEMO_PARTS) --out $(DEMO)/decomposition.json --preview $(DEMO)/preview.png
+	$(WARPICK) simulate --parts $(DEMO_PARTS) --piles 12 --trials-per-pile 16 --workers 2 \
+		--random-share 0.2 --policy graspability --policy-share 0.25 --seed 1 --out $(DEMO)/train.mcap --overwrite
+	$(WARPICK) simulate --parts $(DEMO_PARTS) --piles 4 --trials-per-pile 12 --workers 2 \
 		--seed 2 --out $(DEMO)/test.mcap --overwrite
 	$(WARPICK) inspect $(DEMO)/train-w*.mcap --png $(DEMO)/pile.png
 	rm -rf $(DEMO)/train
@@ -37,7 +38,8 @@ demo: $(VENV)/.installed
 		--data.test_paths '[$(DEMO)/test-w*.mcap]'
 	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner.pt
 	$(WARPICK) export $(DEMO)/train/best.ckpt --out $(DEMO)/planner_dense.pt --rows 24 --cols 24
-	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 6 --trays 2 --attempts 4 --planner cnn=$(DEMO)/planner_dense.pt \
+	$(WARPICK) evaluate --parts $(DEMO_PARTS) --part-count 30 --trays 2 --trays-per-run 1 --workers 2 --attempts 3 \
+		--baselines top_most graspability --planner cnn=$(DEMO)/planner_dense.pt \
 		--out $(DEMO)/closed_loop.json --png $(DEMO)/closed_loop.png --save-depth $(DEMO)/fresh_tray.npy
 	$(WARPICK) plan $(DEMO)/planner.pt $(DEMO)/fresh_tray.npy --out $(DEMO)/plan.png
 	@echo

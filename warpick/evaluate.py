@@ -351,10 +351,25 @@ def _task_worker(parts, policies, config, store, camera, device, jobs, answers) 
             answers.put(("error", -1, WarpickError(f"closed-loop worker: {type(exc).__name__}: {exc}")))
 
 
+def source_digest() -> str:
+    """SHA-256 of warpick's Python sources and Warp kernels: a result kept by one build of the code
+    is not served to another."""
+    import warpick
+    import warpick.kernels
+
+    h = hashlib.sha256()
+    for package in (warpick, warpick.kernels):
+        for root in map(Path, package.__path__):
+            for path in sorted(root.rglob("*.py")):
+                h.update(f"{package.__name__}/{path.relative_to(root).as_posix()}".encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 class TaskStore:
     """Finished closed-loop tasks in a folder, one ``.json`` (tray runs, times) and one ``.npz``
     (first depths) per task, each named by a key of everything its result depends on: warpick's
-    version, the parts (names and mesh checksums), the config and the policy (its name, type and
+    version and code (:func:`source_digest`), the parts (names and mesh checksums), the config and the policy (its name, type and
     settings; a planner by its weights' checksum). A file that is unreadable or whose key differs
     is not used: the task runs again (with a warning) and replaces it. A policy whose code changes
     under the same name and settings is not noticed: give it another name, or another folder.
@@ -370,7 +385,7 @@ class TaskStore:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise WarpickError(f"{self.folder}: cannot make the store folder ({exc.strerror or exc})") from None
-        self._base = {"format": self.FORMAT, "warpick": __version__, "config": config.to_dict(),
+        self._base = {"format": self.FORMAT, "warpick": [__version__, source_digest()], "config": config.to_dict(),
                       "parts": [[p.name, p.sha256] for p in parts]}
 
     def key(self, policy: Policy, trays: Sequence[int]) -> str:
