@@ -312,7 +312,7 @@ def test_worker_processes_and_a_store_give_the_same_trays_and_a_stopped_run_resu
     real, calls = evaluate._run_task, []
 
     def counted(*args, **kwargs):
-        calls.append(args[3])  # the task's trays
+        calls.append(args[1])  # the task's trays
         if stop_at is not None and len(calls) == stop_at:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
@@ -343,3 +343,24 @@ def test_worker_processes_and_a_store_give_the_same_trays_and_a_stopped_run_resu
     other = replace(config, seed=8)
     closed_loop(parts, [TopMostPolicy()], other, store=fresh, progress=False)
     assert calls == [[0], [1]], "another seed: nothing stored is reused"
+
+
+def test_the_policies_of_a_run_start_from_one_settle(monkeypatch):
+    """Each run of trays is dropped and settled once; every policy starts from that (its own copy),
+    and their results are those of each policy run alone."""
+    import warpick.evaluate as evaluate
+
+    config = ClosedLoopConfig(piles=1, part_count=2, max_attempts=2, proxy="boxes", seed=5)
+    parts = _parts("hex_prism")
+    alone = {p.name: closed_loop(parts, [p], config, progress=False).metrics["policies"][p.name]["trays"]
+             for p in (TopMostPolicy(), _MissEveryTime())}
+    drops, real = [], evaluate.settle
+
+    def settle(scene, seeds, **kwargs):
+        drops.append(kwargs.get("poses") is None)
+        return real(scene, seeds, **kwargs)
+
+    monkeypatch.setattr(evaluate, "settle", settle)
+    both = closed_loop(parts, [TopMostPolicy(), _MissEveryTime()], config, progress=False).metrics["policies"]
+    assert drops.count(True) == 1, "one drop and settle for both policies"
+    assert {name: m["trays"] for name, m in both.items()} == alone

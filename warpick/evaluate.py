@@ -106,8 +106,8 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
     """Run every policy on the same ``config.piles`` seeded trays.
 
     The trays are simulated in runs of ``config.trays_per_run`` (one world each); one policy on one
-    run is a task. ``workers`` processes (one per core) share the tasks; the results do not depend
-    on how many. ``store``: a folder that keeps each finished task (:class:`TaskStore`); a later
+    run is a task. A run's trays settle once and every policy starts from that. ``workers``
+    processes (one per core) share the runs; the results do not depend on how many. ``store``: a folder that keeps each finished task (:class:`TaskStore`); a later
     call with the same parts, config and policy reuses it, so a run that was stopped or killed
     resumes from what it finished, and a policy added later faces the same trays without the others
     being run again.
@@ -145,17 +145,22 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
         bar.update(sum(len(tasks[i][1]) * config.budget for i in done))
     todo = [i for i in range(len(tasks)) if i not in done]
     tick = bar.update if bar is not None else (lambda n: None)
+    jobs = [(trays, [i for i in todo if tasks[i][1] == trays]) for trays in runs]
+    jobs = [job for job in jobs if job[1]]
     try:
-        if workers == 1 or len(todo) <= 1:
+        if workers == 1 or len(jobs) <= 1:
             scenes: dict[int, tuple] = {}
-            for i in todo:
-                k, trays = tasks[i]
-                done[i] = _run_task(parts, policies[k], config, trays, scenes, camera, device, tick)
+
+            def finished(i: int, result: _TaskResult) -> None:
+                done[i] = result
                 if task_store is not None:
-                    task_store.save(policies[k], trays, done[i])
+                    task_store.save(policies[tasks[i][0]], tasks[i][1], result)
+
+            for trays, indices in jobs:
+                _run_job(parts, policies, config, tasks, trays, indices, scenes, camera, device, tick, finished)
         else:
-            done.update(_run_task_workers(parts, policies, config, tasks, todo, min(workers, len(todo)), store,
-                                          camera, device, tick))
+            done.update(_run_job_workers(parts, policies, config, tasks, jobs, min(workers, len(jobs)), store,
+                                         camera, device, tick))
     finally:
         if bar is not None:
             bar.close()
@@ -186,15 +191,21 @@ class _TaskResult:
     """The policy's decision time, all attempts together [s]."""
     asked: int
     wall_s: float
-    """The task's wall time on one core [s]."""
+    """The task's wall time on one core [s], its trays' first settle included (shared with the
+    other policies that ran on them, but counted in each: each policy's time as if alone)."""
 
 
-def _run_task(parts, policy, config: ClosedLoopConfig, trays: list[int], scenes: dict, camera, device,
-              tick) -> _TaskResult:
-    """One policy on trays ``trays`` (tray indices of the config's seeds), simulated together;
-    ``scenes`` caches a scene per world count between tasks."""
+def _run_job(parts, policies, config: ClosedLoopConfig, tasks, trays: list[int], indices: list[int], scenes: dict,
+             camera, device, tick, finished) -> None:
+    """The tasks ``indices`` (the policies still to run on the trays ``trays``, tray indices of the
+    config's seeds): the trays settle once, simulated together, and each policy starts from a copy
+    of that; ``finished(task, result)`` is called as each ends. ``scenes`` caches a scene per world
+    count between jobs."""
+    import copy
+
     from .pick import TrialRunner
     from .scene import Scene
+    from .simulate import pile_seed
 
     n = len(trays)
     if n not in scenes:
@@ -203,17 +214,27 @@ def _run_task(parts, policy, config: ClosedLoopConfig, trays: list[int], scenes:
         scenes[n] = (scene, TrialRunner(scene, config.trial), scene.depth_renderer(camera))
     scene, runner, renderer = scenes[n]
     start = time.perf_counter()
-    runs, depths, thinking_s, asked = _run_policy(policy, scene, runner, camera, renderer, trays, config, tick)
-    return _TaskResult(runs, depths, thinking_s, asked, time.perf_counter() - start)
+    settled = settle(scene, [pile_seed(config.seed, t) for t in trays], config=config.pile)
+    settle_s = time.perf_counter() - start
+    for i in indices:
+        start = time.perf_counter()
+        result = _run_task(policies[tasks[i][0]], trays, config, copy.deepcopy(settled), (scene, runner, renderer),
+                           camera, tick)
+        result.wall_s = settle_s + time.perf_counter() - start  # as if alone: the shared settle counted in each
+        finished(i, result)
 
 
-def _run_policy(policy, scene, runner, camera, renderer, trays, config: ClosedLoopConfig, tick):
-    from .simulate import pile_seed
+def _run_task(policy, trays: list[int], config: ClosedLoopConfig, piles, simulation, camera, tick) -> _TaskResult:
+    """One policy on the settled ``piles`` of the trays ``trays``."""
+    scene, runner, renderer = simulation
+    runs, depths, thinking_s, asked = _run_policy(policy, scene, runner, camera, renderer, trays, piles, config, tick)
+    return _TaskResult(runs, depths, thinking_s, asked, 0.0)
 
+
+def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: ClosedLoopConfig, tick):
     n = scene.world_count
-    seeds = [pile_seed(config.seed, t) for t in trays]
+    seeds = [p.seed for p in piles]
     first_depths: list[np.ndarray | None] = [None] * n
-    piles = settle(scene, seeds, config=config.pile)
     runs = [TrayRun(int(s), int(p.present.sum())) for s, p in zip(seeds, piles)]
     present = np.stack([p.present for p in piles])  # parts that fell out while settling are not in the tray
     rngs = [np.random.default_rng([config.seed, 99, t]) for t in trays]  # a tray's own: the same in any run
@@ -285,32 +306,34 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, config: ClosedLo
 # --- tasks in worker processes, and the store that keeps them -----------------------------------
 
 
-def _run_task_workers(parts, policies, config, tasks, todo, workers, store, camera, device, tick) -> dict:
-    """The tasks ``todo`` shared by ``workers`` spawned processes; each worker saves what it finishes
-    to the store itself, so a parent that is stopped or killed loses no finished task."""
+def _run_job_workers(parts, policies, config, tasks, jobs, workers, store, camera, device, tick) -> dict:
+    """The jobs (runs of trays, each with the tasks still to run on it) shared by ``workers``
+    spawned processes; each worker saves what it finishes to the store itself, so a parent that is
+    stopped or killed loses no finished task."""
     import multiprocessing as mp
     import queue as queues
 
     ctx = mp.get_context("spawn")  # Warp and Newton hold threads and device state: never fork them
-    jobs, answers = ctx.Queue(), ctx.Queue()
-    for i in todo:
-        jobs.put((i, *tasks[i]))
+    queue, answers = ctx.Queue(), ctx.Queue()
+    for job in jobs:
+        queue.put(job)
     for _ in range(workers):
-        jobs.put(None)
-    procs = [ctx.Process(target=_task_worker, args=(parts, policies, config, str(store) if store else None,
-                                                     camera, device, jobs, answers), daemon=True)
+        queue.put(None)
+    procs = [ctx.Process(target=_job_worker, args=(parts, policies, config, tasks, str(store) if store else None,
+                                                    camera, device, queue, answers), daemon=True)
              for _ in range(workers)]
     for proc in procs:
         proc.start()
+    expected = sum(len(indices) for _, indices in jobs)
     done: dict[int, _TaskResult] = {}
     try:
-        while len(done) < len(todo):
+        while len(done) < expected:
             try:
                 kind, i, value = answers.get(timeout=0.5)
             except queues.Empty:
                 if all(proc.exitcode is not None for proc in procs):
                     codes = sorted({proc.exitcode for proc in procs})
-                    raise WarpickError(f"closed loop: the workers stopped (exit codes {codes}) with {len(todo) - len(done)} "
+                    raise WarpickError(f"closed loop: the workers stopped (exit codes {codes}) with {expected - len(done)} "
                                        "tasks unfinished" + ("; finished tasks are kept in the store, a rerun "
                                                              "resumes" if store else "")) from None
                 continue
@@ -322,28 +345,31 @@ def _run_task_workers(parts, policies, config, tasks, todo, workers, store, came
                 done[i] = value
     finally:
         for proc in procs:
-            if proc.is_alive() and len(done) < len(todo):
+            if proc.is_alive() and len(done) < expected:
                 proc.terminate()
         for proc in procs:
             proc.join()
     return done
 
 
-def _task_worker(parts, policies, config, store, camera, device, jobs, answers) -> None:
-    """A worker process: takes tasks from ``jobs`` until ``None``, answers ``(kind, task, value)``."""
+def _job_worker(parts, policies, config, tasks, store, camera, device, queue, answers) -> None:
+    """A worker process: takes jobs from ``queue`` until ``None``, answers ``(kind, task, value)``."""
     try:
         import torch
 
         torch.set_num_threads(1)  # one core per worker (the planner's and the graspability index's convolutions)
         task_store = TaskStore(store, parts, config) if store is not None else None
         scenes: dict[int, tuple] = {}
-        while (job := jobs.get()) is not None:
-            i, k, trays = job
-            result = _run_task(parts, policies[k], config, trays, scenes, camera, device,
-                               lambda n: answers.put(("pick", i, n)))
+
+        def finished(i: int, result: _TaskResult) -> None:
             if task_store is not None:
-                task_store.save(policies[k], trays, result)
+                task_store.save(policies[tasks[i][0]], tasks[i][1], result)
             answers.put(("task", i, result))
+
+        while (job := queue.get()) is not None:
+            trays, indices = job
+            _run_job(parts, policies, config, tasks, trays, indices, scenes, camera, device,
+                     lambda n: answers.put(("pick", -1, n)), finished)
     except BaseException as exc:  # noqa: BLE001 - every failure is reported to the parent
         try:
             answers.put(("error", -1, exc))
