@@ -251,3 +251,57 @@ def test_the_refined_curve_falls_with_boxes_and_matches_the_method(cache_dir):
     assert counts == list(range(1, 7)) and all(c >= 0.999 for _, c, _ in curve)
     excess = [e for _, _, e in curve]
     assert excess[-1] < 0.7 * excess[0] and excess[0] == pytest.approx(approximate(mesh).excess, abs=0.02)
+
+
+def test_a_ring_is_cut_into_sectors_around_its_hole(l_mesh, cache_dir):
+    """A ring's axis is found (an L's is not), and its refined boxes are sectors whose union
+    leaves little phantom volume: brute force against the exact ring, and the union volume of
+    boxes against an analytic case."""
+    from warpick.approximation import _inside_count
+    from warpick.mesh import mesh_contains
+    from warpick.refine import hole_axes, union_volume
+
+    ring = trimesh.creation.annulus(r_min=0.010, r_max=0.020, height=0.008, sections=64)
+    (point, axis), = hole_axes(ring)
+    np.testing.assert_allclose(point, 0.0, atol=1e-6)
+    assert abs(abs(axis[2]) - 1.0) < 1e-6
+    assert hole_axes(l_mesh) == []
+    refined = approximate(ring, max_boxes=8, method="refined")
+    assert refined.box_count <= 8
+    rng = np.random.default_rng(3)
+    points = rng.uniform(ring.bounds[0] - 0.001, ring.bounds[1] + 0.001, size=(40_000, 3))
+    inside = mesh_contains(ring, points)
+    in_boxes = _inside_count(refined, points) > 0
+    assert in_boxes[inside].mean() >= 0.999
+    # Eight sectors of this ring, one box each, leave 0.09 of their union outside it (computed on
+    # a fine grid in the plane).
+    assert (in_boxes & ~inside).sum() / in_boxes.sum() < 0.13
+    cube = (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.full(3, 0.5))
+    shifted = (np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]), np.full(3, 0.5))
+    assert union_volume([cube, shifted]) == pytest.approx(1.5, rel=0.01)
+
+
+def test_a_flanged_tube_is_cut_in_layers_then_sectors():
+    """A tube with a flange: the cut across the axis at the flange, then sectors in each layer,
+    cover the whole part (brute force) and beat the plane cuts alone at the same budget."""
+    from warpick.approximation import _inside_count
+    from warpick.mesh import mesh_contains
+    from warpick.refine import refined_boxes, refined_curve
+
+    tube = trimesh.creation.annulus(r_min=0.006, r_max=0.010, height=0.020, sections=24)
+    flange = trimesh.creation.annulus(r_min=0.006, r_max=0.018, height=0.004, sections=24)
+    flange.apply_translation([0.0, 0.0, -0.008])
+    bushing = trimesh.boolean.union([tube, flange], engine="manifold")
+    lo, hi = bushing.bounds
+    one_box = _box_approx((lo + hi) / 2, (hi - lo) / 2)  # the paper's start: here the part's bounding box (no CoACD)
+    _, (centres, quats, halves), _ = refined_boxes(bushing, max_boxes=10, target_excess=None, paper=one_box,
+                                                   samples=20_000, seed=0)
+    refined = _box_approx(centres, halves, quats, method=Method.REFINED)
+    rng = np.random.default_rng(5)
+    points = rng.uniform(bushing.bounds[0] - 0.001, bushing.bounds[1] + 0.001, size=(60_000, 3))
+    inside = mesh_contains(bushing, points)
+    in_boxes = _inside_count(refined, points) > 0
+    assert in_boxes[inside].mean() >= 0.999, "the layers and their sectors make up the part"
+    excess = (in_boxes & ~inside).sum() / in_boxes.sum()
+    planes_only = [e for n, _, e in refined_curve(bushing, max_boxes=10) if n == refined.box_count][0]
+    assert excess < 0.75 * planes_only

@@ -33,7 +33,7 @@ from .mesh import mesh_contains, mesh_sha256
 FORMAT = "warpick.approximation"
 FORMAT_VERSION = 1
 ALGORITHM_VERSION = 2  # bump when the decomposition or the figures change; invalidates the cache
-REFINE_VERSION = 1  # bump when the refined boxes (warpick/refine.py) change: their cache entries only
+REFINE_VERSION = 2  # bump when the refined boxes (warpick/refine.py) change: their cache entries only
 
 
 class Method(str, Enum):
