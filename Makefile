@@ -22,7 +22,7 @@ DEMO_PARTS := data/parts/hex_prism.obj data/parts/hex_nut.obj data/parts/l_brack
 WARPICK    := $(VENV)/bin/warpick
 DEMO       := out/demo
 
-# The main job, end to end on the bundled parts (about 7-8 minutes on 2 cores): decompose the demo parts,
+# The main job, end to end on the bundled parts (about 6-7 minutes on 2 cores): decompose the demo parts,
 # simulate a small data set on stacked bins (a share of it aimed by the graspability index) and a held-out
 # one, train the CPU-small CNN, export the planner, then let it pick fresh trays it never saw (against
 # two baselines) and plan on one of them.
