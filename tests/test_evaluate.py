@@ -329,6 +329,15 @@ def test_worker_processes_and_a_store_give_the_same_trays_and_a_stopped_run_resu
         repaired = closed_loop(parts, [TopMostPolicy()], config, store=store, progress=False)
     assert calls == [[1]] and untimed(repaired) == untimed(plain)
     assert json.loads(broken.read_text())["trays_index"] == [1]
+    calls.clear()
+    sorted(store.glob("*trays0-0-*.npz"))[0].write_bytes(b"PK\x03\x04 not a zip")  # damaged depths
+    with pytest.warns(UserWarning, match="not reused"):
+        repaired = closed_loop(parts, [TopMostPolicy()], config, store=store, progress=False)
+    assert calls == [[0]] and untimed(repaired) == untimed(plain)
+    calls.clear()
+    more = closed_loop(parts, [TopMostPolicy()], replace(config, piles=3), store=store, progress=False)
+    assert calls == [[2]], "more trays: only the new one runs"
+    assert more.metrics["policies"]["top_most"]["trays"][:2] == plain.metrics["policies"]["top_most"]["trays"]
 
     calls.clear()
     fresh, stop_at = tmp_path / "stopped", 2
@@ -364,3 +373,40 @@ def test_the_policies_of_a_run_start_from_one_settle(monkeypatch):
     both = closed_loop(parts, [TopMostPolicy(), _MissEveryTime()], config, progress=False).metrics["policies"]
     assert drops.count(True) == 1, "one drop and settle for both policies"
     assert {name: m["trays"] for name, m in both.items()} == alone
+
+
+class _DiesInAWorker:
+    """The top-most policy, except that a worker process picking tray 1 dies on the spot."""
+
+    name = "dies"
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def check(self, *, gripper, camera) -> None:
+        return None
+
+    def __call__(self, view: View):
+        import multiprocessing
+        import os
+
+        if multiprocessing.current_process().name != "MainProcess" and view.pile.seed == self.seed:
+            os._exit(3)  # killed: no exception, no answer
+        return TopMostPolicy()(view)
+
+
+def test_a_killed_worker_is_named_and_its_finished_tasks_are_kept(tmp_path, monkeypatch):
+    import warpick.evaluate as evaluate
+    from warpick.simulate import pile_seed
+
+    parts = _parts("hex_prism")
+    config = ClosedLoopConfig(piles=2, part_count=1, max_attempts=1, proxy="boxes", seed=7, trays_per_run=1)
+    store = tmp_path / "store"
+    with pytest.raises(WarpickError, match=r"workers stopped \(exit codes .*3.*\) with 1 tasks unfinished; "
+                                           "finished tasks are kept"):
+        closed_loop(parts, [_DiesInAWorker(pile_seed(7, 1))], config, workers=2, store=store, progress=False)
+    assert len(list(store.glob("*.json"))) == 1
+    real, calls = evaluate._run_task, []
+    monkeypatch.setattr(evaluate, "_run_task", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    report = closed_loop(parts, [_DiesInAWorker(pile_seed(7, 1))], config, store=store, progress=False)
+    assert calls == [[1]] and report.metrics["policies"]["dies"]["attempts"] == 2

@@ -601,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     evl.add_argument("--trays-per-run", type=_positive_int, default=4, metavar="K",
                      help="trays simulated together: one policy on K trays is one task (4)")
     evl.add_argument("--workers", type=_positive_int, default=1, metavar="W",
-                     help="processes sharing the tasks, one per core (1); the results do not depend on W")
+                     help="processes sharing the runs of trays, one per core (1); the results do not depend on W")
     evl.add_argument("--store", type=Path, metavar="DIR",
                      help="keep each finished task here; a rerun with the same settings reuses them (resume)")
     evl.add_argument("--attempts", type=_positive_int, help="pick budget per tray (twice the parts)")

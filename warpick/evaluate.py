@@ -107,10 +107,11 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
 
     The trays are simulated in runs of ``config.trays_per_run`` (one world each); one policy on one
     run is a task. A run's trays settle once and every policy starts from that. ``workers``
-    processes (one per core) share the runs; the results do not depend on how many. ``store``: a folder that keeps each finished task (:class:`TaskStore`); a later
-    call with the same parts, config and policy reuses it, so a run that was stopped or killed
-    resumes from what it finished, and a policy added later faces the same trays without the others
-    being run again.
+    processes (one per core) share the runs; the results do not depend on how many. ``store``: a
+    folder that keeps each finished task (:class:`TaskStore`); a later call with the same parts,
+    settings and policy reuses it, so a run that was stopped or killed resumes from what it
+    finished, a policy added later faces the same trays without the others being run again, and
+    more trays (``config.piles``) add to the ones already run.
     """
     from .camera import OrthoCamera
     from .simulate import _progress_bar
@@ -333,9 +334,9 @@ def _run_job_workers(parts, policies, config, tasks, jobs, workers, store, camer
             except queues.Empty:
                 if all(proc.exitcode is not None for proc in procs):
                     codes = sorted({proc.exitcode for proc in procs})
-                    raise WarpickError(f"closed loop: the workers stopped (exit codes {codes}) with {expected - len(done)} "
-                                       "tasks unfinished" + ("; finished tasks are kept in the store, a rerun "
-                                                             "resumes" if store else "")) from None
+                    kept = "; finished tasks are kept in the store, a rerun resumes" if store else ""
+                    raise WarpickError(f"closed loop: the workers stopped (exit codes {codes}) with "
+                                       f"{expected - len(done)} tasks unfinished{kept}") from None
                 continue
             if kind == "pick":
                 tick(value)
@@ -395,10 +396,12 @@ def source_digest() -> str:
 class TaskStore:
     """Finished closed-loop tasks in a folder, one ``.json`` (tray runs, times) and one ``.npz``
     (first depths) per task, each named by a key of everything its result depends on: warpick's
-    version and code (:func:`source_digest`), the parts (names and mesh checksums), the config and the policy (its name, type and
-    settings; a planner by its weights' checksum). A file that is unreadable or whose key differs
-    is not used: the task runs again (with a warning) and replaces it. A policy whose code changes
-    under the same name and settings is not noticed: give it another name, or another folder.
+    version and code (:func:`source_digest`), the parts (names and mesh checksums), the config
+    but for its tray count (a tray's seed and run do not depend on it), the policy (its name,
+    type and settings; a planner by its metadata) and the task's trays. A file that is unreadable
+    or whose key differs is not used: the task runs again (unreadable: with a warning) and
+    replaces it. A policy whose code changes under the same name and settings is not noticed:
+    give it another name, or another folder.
     """
 
     FORMAT = "warpick.closed_loop_task"
@@ -411,7 +414,8 @@ class TaskStore:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise WarpickError(f"{self.folder}: cannot make the store folder ({exc.strerror or exc})") from None
-        self._base = {"format": self.FORMAT, "warpick": [__version__, source_digest()], "config": config.to_dict(),
+        settings = {k: v for k, v in config.to_dict().items() if k != "piles"}
+        self._base = {"format": self.FORMAT, "warpick": [__version__, source_digest()], "config": settings,
                       "parts": [[p.name, p.sha256] for p in parts]}
 
     def key(self, policy: Policy, trays: Sequence[int]) -> str:
@@ -441,8 +445,8 @@ class TaskStore:
                 raise ValueError("holds another number of trays")
             first = [d if ok else None for d, ok in zip(depths, settled)]
             return _TaskResult(runs, first, float(doc["thinking_s"]), int(doc["asked"]), float(doc["wall_s"]))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            warnings.warn(f"{doc_path}: not reused ({exc}); the task runs again", stacklevel=2)
+        except Exception as exc:  # noqa: BLE001 - whatever a damaged file raises (a bad zip, a cut JSON), it runs again
+            warnings.warn(f"{doc_path}: not reused ({type(exc).__name__}: {exc}); the task runs again", stacklevel=2)
             return None
 
     def save(self, policy: Policy, trays: Sequence[int], result: _TaskResult) -> None:

@@ -79,9 +79,10 @@ class Policy(Protocol):
 def policy_identity(policy: Policy) -> dict:
     """What a policy's choices depend on, JSON-ready: its name, type and settings (its attributes
     that are numbers, strings or lists of them); for a planner, its metadata (the weights'
-    checksum, candidate grid, features and gripper) instead of the loaded network. The closed loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
+    checksum, candidate grid, features and gripper) instead of the loaded network. The closed
+    loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
     settings = {}
-    for key, value in sorted(vars(policy).items()):
+    for key, value in sorted(getattr(policy, "__dict__", {}).items()):
         if isinstance(value, (bool, int, float, str)) or (
                 isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
             settings[key] = value

@@ -5,8 +5,9 @@ its box's three axes at :data:`SPLIT_OFFSETS`), exactly (manifold3d), refits a m
 to each half, and takes the split that removes the most box volume of all pieces. Every box holds
 its piece and the pieces make up the mesh, so coverage is 1. A part with a through hole (a nut,
 a ring, a bushing, a gear) also starts from sectors around the hole's axis (:func:`sector_pieces`):
-one plane cut at a time never separates a ring's wall from its hole, and a box per sector does. :func:`refined_boxes` is what
-:func:`warpick.approximate` runs; :func:`refined_curve` measures excess against the box count.
+one plane cut at a time never separates a ring's wall from its hole, and a box per sector does.
+:func:`refined_boxes` is what :func:`warpick.approximate` runs; :func:`refined_curve` measures the
+plane split's excess against the box count.
 """
 
 from __future__ import annotations
