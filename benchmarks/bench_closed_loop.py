@@ -1,0 +1,73 @@
+"""The closed-loop benchmark: policies picking default stacked bins until empty, with intervals.
+
+Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--trays 50] [--attempts 10] [--workers 2]
+          [--planner NAME=planner.pt ...] [--baselines random top_most graspability]
+
+Every policy faces the same ``--trays`` seeded default bins of the four demo parts (77 parts:
+about 47 % of them resting on others, 70 % of the floor covered), simulated with the
+high-fidelity reference geometry, and picks until a tray is empty, after 3 failures in a row,
+or after ``--attempts`` picks (``warpick evaluate``). Finished tasks are kept in ``--store``
+(default ``out/bench/closed-loop-store``): a stopped or killed run, rerun with the same
+arguments, goes on from what it finished; a planner added later faces the same trays without
+the baselines being run again; more trays add to those already run. A change of warpick's code
+runs everything again. Prints the evaluation's table, then, last, one JSON line: per policy,
+successes per attempt, first-attempt success and clearance with their 95 % Wilson intervals,
+attempts, failures by kind, decision time, and the core-seconds it took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+PARTS = ["hex_prism", "hex_nut", "l_bracket", "pipe_tee"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trays", type=int, default=50)
+    parser.add_argument("--trays-per-run", type=int, default=2)
+    parser.add_argument("--attempts", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=2, help="processes (one per core)")
+    parser.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"])
+    parser.add_argument("--planner", action="append", default=[], metavar="[NAME=]planner.pt")
+    parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
+    parser.add_argument("--seed", type=int, default=1000)
+    args = parser.parse_args()
+
+    from warpick.cli import main as warpick
+
+    parts = [str(ROOT / "data" / "parts" / f"{name}.obj") for name in PARTS]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "loop.json"
+        argv = ["evaluate", "--parts", *parts, "--trays", str(args.trays), "--trays-per-run", str(args.trays_per_run),
+                "--workers", str(args.workers), "--attempts", str(args.attempts), "--seed", str(args.seed),
+                "--store", str(args.store), "--out", str(out), "--baselines", *args.baselines]
+        for spec in args.planner:
+            argv += ["--planner", spec]
+        code = warpick(argv)
+        if code != 0:
+            sys.exit(code)
+        metrics = json.loads(out.read_text())
+    figures = {
+        "parts": PARTS, "trays": args.trays, "attempts_per_tray": args.attempts, "seed": args.seed,
+        "proxy": metrics["config"]["proxy"], "part_count": metrics["config"]["part_count"],
+        "policies": {name: {**{k: m["intervals"][k] for k in ("successes_per_attempt", "first_attempt_success",
+                                                               "clearance")},
+                            "attempts": m["attempts"], "failures": m["failures"], "ended": m["ended"],
+                            "settle_retries": m["settle_retries"], "decision_s_per_attempt": m["decision_s_per_attempt"],
+                            "core_s": m["wall_s"]}
+                     for name, m in metrics["policies"].items()},
+    }
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
