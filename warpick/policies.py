@@ -46,6 +46,9 @@ class View:
     failed: list = field(default_factory=list)
     """Grasps that failed on this tray since its last successful pick: a deterministic policy
     facing an unchanged tray would repeat them, so :func:`first_untried` skips them."""
+    ranked: dict = field(default_factory=dict)
+    """Each deterministic policy's candidates on this view, best first (:meth:`GraspabilityPolicy.ranked`),
+    by ``id(policy)``: the depth does not change while the view lives, so asking again reuses them."""
 
 
 def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequence[Grasp], *,
@@ -219,7 +222,12 @@ class GraspabilityPolicy(_Baseline):
         centre = ((hz >= level) & (hz < level + self.level_step_m)).float()[None]
         return contact * (~collision).float() * centre
 
-    def __call__(self, view: View) -> Grasp:
+    def ranked(self, view: View) -> tuple[np.ndarray, np.ndarray]:
+        """The best few thousand candidates, best first: (x [m], y [m], yaw [rad]) [K, 3] and their
+        graspability [K]; computed once per view (:attr:`View.ranked`)."""
+        memo = view.ranked.get(id(self))
+        if memo is not None:
+            return memo
         best, (uu, vv), _ = self.scores(view)
         h, w = view.depth_m.shape
         flat = best.flatten().numpy()
@@ -228,7 +236,12 @@ class GraspabilityPolicy(_Baseline):
         u = np.minimum(np.round(uu.numpy()[row, col]).astype(int), w - 1)
         v = np.minimum(np.round(vv.numpy()[row, col]).astype(int), h - 1)
         candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], yaw_index * math.pi / self.yaws])
-        k = first_untried(candidates, np.arange(len(order)), view.failed)
+        view.ranked[id(self)] = memo = (candidates, flat[order])
+        return memo
+
+    def __call__(self, view: View) -> Grasp:
+        candidates, _ = self.ranked(view)
+        k = first_untried(candidates, np.arange(len(candidates)), view.failed)
         return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), view.scene.opening_m)
 
 
