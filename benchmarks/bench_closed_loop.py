@@ -38,6 +38,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes (one per core)")
     parser.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"])
     parser.add_argument("--planner", action="append", default=[], metavar="[NAME=]planner.pt")
+    parser.add_argument("--proposals", type=int, nargs="+", default=[0], metavar="N",
+                        help="planners score the graspability index's N best distinct candidates (0: their grid)")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
@@ -52,6 +54,8 @@ def main() -> None:
                 "--store", str(args.store), "--out", str(out), "--baselines", *args.baselines]
         for spec in args.planner:
             argv += ["--planner", spec]
+        if args.planner:
+            argv += ["--proposals", *map(str, args.proposals)]
         code = warpick(argv)
         if code != 0:
             sys.exit(code)

@@ -82,6 +82,86 @@ def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features
     np.testing.assert_allclose(sorted(set(out["grasps"][:, 2].tolist())), np.arange(8) * np.pi / 8, atol=1e-6)
 
 
+def test_scoring_the_callers_own_candidates_equals_the_naive_cnn(tmp_path):
+    """``score`` (exported) on positions and yaws off the grid = each candidate through the CNN."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    eager, _ = build_planner(path, image_hw=(96, 96))
+    depth = _depth(2, size=96)
+    rng = np.random.default_rng(3)
+    u, v = rng.uniform(-5, 100, 7), rng.uniform(-5, 100, 7)  # some crops reach outside the image
+    yaw = rng.uniform(0, np.pi, 7)
+    p = planner.score(depth, u, v, yaw)
+    d = depth_crops(depth, torch.tensor(u, dtype=torch.float32), torch.tensor(v, dtype=torch.float32), LATTICE_FEATURES)
+    g = gripper_images(torch.tensor(yaw, dtype=torch.float32), torch.full((7,), 0.03), LATTICE_FEATURES)
+    naive = torch.softmax(eager.net(d, g), dim=1)[:, 1].detach().numpy()
+    np.testing.assert_allclose(p, naive, atol=1e-5)
+    grid = planner(depth)["grasps"][::9]  # on the grid's own candidates it agrees with the grid's scores
+    np.testing.assert_allclose(planner.score(depth, grid[:, 0], grid[:, 1], grid[:, 2]), grid[:, 3].numpy(), atol=1e-5)
+    assert planner.score(depth, [], [], []).shape == (0,)
+    with pytest.raises(WarpickError, match="score needs u_px, v_px and yaw_rad of one shape"):
+        planner.score(depth, np.zeros(3), np.zeros(2), np.zeros(3))
+    with pytest.raises(WarpickError, match="depth must be"):
+        planner.score(depth[:50], u, v, yaw)
+
+
+def test_a_planner_ranking_the_graspability_proposals_takes_the_best_scored_distinct_one(tmp_path):
+    """PlannerPolicy(proposals=N): the graspability index's N best distinct candidates (a plain greedy
+    pass), each scored alone; the pick is the best scored, and a failed one is not proposed again."""
+    import math
+    import pickle
+
+    from warpick.camera import OrthoCamera, heights_from_depth
+    from warpick.policies import GraspabilityPolicy, PlannerPolicy, View
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = _depth(4, size=96).numpy()
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), 0.03
+
+    def view(failed=()):
+        return View(depth, camera, points, None, _Scene(), np.random.default_rng(0), list(failed))
+
+    policy = PlannerPolicy(tmp_path / "p.pt", proposals=5)
+    assert policy.name == "cnn:p+g5"
+    candidates, _, uv = GraspabilityPolicy().ranked(view())
+
+    def proposed(failed):
+        taken = []
+        for i, (x, y, yaw) in enumerate(candidates):
+            def near(g):
+                dyaw = abs((yaw - g[2] + math.pi / 2) % math.pi - math.pi / 2)
+                return math.hypot(x - g[0], y - g[1]) <= 0.01 and dyaw <= math.pi / 16
+            if any(near(f) for f in failed) or any(near(candidates[j]) for j in taken):
+                continue
+            taken.append(i)
+            if len(taken) == 5:
+                return taken
+        return taken
+
+    planner = Planner.load(tmp_path / "p.pt")
+    failed = []
+    for _ in range(2):
+        taken = proposed([(g.x_m, g.y_m, g.yaw_rad) for g in failed])
+        p = [float(planner.score(depth, uv[i:i + 1, 0], uv[i:i + 1, 1], candidates[i:i + 1, 2])[0]) for i in taken]
+        best = candidates[taken[int(np.argmax(p))]]
+        grasp = policy(view(failed))
+        np.testing.assert_allclose([grasp.x_m, grasp.y_m, grasp.yaw_rad], best, atol=1e-6)
+        assert grasp.opening_m == 0.03
+        failed.append(grasp)
+    assert (failed[0].x_m, failed[0].y_m, failed[0].yaw_rad) != (failed[1].x_m, failed[1].y_m, failed[1].yaw_rad)
+    again = pickle.loads(pickle.dumps(policy))  # a worker process loads it again, proposals included
+    assert again.proposals == 5 and again.name == policy.name
+    with pytest.raises(WarpickError, match="proposals must be >= 0"):
+        PlannerPolicy(tmp_path / "p.pt", proposals=-1)
+
+
 def test_snapped_positions_stay_near_the_cell_centres(tmp_path):
     planner, _ = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES), image_hw=(96, 96))
     assert planner.lattice_px == 8

@@ -92,7 +92,7 @@ def _simulate(args: argparse.Namespace) -> int:
         workers=args.workers, proxy=Proxy(args.proxy).value, max_boxes=args.max_boxes,
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
-        policy=args.policy, policy_share=args.policy_share,
+        policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
         gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
         sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),
@@ -269,7 +269,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         policies.append(POLICIES[name]())
     for spec in args.planner or []:
         name, _, path = spec.rpartition("=")
-        policies.append(PlannerPolicy(path, name=name or None))
+        for n in args.proposals:
+            suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
+            policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n))
     if not policies:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
     from .piles import PileConfig
@@ -519,6 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "grid; graspability; top_most)")
     sim.add_argument("--policy-share", type=float, default=0.5, metavar="S",
                      help="with --policy: the share of each pile's trials it aims (0.5); the rest are sampled")
+    sim.add_argument("--policy-proposals", type=_int_at_least(0), default=0, metavar="N",
+                     help="with a planner as --policy: it scores the graspability index's N best distinct candidates "
+                     "instead of its grid (0: the grid)")
     sim.add_argument("--contacts-per-body", type=_positive_int, metavar="N",
                      help="contact buffer per body while settling (default: from the parts' collision shapes)")
     sim.add_argument("--contact-headroom", type=_positive_float, metavar="X",
@@ -608,6 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
     evl.add_argument("--failures-in-row", type=_int_at_least(0), default=3,
                      help="a tray's run ends after this many failed attempts in a row (3; 0: only the budget)")
     evl.add_argument("--planner", action="append", metavar="[NAME=]planner.pt", help="an exported CNN planner (repeat)")
+    evl.add_argument("--proposals", type=_int_at_least(0), nargs="+", default=[0], metavar="N",
+                     help="each planner scores the graspability index's N best distinct candidates instead of its grid "
+                     "(0: the grid, the default); several values evaluate each planner once per value")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
                      help="baseline policies (random top_most graspability)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",

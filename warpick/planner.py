@@ -11,8 +11,9 @@ artefact: ``forward(depth [H, W] float32 metres, min_p=0.0) -> Dict[str, Tensor]
 ``[yaws * rows * cols, 4]`` (u, v, yaw, p), ``status`` (0: pick ``best``; 1: nothing to pick,
 the tray is empty: no surface ``empty_height_m`` above the floor; 2: nothing to pick, the best
 p is below the caller's ``min_p``; :data:`STATUS`) and ``top_height_m`` (the highest surface
-above the floor [m], NaN when the floor's depth is unknown). It refuses input it was not made
-for. Its metadata (image size, camera and axes, gripper, normalisation, grid, a config hash) is
+above the floor [m], NaN when the floor's depth is unknown). ``score(depth, u_px, v_px, yaw_rad)
+-> p [N]`` scores candidates of the caller's own (another sampler's), each through the whole CNN.
+It refuses input it was not made for. Its metadata (image size, camera and axes, gripper, normalisation, grid, a config hash) is
 the ``warpick.json`` extra file, readable from Python (``torch.jit.load(path,
 _extra_files=...)``) and C++.
 
@@ -39,7 +40,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Tuple
 
 import numpy as np
 import torch
@@ -202,7 +203,9 @@ class PlannerModule(nn.Module):
         self.verified = True
         return found
 
-    def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
+    def checked_depth(self, depth: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The depth image as the network reads it (invalid pixels NaN, despeckled) and the highest
+        surface above the floor [m]; raises for input the planner was not made for."""
         if not self.verified:
             self.verify()
         if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
@@ -223,6 +226,30 @@ class PlannerModule(nn.Module):
         top_height = self.floor_depth_m - surface_m(depth).reshape([])
         if not self.floor_known:
             top_height = torch.full_like(top_height, float("nan"))
+        return depth, top_height
+
+    @torch.jit.export
+    def score(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, yaw_rad: torch.Tensor) -> torch.Tensor:
+        """p(success) [N] of the grasps centred on pixels (``u_px``, ``v_px``) [N] at ``yaw_rad`` [N]
+        (radians, image angle as in ``grasps``), each through the whole CNN: candidates of the
+        caller's own (another sampler's), not the grid's."""
+        depth, _ = self.checked_depth(depth)
+        if u_px.dim() != 1 or v_px.shape != u_px.shape or yaw_rad.shape != u_px.shape:
+            raise ValueError("warpick planner: score needs u_px, v_px and yaw_rad of one shape [N], got "
+                             + str(list(u_px.shape)) + ", " + str(list(v_px.shape)) + ", " + str(list(yaw_rad.shape)))
+        p = torch.zeros(0)
+        if u_px.shape[0] > 0:
+            with torch.no_grad():
+                crops = crop_and_normalise(depth, u_px.float(), v_px.float(), self.crop_px, self.input_px,
+                                           self.depth_scale_m, self.depth_clip, self.image_reference)
+                grippers = draw_grippers(yaw_rad.float(), torch.full_like(yaw_rad.float(), self.opening_m),
+                                         self.input_px, self.input_pixel_size_m, self.finger_thickness_m,
+                                         self.finger_width_m, self.line_px)
+                p = torch.softmax(self.net(crops, grippers), dim=1)[:, 1]
+        return p
+
+    def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
+        depth, top_height = self.checked_depth(depth)
         with torch.no_grad():
             if self.whole_image:
                 za = self.depth_conv3_whole_image(depth)
@@ -430,15 +457,14 @@ class Planner:
             raise WarpickError(f"min_p must be a probability in [0, 1], got {min_p}")
         if camera is not None:
             self.check_camera(camera)
-        depth = torch.as_tensor(depth_m)
-        try:
-            return self.module(depth, float(min_p))
-        except torch.jit.Error as exc:  # TorchScript re-raises the module's ValueError like this
-            message = str(exc)
-            start = message.rfind("warpick planner: ")  # the raised message, after the source listing
-            raise WarpickError(message[start:].splitlines()[0] if start >= 0 else message.splitlines()[0]) from None
-        except ValueError as exc:
-            raise WarpickError(str(exc)) from None
+        return _answer(self.module, torch.as_tensor(depth_m), float(min_p))
+
+    def score(self, depth_m, u_px, v_px, yaw_rad) -> np.ndarray:
+        """p(success) [N] of the caller's own candidates: grasps centred on pixels (``u_px``,
+        ``v_px``) [N] at yaws ``yaw_rad`` [N] [rad], each through the whole CNN (the module's
+        ``score``; another sampler's candidates rather than the grid's)."""
+        u, v, yaw = (torch.as_tensor(np.asarray(a, dtype=np.float32).reshape(-1)) for a in (u_px, v_px, yaw_rad))
+        return _answer(self.module.score, torch.as_tensor(depth_m), u, v, yaw).numpy()
 
     def grid_camera(self) -> OrthoCamera:
         """The orthographic top-down camera of the height map the planner reads, in the bin frame
@@ -646,6 +672,18 @@ class Planner:
             fix = "turn the image so that they do"
         raise WarpickError(f"{source}: image axes u {u.round(3).tolist()}, v {v.round(3).tolist()} in the world; the "
                            f"planner reads u along {eu.tolist()} and v along {ev.tolist()}: {fix}")
+
+
+def _answer(method, *args):
+    """Run a method of the scripted module; its refusals (ValueError) become one-line WarpickErrors."""
+    try:
+        return method(*args)
+    except torch.jit.Error as exc:  # TorchScript re-raises the module's ValueError like this
+        message = str(exc)
+        start = message.rfind("warpick planner: ")  # the raised message, after the source listing
+        raise WarpickError(message[start:].splitlines()[0] if start >= 0 else message.splitlines()[0]) from None
+    except ValueError as exc:
+        raise WarpickError(str(exc)) from None
 
 
 def _unit(value, name: str) -> np.ndarray:

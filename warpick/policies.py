@@ -9,7 +9,8 @@ not made for (another gripper, another camera), and ``policy(view) -> Grasp``.
 - :class:`GraspabilityPolicy`: the graspability index of Domae et al. (2014), from the depth
   alone: a contact template (the closing region between the fingers) and a collision template
   (the finger footprints) of the gripper convolved with the depth map sliced at several heights.
-- :class:`PlannerPolicy`: an exported CNN planner (:mod:`warpick.planner`).
+- :class:`PlannerPolicy`: an exported CNN planner (:mod:`warpick.planner`), scoring its grid or
+  the graspability index's best distinct candidates (``proposals``).
 
 The deterministic policies (graspability, planner) take their best candidate that is not a
 repeat of a grasp that already failed on the tray since its last successful pick
@@ -51,6 +52,13 @@ class View:
     by ``id(policy)``: the depth does not change while the view lives, so asking again reuses them."""
 
 
+def _near(a_xy_yaw: np.ndarray, b_xy_yaw: np.ndarray, radius_m: float, yaw_tolerance_rad: float) -> np.ndarray:
+    """[A, B] bool: candidate a within ``radius_m`` of b and within ``yaw_tolerance_rad`` of its yaw (modulo π)."""
+    near = np.hypot(a_xy_yaw[:, None, 0] - b_xy_yaw[None, :, 0], a_xy_yaw[:, None, 1] - b_xy_yaw[None, :, 1]) <= radius_m
+    dyaw = np.abs(np.remainder(a_xy_yaw[:, None, 2] - b_xy_yaw[None, :, 2] + math.pi / 2, math.pi) - math.pi / 2)
+    return near & (dyaw <= yaw_tolerance_rad)
+
+
 def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequence[Grasp], *,
                   radius_m: float = 0.01, yaw_tolerance_rad: float = math.pi / 16) -> int:
     """The first index in ``order`` whose candidate ([N, 3] x, y [m], yaw [rad]) is not within
@@ -58,12 +66,25 @@ def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequ
     if not failed:
         return int(order[0])
     f = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed])
-    c = candidates_xy_yaw[order]
-    near = np.hypot(c[:, None, 0] - f[None, :, 0], c[:, None, 1] - f[None, :, 1]) <= radius_m
-    dyaw = np.abs(np.remainder(c[:, None, 2] - f[None, :, 2] + math.pi / 2, math.pi) - math.pi / 2)
-    tried = (near & (dyaw <= yaw_tolerance_rad)).any(axis=1)
+    tried = _near(candidates_xy_yaw[order], f, radius_m, yaw_tolerance_rad).any(axis=1)
     free = np.flatnonzero(~tried)
     return int(order[free[0]]) if len(free) else int(order[0])
+
+
+def distinct_untried(candidates_xy_yaw: np.ndarray, count: int, failed: Sequence[Grasp], *,
+                     radius_m: float = 0.01, yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
+    """Indices of up to ``count`` candidates ([N, 3], best first) taken in order, each no repeat
+    (:func:`first_untried`'s rule) of a failed grasp or of one taken before it; none left: the first."""
+    taken: list[int] = []
+    blocked = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed]).reshape(-1, 3)
+    free = ~_near(candidates_xy_yaw, blocked, radius_m, yaw_tolerance_rad).any(axis=1)
+    for i in np.flatnonzero(free):
+        if taken and _near(candidates_xy_yaw[i:i + 1], candidates_xy_yaw[taken], radius_m, yaw_tolerance_rad).any():
+            continue
+        taken.append(int(i))
+        if len(taken) == count:
+            break
+    return np.array(taken or [0], dtype=int)
 
 
 @runtime_checkable
@@ -89,8 +110,8 @@ def policy_identity(policy: Policy) -> dict:
         if isinstance(value, (bool, int, float, str)) or (
                 isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
             settings[key] = value
-    if isinstance(policy, PlannerPolicy):
-        settings = {"planner": policy.planner.metadata}  # its weights' checksum, grid, features, gripper
+    if isinstance(policy, PlannerPolicy):  # its weights' checksum, grid, features, gripper, and what proposes
+        settings = {"planner": policy.planner.metadata, "proposals": policy.proposals}
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -222,9 +243,9 @@ class GraspabilityPolicy(_Baseline):
         centre = ((hz >= level) & (hz < level + self.level_step_m)).float()[None]
         return contact * (~collision).float() * centre
 
-    def ranked(self, view: View) -> tuple[np.ndarray, np.ndarray]:
-        """The best few thousand candidates, best first: (x [m], y [m], yaw [rad]) [K, 3] and their
-        graspability [K]; computed once per view (:attr:`View.ranked`)."""
+    def ranked(self, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The best few thousand candidates, best first: (x [m], y [m], yaw [rad]) [K, 3], their
+        graspability [K] and their pixels (u, v) [K, 2]; computed once per view (:attr:`View.ranked`)."""
         memo = view.ranked.get(id(self))
         if memo is not None:
             return memo
@@ -236,31 +257,41 @@ class GraspabilityPolicy(_Baseline):
         u = np.minimum(np.round(uu.numpy()[row, col]).astype(int), w - 1)
         v = np.minimum(np.round(vv.numpy()[row, col]).astype(int), h - 1)
         candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], yaw_index * math.pi / self.yaws])
-        view.ranked[id(self)] = memo = (candidates, flat[order])
+        view.ranked[id(self)] = memo = (candidates, flat[order], np.column_stack([u, v]))
         return memo
 
     def __call__(self, view: View) -> Grasp:
-        candidates, _ = self.ranked(view)
+        candidates, _, _ = self.ranked(view)
         k = first_untried(candidates, np.arange(len(candidates)), view.failed)
         return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), view.scene.opening_m)
 
 
 class PlannerPolicy:
-    """An exported CNN planner: its best candidate, opened as the planner drew the gripper."""
+    """An exported CNN planner: its best candidate, opened as the planner drew the gripper.
 
-    def __init__(self, path: str | Path, *, name: str | None = None):
+    With ``proposals`` N > 0 the candidates are not the planner's grid but the graspability
+    index's N best distinct ones (:class:`GraspabilityPolicy`, :func:`distinct_untried`), each
+    scored through the whole CNN (the planner's ``score``): a sampler proposes, the network
+    ranks, as in learned grasp planners that rank a sampler's grasps.
+    """
+
+    def __init__(self, path: str | Path, *, name: str | None = None, proposals: int = 0):
         from .planner import Planner
 
+        if int(proposals) < 0:
+            raise WarpickError(f"proposals must be >= 0 (0: the planner's grid), got {proposals}")
         self.path = Path(path)
         self.planner = Planner.load(self.path)
-        self.name = name or f"cnn:{self.path.stem}"
+        self.proposals = int(proposals)
+        self.name = name or f"cnn:{self.path.stem}" + (f"+g{self.proposals}" if self.proposals else "")
         self.opening_m = float(self.planner.metadata["opening_m"])
+        self.sampler = GraspabilityPolicy() if self.proposals else None
 
     def __getstate__(self) -> dict:  # a TorchScript module does not pickle: a worker process loads the file again
-        return {"path": str(self.path), "name": self.name}
+        return {"path": str(self.path), "name": self.name, "proposals": self.proposals}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["path"], name=state["name"])
+        self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0))
 
     def check(self, *, gripper, camera) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, or another image."""
@@ -274,15 +305,32 @@ class PlannerPolicy:
             raise WarpickError(f"{self.path}: made for {meta['image_hw_px']} px images of {meta['pixel_size_m']} m "
                                f"pixels; this camera gives {hw} px of {camera.pixel_size_m} m")
 
-    def __call__(self, view: View) -> Grasp:
+    def ranked(self, view: View) -> tuple[np.ndarray, np.ndarray]:
+        """Its candidates (x [m], y [m], yaw [rad]) [K, 3] and their p(success) [K], computed once per view.
+
+        With proposals these are the sampler's N best distinct candidates that are no repeat of
+        ``view.failed``, so they are chosen again when a grasp fails."""
         import torch
 
-        grasps = self.planner(torch.from_numpy(np.ascontiguousarray(view.depth_m, dtype=np.float32)))["grasps"].numpy()
-        h, w = view.depth_m.shape
-        u = np.clip(np.round(grasps[:, 0]).astype(int), 0, w - 1)
-        v = np.clip(np.round(grasps[:, 1]).astype(int), 0, h - 1)
-        candidates = np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], grasps[:, 2]])
-        k = first_untried(candidates, np.argsort(-grasps[:, 3], kind="stable"), view.failed)
+        depth = np.ascontiguousarray(view.depth_m, dtype=np.float32)
+        if self.sampler is not None:
+            candidates, _, uv = self.sampler.ranked(view)
+            pick = distinct_untried(candidates, self.proposals, view.failed)
+            p = self.planner.score(depth, uv[pick, 0], uv[pick, 1], candidates[pick, 2])
+            return candidates[pick], p
+        memo = view.ranked.get(id(self))
+        if memo is None:
+            grasps = self.planner(torch.from_numpy(depth))["grasps"].numpy()
+            h, w = view.depth_m.shape
+            u = np.clip(np.round(grasps[:, 0]).astype(int), 0, w - 1)
+            v = np.clip(np.round(grasps[:, 1]).astype(int), 0, h - 1)
+            memo = (np.column_stack([view.points_m[v, u, 0], view.points_m[v, u, 1], grasps[:, 2]]), grasps[:, 3])
+            view.ranked[id(self)] = memo
+        return memo
+
+    def __call__(self, view: View) -> Grasp:
+        candidates, p = self.ranked(view)
+        k = first_untried(candidates, np.argsort(-p, kind="stable"), view.failed)
         return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
 
 
@@ -290,9 +338,10 @@ POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": G
 """The baselines by name (each built with its defaults)."""
 
 
-def policy_from_spec(spec: str | Path, *, threads: int | None = None) -> Policy:
+def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0) -> Policy:
     """A baseline by name (:data:`POLICIES`) or, for anything else, the exported planner at that path
-    (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core)."""
+    (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core;
+    ``proposals``: :class:`PlannerPolicy`'s)."""
     if str(spec) in POLICIES:
         return POLICIES[str(spec)]()
     path = Path(spec)
@@ -302,4 +351,4 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None) -> Policy:
         import torch
 
         torch.set_num_threads(int(threads))
-    return PlannerPolicy(path)
+    return PlannerPolicy(path, proposals=proposals)

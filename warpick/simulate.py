@@ -71,6 +71,9 @@ class SimulateConfig:
     planner acts on. ``None``: every trial is sampled as the paper's data collection does."""
     policy_share: float = 0.5
     """With ``policy``: the share of each pile's trials it picks (rounded); the rest are sampled."""
+    policy_proposals: int = 0
+    """With an exported planner as ``policy``: score the graspability index's best distinct candidates,
+    this many, instead of the planner's grid (:class:`~warpick.policies.PlannerPolicy`); 0: the grid."""
     depth_noise: DepthNoise | None = None
     """Noise of the depth images: of the sensor's image with ``sensor``, else of the orthographic one."""
     sensor: PinholeCamera | None = None
@@ -165,7 +168,10 @@ def simulate(
     if config.policy is not None:
         from .policies import policy_from_spec
 
-        policy_from_spec(config.policy).check(gripper=config.gripper, camera=config.camera())
+        if config.policy_proposals < 0:
+            raise WarpickError(f"policy proposals must be >= 0 (0: the planner's grid), got {config.policy_proposals}")
+        policy_from_spec(config.policy, proposals=config.policy_proposals).check(gripper=config.gripper,
+                                                                                 camera=config.camera())
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -393,7 +399,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     if config.policy is not None:
         from .policies import PlannerPolicy, policy_from_spec
 
-        policy = policy_from_spec(config.policy, threads=1)  # one core per worker
+        policy = policy_from_spec(config.policy, threads=1, proposals=config.policy_proposals)  # one core per worker
         if isinstance(policy, PlannerPolicy):
             planner_sha256 = policy.planner.metadata.get("weights_sha256")
     renderer = scene.depth_renderer(camera)
