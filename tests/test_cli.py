@@ -84,6 +84,14 @@ def test_bad_flags_exit_with_usage(flag, capsys):
     assert "error: argument" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command, flag", [("evaluate", "--proposals"), ("simulate", "--policy-proposals")])
+def test_a_negative_proposal_count_exits_with_usage(command, flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--parts", str(PARTS / "l_bracket.obj"), flag, "-1"])
+    assert exc.value.code == 2
+    assert f"error: argument {flag}" in capsys.readouterr().err
+
+
 def test_console_script_runs():
     result = subprocess.run([sys.executable, "-m", "warpick.cli", "--version"], capture_output=True, text=True)
     assert result.returncode == 0 and result.stdout.startswith("warpick ")

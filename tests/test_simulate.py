@@ -294,11 +294,19 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     args = ["simulate", "--parts", nut, "--part-count", "4", "--piles", "1", "--trials-per-pile", "4", "--worlds", "1",
             "--image-px", "64", "--quiet"]
     assert main([*args, "--out", str(out), "--policy", str(planner_path)]) == 0
+    printed = capsys.readouterr().out
     shard = read_shard(out)
     policy = json.loads(shard.metadata["policy"])
     assert policy["name"] == "cnn:p" and len(policy["weights_sha256"]) == 64
     trials = sorted(shard.trials, key=lambda t: t["trial_index"])
     assert [t["grasp_source"] for t in trials] == ["cnn:p", "cnn:p", "sampled", "sampled"]
+    # The run's summary and inspect both split success by what aimed the trials.
+    counts = {s: sum(t["success"] for t in trials if t["grasp_source"] == s) for s in ("cnn:p", "sampled")}
+    line = f"success by grasp source: cnn:p {counts['cnn:p']}/2 ({counts['cnn:p'] / 2:.0%}), " \
+           f"sampled {counts['sampled']}/2 ({counts['sampled'] / 2:.0%})"
+    assert line in printed.splitlines()
+    assert main(["inspect", str(out)]) == 0
+    assert line in capsys.readouterr().out.splitlines()
     depth = shard.piles[trials[0]["pile_id"]]["depth"]
     raw = Planner.load(planner_path)(torch.from_numpy(depth))["grasps"].numpy()  # u, v, yaw, p per candidate
     order = np.argsort(-raw[:, 3], kind="stable")

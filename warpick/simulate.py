@@ -113,6 +113,8 @@ class SimulateReport:
     trials: int = 0
     successes: int = 0
     kinds: Counter = field(default_factory=Counter)
+    by_source: dict = field(default_factory=dict)
+    """What aimed the trials (``grasp_source``: ``sampled`` or the policy's name) -> [trials, successes]."""
     piles: int = 0
     discarded: dict = field(default_factory=dict)
     """Reason -> count of discarded piles."""
@@ -127,6 +129,9 @@ class SimulateReport:
         self.trials += other.trials
         self.successes += other.successes
         self.kinds.update(other.kinds)
+        for source, (n, k) in other.by_source.items():
+            mine = self.by_source.setdefault(source, [0, 0])
+            mine[0], mine[1] = mine[0] + n, mine[1] + k
         self.piles += other.piles
         self.pile_stats += other.pile_stats
         for reason, count in other.discarded.items():
@@ -487,6 +492,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     report.trials += 1
                     report.successes += int(result.success)
                     report.kinds[result.kind] += 1
+                    counts = report.by_source.setdefault(sources[w][k], [0, 0])
+                    counts[0], counts[1] = counts[0] + 1, counts[1] + int(result.success)
                     progress(result.success)
                     if len(rec["trials"]) == rec["expected"]:
                         write(w)
