@@ -306,10 +306,11 @@ class PlannerPolicy:
                                f"pixels; this camera gives {hw} px of {camera.pixel_size_m} m")
 
     def ranked(self, view: View) -> tuple[np.ndarray, np.ndarray]:
-        """Its candidates (x [m], y [m], yaw [rad]) [K, 3] and their p(success) [K], computed once per view.
+        """Its candidates (x [m], y [m], yaw [rad]) [K, 3] and their p(success) [K].
 
-        With proposals these are the sampler's N best distinct candidates that are no repeat of
-        ``view.failed``, so they are chosen again when a grasp fails."""
+        The grid's are scored once per view. With proposals they are the sampler's N best
+        distinct candidates that are no repeat of ``view.failed``: chosen and scored on every
+        call, as ``view.failed`` grows (the sampler's map itself is computed once per view)."""
         import torch
 
         depth = np.ascontiguousarray(view.depth_m, dtype=np.float32)
