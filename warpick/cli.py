@@ -113,7 +113,7 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
           f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
     print("kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(report.kinds.items())))
-    print(_sources_line(report.by_source))
+    print(_sources_line(report.source_trials, report.source_successes))
     print(_stats_line(summarize(report.pile_stats), config.part_count))
     for reason, count in report.discarded.items():
         print(f"discarded {count}: {reason}")
@@ -127,9 +127,9 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sources_line(by_source: dict) -> str:
-    """Success by what aimed the trials (``grasp_source`` -> [trials, successes])."""
-    parts = [f"{name} {k}/{n} ({k / n:.0%})" for name, (n, k) in sorted(by_source.items()) if n]
+def _sources_line(trials: Counter, successes: Counter) -> str:
+    """Success by what aimed the trials (``grasp_source`` -> trials, successes)."""
+    parts = [f"{name} {successes[name]}/{n} ({successes[name] / n:.0%})" for name, n in sorted(trials.items()) if n]
     return "success by grasp source: " + (", ".join(parts) or "none")
 
 
@@ -154,7 +154,7 @@ def _inspect(args: argparse.Namespace) -> int:
     from .piles import summarize
 
     total, successes, kinds, piles, discarded = 0, 0, Counter(), 0, 0
-    by_source: dict[str, list[int]] = {}
+    source_trials, source_successes = Counter(), Counter()
     shards = []
     for path in expand_paths(args.files):
         shard = read_shard(path)
@@ -167,14 +167,13 @@ def _inspect(args: argparse.Namespace) -> int:
               f"({ok / n if n else 0:.0%}); {state}")
         total, successes, piles, discarded = total + n, successes + ok, piles + len(shard.piles), discarded + bad
         kinds.update(t["kind"] for t in shard.trials)
-        for t in shard.trials:
-            counts = by_source.setdefault(t.get("grasp_source", "sampled"), [0, 0])
-            counts[0], counts[1] = counts[0] + 1, counts[1] + int(bool(t["success"]))
+        source_trials.update(t.get("grasp_source", "sampled") for t in shard.trials)
+        source_successes.update(t.get("grasp_source", "sampled") for t in shard.trials if t["success"])
     if len(shards) > 1:
         print(f"all: {piles} piles ({discarded} discarded), {total} trials, {successes} successes "
               f"({successes / total if total else 0:.0%})")
     print("outcomes: " + (", ".join(f"{k} {kinds[k]}" for k in sorted(kinds)) or "none"))
-    print(_sources_line(by_source))
+    print(_sources_line(source_trials, source_successes))
     stats = [p["info"]["stats"] for s in shards for p in s.piles.values()
              if p.get("info") and p["info"].get("ok", True) and p["info"].get("stats")]
     print(_stats_line(summarize(stats)))

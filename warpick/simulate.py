@@ -113,8 +113,10 @@ class SimulateReport:
     trials: int = 0
     successes: int = 0
     kinds: Counter = field(default_factory=Counter)
-    by_source: dict = field(default_factory=dict)
-    """What aimed the trials (``grasp_source``: ``sampled`` or the policy's name) -> [trials, successes]."""
+    source_trials: Counter = field(default_factory=Counter)
+    """Trials by what aimed them (``grasp_source``: ``sampled`` or the policy's name)."""
+    source_successes: Counter = field(default_factory=Counter)
+    """Successes by what aimed them."""
     piles: int = 0
     discarded: dict = field(default_factory=dict)
     """Reason -> count of discarded piles."""
@@ -129,9 +131,8 @@ class SimulateReport:
         self.trials += other.trials
         self.successes += other.successes
         self.kinds.update(other.kinds)
-        for source, (n, k) in other.by_source.items():
-            mine = self.by_source.setdefault(source, [0, 0])
-            mine[0], mine[1] = mine[0] + n, mine[1] + k
+        self.source_trials.update(other.source_trials)
+        self.source_successes.update(other.source_successes)
         self.piles += other.piles
         self.pile_stats += other.pile_stats
         for reason, count in other.discarded.items():
@@ -492,8 +493,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     report.trials += 1
                     report.successes += int(result.success)
                     report.kinds[result.kind] += 1
-                    counts = report.by_source.setdefault(sources[w][k], [0, 0])
-                    counts[0], counts[1] = counts[0] + 1, counts[1] + int(result.success)
+                    report.source_trials[sources[w][k]] += 1
+                    report.source_successes[sources[w][k]] += int(result.success)
                     progress(result.success)
                     if len(rec["trials"]) == rec["expected"]:
                         write(w)
