@@ -326,4 +326,6 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert "made for [64, 64] px images" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "random", "--policy-share", "1.5"]) == 2
     assert "policy share must lie between 0 and 1" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "graspability", "--policy-proposals", "4"]) == 2
+    assert "the baseline 'graspability' takes none" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()

@@ -344,6 +344,9 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
     (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core;
     ``proposals``: :class:`PlannerPolicy`'s)."""
     if str(spec) in POLICIES:
+        if proposals:
+            raise WarpickError(f"proposals ({proposals}) are for a planner to rank; the baseline {str(spec)!r} "
+                               "takes none")
         return POLICIES[str(spec)]()
     path = Path(spec)
     if not path.is_file():
