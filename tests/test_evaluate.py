@@ -375,6 +375,25 @@ def test_the_policies_of_a_run_start_from_one_settle(monkeypatch):
     assert {name: m["trays"] for name, m in both.items()} == alone
 
 
+def test_the_closed_loops_picks_simulate_every_part_in_the_tray(monkeypatch):
+    """A pick's end is the next pick's pile: no part of the tray is parked out of a pick (near-only
+    trials let the parts a pick moves pass through the parked ones)."""
+    from warpick.pick import TrialRunner
+
+    kept, real = [], TrialRunner._prepare
+
+    def prepare(self, pile, grasp, points):
+        queued = real(self, pile, grasp, points)
+        kept.append((queued[-1].copy(), pile.present.copy()))
+        return queued
+
+    monkeypatch.setattr(TrialRunner, "_prepare", prepare)
+    parts = _parts("hex_prism", "l_bracket")
+    closed_loop(parts, [_MissEveryTime()], ClosedLoopConfig(piles=1, part_count=6, max_attempts=2, proxy="boxes", seed=4),
+                progress=False)
+    assert len(kept) == 2 and all((k == present).all() and present.sum() >= 5 for k, present in kept)
+
+
 class _DiesInAWorker:
     """The top-most policy, except that a worker process picking tray 1 dies on the spot."""
 

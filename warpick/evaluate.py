@@ -53,7 +53,11 @@ class ClosedLoopConfig:
     trays_per_run: int = 4
     """Trays simulated together, one world each: one policy on one run is a task for a worker
     (:func:`closed_loop`). Tray ``i``'s seed is the same in any run."""
-    trial: TrialConfig = field(default_factory=TrialConfig)
+    trial: TrialConfig = field(default_factory=lambda: TrialConfig(near_margin_m=None))
+    """Every part is simulated in every pick: the pile a pick leaves is the next pick's. Near-only
+    trials (``TrialConfig.near_margin_m``) keep the labels but not that pile: the parts a pick moves
+    pass through the parts it parked (up to 15 mm deep, measured on default bins), and the heap then
+    cannot settle again without penetration (16 of 60 benchmark tray runs ended so)."""
     pile: PileConfig = field(default_factory=PileConfig)
     gripper: Gripper = field(default_factory=Gripper)
 
