@@ -18,6 +18,7 @@ from warpick.cli import main
 from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.gripper import Gripper
+from warpick.pick import TrialConfig
 from warpick.log import ShardWriter
 from warpick.replay import unrealistic_grips
 from warpick.tray import Tray
@@ -257,6 +258,13 @@ def test_replaying_logged_trials_with_their_own_geometry_repeats_their_outcomes(
     assert all(t["success"] == ok for t, ok in again)  # the same physics from the same state
     assert any(ok for _, ok in again) and any(t["success"] for t, _ in again)
     assert replay_trials([tmp_path / "run.mcap"], parts, select=lambda t: False) == []
+    # Variants: each trial's own grasp and the same grasp turned by a quarter turn, every part simulated.
+    turned = lambda t: [t, {**t, "yaw_rad": t["yaw_rad"] + math.pi / 2}]  # noqa: E731
+    both = replay_trials([tmp_path / "run.mcap"], parts, proxy="boxes", select=lambda t: True, worlds=4,
+                         trial=TrialConfig(near_margin_m=None), variants=turned)
+    assert [t for t, _ in both] == [t for t, _ in again for _ in range(2)]
+    assert [ok for _, ok in both[::2]] == [t["success"] for t, _ in again]  # 4 parts: every one was near
+    assert [ok for _, ok in both[1::2]] != [ok for _, ok in both[::2]]
     with pytest.raises(WarpickError, match="give the run's parts in its order"):
         replay_trials([tmp_path / "run.mcap"], parts[::-1], proxy="boxes", limit=1)
 

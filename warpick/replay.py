@@ -63,7 +63,7 @@ def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "referenc
 
 
 def replay_trials(shards, parts, *, proxy: str = "reference", select=None, limit: int | None = None,
-                  worlds: int = 16, gripper=None) -> list[tuple[dict, bool]]:
+                  worlds: int = 16, gripper=None, trial=None, variants=None) -> list[tuple[dict, bool]]:
     """Logged trials run again on their own settled piles — the same poses, the same depth image,
     the same grasp — with every part's ``proxy`` geometry (by default the exact shape's fine
     decomposition): ``(trial record, success)`` for each trial ``select`` keeps (default: the
@@ -72,6 +72,10 @@ def replay_trials(shards, parts, *, proxy: str = "reference", select=None, limit
     ``parts``: the run's part types in the order ``warpick simulate`` was given them (each pile
     records its parts' names and type indices; a mismatch is an error). Answers the issue's
     question of the approximation: which box-simulation successes fail with the exact shape.
+    ``trial``: the trials' :class:`~warpick.pick.TrialConfig` (default the default one: near-only,
+    following each pile's contact graph, found again from its logged poses). ``variants(record) -> [grasp, ...]``: the grasps to run on each trial's pile instead of
+    its own (dicts with ``x_m``, ``y_m`` [m], ``yaw_rad``, ``opening_m`` [m]; a perturbed grasp,
+    say): one ``(record, success)`` per variant, in order.
     """
     from .camera import camera_from_dict
     from .errors import WarpickError
@@ -105,7 +109,9 @@ def replay_trials(shards, parts, *, proxy: str = "reference", select=None, limit
                                    "pile; replay one run at a time")
             poses = np.array([[*p["position_m"], *p["quat_xyzw"]] for p in info["parts"]], dtype=float)
             present = np.array([p.get("present", True) for p in info["parts"]], dtype=bool)
-            jobs.append((t, types, poses, present, pile["depth"], camera_from_dict(info["camera"])))
+            camera = camera_from_dict(info["camera"])
+            for grasp in (variants(t) if variants is not None else [t]):
+                jobs.append((t, grasp, types, poses, present, pile["depth"], camera))
             if limit is not None and len(jobs) >= limit:
                 break
         if limit is not None and len(jobs) >= limit:
@@ -113,7 +119,7 @@ def replay_trials(shards, parts, *, proxy: str = "reference", select=None, limit
     if not jobs:
         return []
     scene = _scene(parts, counts, min(worlds, len(jobs)), proxy, gripper, tray, part_count=len(layout))
-    return list(zip([job[0] for job in jobs], _rerun(scene, jobs)))
+    return list(zip([job[0] for job in jobs], _rerun(scene, [job[1:] for job in jobs], trial)))
 
 
 def _scene(parts, counts, worlds: int, proxy: str, gripper, tray, *, part_count: int = 1):
@@ -126,15 +132,16 @@ def _scene(parts, counts, worlds: int, proxy: str, gripper, tray, *, part_count:
                  tray=Tray() if tray is None else tray)
 
 
-def _rerun(scene, jobs) -> list[bool]:
+def _rerun(scene, jobs, trial=None) -> list[bool]:
     """Each job's grasp on its pile in ``scene``, ``worlds`` at a time: success or not. A job is
     (grasp record with ``x_m, y_m, yaw_rad, opening_m``, part types, poses [N, 7], present or
-    None, depth image [m], its camera)."""
+    None, depth image [m], its camera); ``trial`` the :class:`~warpick.pick.TrialConfig`. Each
+    pile's contact graph (what near-only trials follow) is found from its poses."""
     from .camera import heights_from_depth
-    from .pick import Grasp, TrialRunner
+    from .pick import Grasp, TrialConfig, TrialRunner
     from .piles import Pile
 
-    runner = TrialRunner(scene)
+    runner = TrialRunner(scene, trial if trial is not None else TrialConfig())
     n = scene.world_count
     names = [scene.parts[k].name for k in scene.part_types]
     out: list[bool] = []
@@ -148,9 +155,16 @@ def _rerun(scene, jobs) -> list[bool]:
                 grasps.append(Grasp(g["x_m"], g["y_m"], g["yaw_rad"], g["opening_m"]))
                 points.append(heights_from_depth(depth, camera))
             else:  # an idle world
-                piles.append(Pile(w, 0, names, np.array(scene.part_types), np.zeros((len(names), 7)), ok=False))
+                piles.append(Pile(w, 0, names, np.array(scene.part_types), np.zeros((len(names), 7)), ok=False,
+                                  present=np.zeros(len(names), dtype=bool)))
                 grasps.append(None)
                 points.append(np.zeros((1, 1, 3)))
+        # The contact graph the near-only rule follows, from the logged poses, as settling makes it.
+        present = np.stack([np.ones(len(names), dtype=bool) if p.present is None else p.present for p in piles])
+        scene.set_part_poses(np.stack([p.poses for p in piles]), parked=~present)
+        resting, counts, touching = scene.contact_graph()
+        for w, p in enumerate(piles):
+            p.resting_on, p.contact_count, p.touching = resting[w], counts[w], touching[w]
         results = runner.run(piles, grasps, points)
         out += [bool(results[w].success) for w in range(len(batch))]
     return out

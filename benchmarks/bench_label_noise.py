@@ -1,0 +1,144 @@
+"""How repeatable a trial's label is: logged trials run again, exactly and with the grasp jittered.
+
+A ranker can only pick what is predictable. Each logged trial aimed by ``--source`` (the
+graspability index's proposals of ``warpick simulate --policy graspability``) in the first
+``--piles`` piles of the shards is run again on its own settled pile, with the run's collision
+geometry and trial settings (near-only, as logged; ``--every-part`` simulates every part):
+
+- once with its own grasp: ``exact`` is the share whose label comes back (with ``--every-part``,
+  the logged near-only labels' agreement with full simulation);
+- ``--repeats`` times with the grasp moved by a random offset (normal, ``--jitter-mm`` per axis
+  and ``--jitter-deg`` in yaw; far below the planner's grid pitch and any real robot's error):
+  ``stable`` is the share of trials whose every jittered run gives the logged label, and
+  ``mixed`` the share whose jittered runs disagree among themselves.
+
+Per pile, with the jittered runs split in halves, a ranker that knew each proposal's success
+frequency (measured on the first half) is scored on the second half: ``oracle`` is what the
+best possible ranker of these proposals reaches when grasps land with that error, beside the
+index's own first choice and a random proposal on the same half. Shares of trials have their
+95 % Wilson intervals; the per-pile figures a percentile bootstrap interval over piles. Usage::
+
+    python benchmarks/bench_label_noise.py 'test-w*.mcap' [--piles 24] [--repeats 4] [--jitter-mm 1]
+
+Last line: one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import zlib
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("shards", nargs="+")
+    parser.add_argument("--source", default="graspability", help="the grasp_source of the trials (graspability)")
+    parser.add_argument("--piles", type=int, default=24, help="the first N piles that have such trials")
+    parser.add_argument("--repeats", type=int, default=4, help="jittered runs per trial (even: split in halves)")
+    parser.add_argument("--jitter-mm", type=float, default=1.0)
+    parser.add_argument("--jitter-deg", type=float, default=2.0)
+    parser.add_argument("--worlds", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--every-part", action="store_true", help="simulate every part (default: near-only, as logged)")
+    args = parser.parse_args()
+    if args.repeats < 2 or args.repeats % 2:
+        raise SystemExit(f"--repeats must be even and >= 2, got {args.repeats}")
+
+    from warpick.evaluate import wilson_interval
+    from warpick.log import read_shards
+    from warpick.mesh import load_part
+    from warpick.pick import TrialConfig
+    from warpick.replay import replay_trials
+
+    first = next(iter(read_shards(args.shards)), None)
+    if first is None:
+        raise SystemExit(f"no shards in {args.shards}")
+    meta = first.metadata
+    config = json.loads(meta["config"]) if isinstance(meta["config"], str) else meta["config"]
+    described = json.loads(meta["parts"]) if isinstance(meta["parts"], str) else meta["parts"]
+    parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"]) for p in described]
+    chosen: set = set()
+    for shard in read_shards(args.shards):
+        for t in shard.trials:
+            if t.get("grasp_source") == args.source and len(chosen | {(shard.path, t["pile_id"])}) <= args.piles:
+                chosen.add((shard.path, t["pile_id"]))
+    keys = {pile_id for _, pile_id in chosen}
+
+    def variants(t: dict) -> list[dict]:
+        rng = np.random.default_rng([args.seed, zlib.crc32(str(t["pile_id"]).encode()), int(t["trial_index"])])
+        out = [t]
+        for _ in range(args.repeats):
+            dx, dy = rng.normal(0.0, args.jitter_mm / 1000.0, 2)
+            out.append({**t, "x_m": t["x_m"] + dx, "y_m": t["y_m"] + dy,
+                        "yaw_rad": t["yaw_rad"] + np.radians(rng.normal(0.0, args.jitter_deg))})
+        return out
+
+    start = time.perf_counter()
+    runs = replay_trials(args.shards, parts, proxy=config["proxy"], worlds=args.worlds,
+                         select=lambda t: t.get("grasp_source") == args.source and t["pile_id"] in keys,
+                         trial=TrialConfig(near_margin_m=None) if args.every_part else None, variants=variants)
+    wall_s = time.perf_counter() - start
+    k = 1 + args.repeats
+    trials = [(runs[i][0], np.array([ok for _, ok in runs[i : i + k]])) for i in range(0, len(runs), k)]
+    if not trials:
+        raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
+    n = len(trials)
+    exact = sum(bool(t["success"]) == bool(r[0]) for t, r in trials)
+    stable = sum(bool((r[1:] == bool(t["success"])).all()) for t, r in trials)
+    mixed = sum(bool(r[1:].any() and not r[1:].all()) for t, r in trials)
+    by_pile = defaultdict(list)
+    for t, r in trials:
+        by_pile[t["pile_id"]].append((t["trial_index"], r[1:]))
+    half = args.repeats // 2
+    picks = defaultdict(list)
+    for pile in by_pile.values():
+        pile.sort(key=lambda x: x[0])
+        known = np.array([r[:half].mean() for _, r in pile])
+        later = np.array([r[half:].mean() for _, r in pile])
+        picks["oracle"].append(later[int(np.argmax(known))])
+        picks["graspability"].append(later[0])
+        picks["random"].append(later.mean())
+    piles = len(by_pile)
+    share = lambda k_, n_: {"k": int(k_), "n": int(n_), "share": k_ / n_, "ci95": list(wilson_interval(int(k_), n_))}  # noqa: E731
+    figures = {
+        "shards": args.shards, "source": args.source, "proxy": config["proxy"], "part_count": config.get("part_count"),
+        "parts": [p.name for p in parts], "piles": piles, "trials": n, "repeats": args.repeats,
+        "jitter_mm": args.jitter_mm, "jitter_deg": args.jitter_deg, "every_part": args.every_part,
+        "logged_success": share(sum(bool(t["success"]) for t, _ in trials), n),
+        "exact": share(exact, n), "stable": share(stable, n), "mixed": share(mixed, n),
+        # Per pile, the chosen proposal's success over the second half's runs; mean over piles
+        # with a percentile bootstrap interval over piles (a pile's runs are not independent).
+        "second_half": {name: _mean_ci(v, args.seed) for name, v in picks.items()},
+        "wall_s": round(wall_s, 1), "trials_run": len(runs),
+    }
+    print(f"{n} trials of {piles} piles, {args.repeats} jittered runs each ({args.jitter_mm:g} mm, "
+          f"{args.jitter_deg:g} deg), {len(runs)} runs in {wall_s:.0f} s")
+    for name in ("logged_success", "exact", "stable", "mixed"):
+        f = figures[name]
+        print(f"{name:22s} {f['k']:5d} / {f['n']:5d} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")
+    for name, f in figures["second_half"].items():
+        print(f"{name + ' pick':22s} {f['mean']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f}) per pile, jittered runs")
+    print(json.dumps(figures))
+
+
+def _mean_ci(values, seed: int, resamples: int = 2000) -> dict:
+    """Mean of per-pile values and its 95 % percentile bootstrap interval over piles."""
+    v = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), (resamples, len(v)))].mean(axis=1)
+    return {"mean": float(v.mean()), "ci95": [float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))],
+            "piles": len(v)}
+
+
+if __name__ == "__main__":
+    main()
