@@ -56,7 +56,7 @@ class ClosedLoopConfig:
     trial: TrialConfig = field(default_factory=lambda: TrialConfig(near_margin_m=None))
     """Every part is simulated in every pick: the pile a pick leaves is the next pick's. Near-only
     trials (``TrialConfig.near_margin_m``) keep the labels but not that pile: the parts a pick moves
-    pass through the parts it parked (up to 15 mm deep, measured on default bins), and the heap then
+    pass through the parts it parked (by up to 15 mm in two default bins examined), and the heap then
     cannot settle again without penetration (16 of 60 benchmark tray runs ended so)."""
     pile: PileConfig = field(default_factory=PileConfig)
     gripper: Gripper = field(default_factory=Gripper)
