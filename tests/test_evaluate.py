@@ -67,6 +67,17 @@ def test_policies_face_the_same_trays_and_names_must_differ():
         closed_loop(parts, [TopMostPolicy(), TopMostPolicy()], config, progress=False)
 
 
+def test_the_stores_code_digest_ignores_docstrings_comments_and_layout_not_code():
+    from warpick.evaluate import code_digest
+
+    base = code_digest("def f(x):\n    return x + 1\n")
+    described = code_digest('"""A module."""\n\n\ndef f(x):  # adds\n    """Adds one."""\n\n    return (x +\n            1)\n')
+    assert described == base
+    assert code_digest("def f(x):\n    return x + 2\n") != base
+    assert code_digest("def f(x):\n    return 'x + 1'\n") != base  # a string that is a value is code
+    assert code_digest('class A:\n    """Only a docstring."""\n') == code_digest("class A:\n    pass\n")
+
+
 @pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (10, 10), (57, 70), (450, 500)])
 def test_wilson_interval_matches_its_definition(successes, trials):
     """The interval is every p whose score test accepts the observed share: |p_hat - p| <= z sqrt(p(1-p)/n)."""

@@ -383,8 +383,9 @@ def _job_worker(parts, policies, config, tasks, store, camera, device, queue, an
 
 
 def source_digest() -> str:
-    """SHA-256 of warpick's Python sources and Warp kernels: a result kept by one build of the code
-    is not served to another."""
+    """SHA-256 of warpick's Python sources and Warp kernels, as code (:func:`code_digest`): a result
+    kept by one build of the code is not served to another, and a change of docstrings, comments
+    or layout alone keeps what a long run has stored."""
     import warpick
     import warpick.kernels
 
@@ -393,8 +394,23 @@ def source_digest() -> str:
         for root in map(Path, package.__path__):
             for path in sorted(root.rglob("*.py")):
                 h.update(f"{package.__name__}/{path.relative_to(root).as_posix()}".encode())
-                h.update(path.read_bytes())
+                h.update(code_digest(path.read_text(encoding="utf-8")).encode())
     return h.hexdigest()
+
+
+def code_digest(source: str) -> str:
+    """SHA-256 of a Python module's syntax tree without its docstrings and other bare string
+    statements (comments and layout are not in the tree): what the code does, not its prose."""
+    import ast
+
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list):
+            kept = [b for b in body if not (isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+                                           and isinstance(b.value.value, str))]
+            node.body = kept or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()
 
 
 class TaskStore:
