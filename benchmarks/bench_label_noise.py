@@ -60,19 +60,17 @@ def main() -> None:
     from warpick.pick import TrialConfig
     from warpick.replay import replay_trials
 
-    first = next(iter(read_shards(args.shards)), None)
-    if first is None:
-        raise SystemExit(f"no shards in {args.shards}")
-    meta = first.metadata
-    config = json.loads(meta["config"]) if isinstance(meta["config"], str) else meta["config"]
-    described = json.loads(meta["parts"]) if isinstance(meta["parts"], str) else meta["parts"]
-    parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"]) for p in described]
-    chosen: set = set()
+    meta, keys = None, set()  # the run's metadata; the ids of the first --piles piles with such trials
     for shard in read_shards(args.shards):
+        meta = meta or shard.metadata
         for t in shard.trials:
-            if t.get("grasp_source") == args.source and len(chosen | {(shard.path, t["pile_id"])}) <= args.piles:
-                chosen.add((shard.path, t["pile_id"]))
-    keys = {pile_id for _, pile_id in chosen}
+            if t.get("grasp_source") == args.source and len(keys) < args.piles:
+                keys.add(t["pile_id"])
+    if meta is None:
+        raise SystemExit(f"no shards in {args.shards}")
+    config = json.loads(meta["config"])  # a shard's metadata values are JSON text
+    parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"])
+             for p in json.loads(meta["parts"])]
 
     def variants(t: dict) -> list[dict]:
         rng = np.random.default_rng([args.seed, zlib.crc32(str(t["pile_id"]).encode()), int(t["trial_index"])])
@@ -141,4 +139,9 @@ def _mean_ci(values, seed: int, resamples: int = 2000) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from warpick.errors import WarpickError
+
+    try:
+        main()
+    except WarpickError as exc:  # bad input: one line, no traceback
+        raise SystemExit(f"error: {exc}") from None

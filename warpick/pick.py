@@ -155,7 +155,9 @@ class TrialResult:
     sim_s: float
     wall_s: float
     final_poses: np.ndarray | None = field(default=None, repr=False)
-    """Every part's pose when the trial ended [N, 7] ([m], xyzw; parts the trial left out at their pile pose)."""
+    """Every part's pose when the trial ended [N, 7] ([m], xyzw; parts the trial left out at their pile
+    pose, which the parts a near-only trial moved may overlap: a pile to settle from wants every part
+    simulated, as the closed loop does)."""
     lifted: np.ndarray | None = field(default=None, repr=False)
     """Which parts were lifted at the end [N] bool."""
     asleep: np.ndarray | None = field(default=None, repr=False)
