@@ -273,6 +273,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     for path in (args.out, args.png, args.save_depth):
         if path is not None:
             _check_writable(path)
+    if any(args.proposals) and not args.planner:
+        raise WarpickError(f"--proposals {' '.join(map(str, args.proposals))} is for planners to rank the graspability "
+                           "index's candidates; give --planner NAME=planner.pt")
     policies = []
     for name in args.baselines:
         if name not in POLICIES:
