@@ -53,6 +53,16 @@ def test_run_logs_every_trial_and_repeats(tmp_path, parts):
                                [trial["u_px"], trial["v_px"]], atol=1e-6)
 
 
+def test_a_last_batch_with_idle_worlds_logs_only_its_own_piles(tmp_path, parts):
+    """3 piles in batches of 2 worlds: the second batch fills its idle world with a settled pile that is
+    neither rendered nor logged (it once crashed the run: its pile index was looked up)."""
+    config = SimulateConfig(piles=3, trials_per_pile=1, worlds=2, part_count=1, image_px=32, seed=4)
+    report = simulate(parts[:1], tmp_path / "a.mcap", config, progress=False)
+    shard = read_shard(tmp_path / "a.mcap")
+    assert report.piles == 3 and sorted(shard.piles) == [f"4-{i:06d}" for i in range(3)]
+    assert len(shard.trials) == report.trials == 3 - sum(report.discarded.values())
+
+
 def test_existing_output_is_kept(tmp_path, parts):
     out = tmp_path / "keep.mcap"
     out.write_bytes(b"precious")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import signal
 import time
+import traceback
 from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -332,10 +333,12 @@ def _worker_entry(parts, path, pile_indices, config, queue, device=None, k: int 
     except KeyboardInterrupt:  # stopped before the shard was opened
         queue.put(("done", k, SimulateReport([Path(path)], interrupted=True)))
     except BaseException as exc:  # noqa: BLE001 - every failure is reported to the parent
+        if not isinstance(exc, WarpickError):  # a bug: its traceback travels with it (the parent's has only its own)
+            exc.add_note(f"in simulate worker {k}:\n{traceback.format_exc()}")
         try:
             queue.put(("error", k, exc))
         except Exception:  # an exception that does not pickle
-            queue.put(("error", k, WarpickError(f"simulate worker {k}: {type(exc).__name__}: {exc}")))
+            queue.put(("error", k, RuntimeError(f"simulate worker {k}: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")))
 
 
 class _QueueSink:
@@ -448,18 +451,18 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 sources: dict[int, list[str]] = {}
                 pile_ids = [f"{config.seed}-{i:06d}" for i in batch]
                 for w, pile in enumerate(piles):
-                    logged = w < len(batch)
-                    pile_id = pile_ids[w] if logged else ""
-                    if logged:
-                        report.piles += 1
+                    if w >= len(batch):  # an idle world filling the last batch: parked, never rendered or logged
+                        points.append(np.zeros((1, 1, 3)))
+                        grasps.append([])
+                        continue
+                    pile_id = pile_ids[w]
+                    report.piles += 1
                     if not pile.ok:
-                        if logged:
-                            report.discarded[pile.reason] = report.discarded.get(pile.reason, 0) + 1
-                            tick = time.perf_counter()
-                            with _deferred_signals():
-                                writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config),
-                                                            time_ns=t0)
-                            report.timings_s["write"] += time.perf_counter() - tick
+                        report.discarded[pile.reason] = report.discarded.get(pile.reason, 0) + 1
+                        tick = time.perf_counter()
+                        with _deferred_signals():
+                            writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config), time_ns=t0)
+                        report.timings_s["write"] += time.perf_counter() - tick
                         points.append(np.zeros((1, 1, 3)))
                         grasps.append([])
                         continue
@@ -468,23 +471,20 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                                               np.random.default_rng([config.seed, batch[w], 2]))
                     points.append(heights_from_depth(depth, camera))
                     report.timings_s["render"] += time.perf_counter() - tick
-                    if logged:
-                        tick = time.perf_counter()
-                        stats = statistics(pile.poses, pile.present, pile.resting_on).to_dict()
-                        report.pile_stats.append(stats)
-                        report.timings_s["stats"] += time.perf_counter() - tick
-                        rng = np.random.default_rng([config.seed, batch[w], 1])
-                        aimed = _policy_grasps(policy, config, depth, camera, points[-1], pile, scene, rng)
-                        grasps.append(aimed + sample_grasps(pile, scene, config.trials_per_pile - len(aimed), rng,
-                                                            position_noise_m=config.position_noise_m,
-                                                            random_share=config.random_share))
-                        sources[w] = [policy.name for _ in aimed] + ["sampled"] * (len(grasps[w]) - len(aimed))
-                        unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
-                                        "info": {**_pile_info(pile, scene, camera, config, stats), **seen}}
-                        if not grasps[w]:
-                            write(w)
-                    else:
-                        grasps.append([])  # an idle world: parked
+                    tick = time.perf_counter()
+                    stats = statistics(pile.poses, pile.present, pile.resting_on).to_dict()
+                    report.pile_stats.append(stats)
+                    report.timings_s["stats"] += time.perf_counter() - tick
+                    rng = np.random.default_rng([config.seed, batch[w], 1])
+                    aimed = _policy_grasps(policy, config, depth, camera, points[-1], pile, scene, rng)
+                    grasps.append(aimed + sample_grasps(pile, scene, config.trials_per_pile - len(aimed), rng,
+                                                        position_noise_m=config.position_noise_m,
+                                                        random_share=config.random_share))
+                    sources[w] = [policy.name for _ in aimed] + ["sampled"] * (len(grasps[w]) - len(aimed))
+                    unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
+                                    "info": {**_pile_info(pile, scene, camera, config, stats), **seen}}
+                    if not grasps[w]:
+                        write(w)
                 tick = time.perf_counter()
                 for w, k, result in runner.run_queues(piles, grasps, points):
                     report.timings_s["pick"] += time.perf_counter() - tick
