@@ -58,7 +58,7 @@ def main() -> None:
     from warpick.log import read_shards
     from warpick.mesh import load_part
     from warpick.pick import TrialConfig
-    from warpick.replay import replay_trials
+    from warpick.replay import jittered_grasps, replay_trials
 
     meta, keys = None, set()  # the run's metadata; the ids of the first --piles piles with such trials
     for shard in read_shards(args.shards):
@@ -74,12 +74,8 @@ def main() -> None:
 
     def variants(t: dict) -> list[dict]:
         rng = np.random.default_rng([args.seed, zlib.crc32(str(t["pile_id"]).encode()), int(t["trial_index"])])
-        out = [t]
-        for _ in range(args.repeats):
-            dx, dy = rng.normal(0.0, args.jitter_mm / 1000.0, 2)
-            out.append({**t, "x_m": t["x_m"] + dx, "y_m": t["y_m"] + dy,
-                        "yaw_rad": t["yaw_rad"] + np.radians(rng.normal(0.0, args.jitter_deg))})
-        return out
+        return [t] + jittered_grasps(t, rng, args.repeats, position_sd_m=args.jitter_mm / 1000.0,
+                                     yaw_sd_rad=float(np.radians(args.jitter_deg)))
 
     start = time.perf_counter()
     runs = replay_trials(args.shards, parts, proxy=config["proxy"], worlds=args.worlds,

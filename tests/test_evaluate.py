@@ -450,3 +450,101 @@ def test_a_killed_worker_is_named_and_its_finished_tasks_are_kept(tmp_path, monk
     monkeypatch.setattr(evaluate, "_run_task", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
     report = closed_loop(parts, [_DiesInAWorker(pile_seed(7, 1))], config, store=store, progress=False)
     assert calls == [[1]] and report.metrics["policies"]["dies"]["attempts"] == 2
+
+
+def test_a_model_that_answers_one_class_is_not_learned():
+    from warpick.evaluate import wilson_interval
+    from warpick.experiments import learned
+
+    constant = {"TP": 96, "FP": 96, "FN": 0, "TN": 0}  # calls everything a success: F 0.667, accuracy 0.5
+    assert learned(constant)["learned"] is False and learned(constant)["test_accuracy"] == 0.5
+    weak = {"TP": 55, "FP": 45, "FN": 45, "TN": 55}  # 0.55 on 200: its interval still reaches 0.5
+    assert wilson_interval(110, 200)[0] < 0.5 and learned(weak)["learned"] is False
+    good = {"TP": 70, "FP": 30, "FN": 30, "TN": 70}
+    assert learned(good) == {"test_accuracy": 0.7, "test_accuracy_ci95": [round(x, 3) for x in wilson_interval(140, 200)],
+                             "learned": True}
+
+
+def test_the_probe_search_runs_rounds_until_enough_box_only_grasps_and_keeps_their_replays(tmp_path, monkeypatch):
+    """Fakes for the simulation and the exact replay: each round's data set yields 5 successes, 2 of them
+    box-only; 4 probes take 2 rounds; a rerun replays nothing; a replay file of another length is named."""
+    from dataclasses import replace
+
+    import warpick.replay
+    from warpick.experiments import SIZES, Context, _box_only_probes
+
+    ctx = Context(tmp_path, replace(SIZES["quick"], probes=4, probe_trays=3, probe_rounds=5), progress=False)
+    made, replays = [], []
+
+    def dataset(name, parts, config):
+        folder = tmp_path / name
+        folder.mkdir(exist_ok=True)
+        (folder / "done.json").write_text(json.dumps({"trials": 24, "successes": 5}))
+        made.append((name, config.seed, config.piles))
+        return [folder / "trials-w0.mcap"]
+
+    def grips(shards, parts_by_name):
+        return [({"round": shards[0].parent.name, "i": i}, None) for i in range(5)]
+
+    def replay(part, found, gripper=None):
+        replays.append(len(found))
+        return [g["i"] >= 2 for g, _ in found]  # the first two fail with the exact shape
+
+    monkeypatch.setattr(ctx, "dataset", dataset)
+    monkeypatch.setattr(warpick.replay, "unrealistic_grips", grips)
+    monkeypatch.setattr(warpick.replay, "replay", replay)
+    part = _parts("hex_prism")[0]
+    probes, search = _box_only_probes(ctx, part, {})
+    assert [m[1] for m in made] == [ctx.seed + 6, ctx.seed + 106] and all(m[2] == 3 for m in made)
+    assert len(probes) == 4 and all(g["i"] < 2 for g, _ in probes) and replays == [5, 5]
+    assert search == {"rounds": 2, "trays": 6, "trials": 48, "box_successes": 10, "box_only": 4, "box_only_share": 0.4,
+                      "box_only_ci95": search["box_only_ci95"]}
+    again, _ = _box_only_probes(ctx, part, {})
+    assert again == probes and replays == [5, 5]  # the kept replays
+    (tmp_path / "single-box-probe-hex_prism-1" / "exact_replay.json").write_text("[true]")
+    with pytest.raises(WarpickError, match="exact_replay.json does not match its data set's successes; delete it"):
+        _box_only_probes(ctx, part, {})
+
+
+def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
+    """docs/results.md's VI-C table from an approximation-share result: intervals in every cell, an
+    unlearned model named as such, the probe search's counts; the picture is drawn."""
+    from warpick.report import write_report
+    from warpick.viz import save_curve_picture
+
+    def row(share, correct, learned):
+        return {"share_percent": share, "mean_p": 0.3, "probes": 100, "correct": correct, "correct_share": correct / 100,
+                "correct_ci95": [0.1, 0.9], "consistent_probes": 0, "consistent_correct": 0,
+                "consistent_correct_share": None, "consistent_correct_ci95": None,
+                "test_accuracy": 0.7 if learned else 0.5,
+                "test_accuracy_ci95": [0.63, 0.76] if learned else [0.43, 0.57], "learned": learned,
+                "exact_test": {"TP": 1, "FP": 1, "FN": 1, "TN": 1, "F": 0.5}}
+
+    part = {"rows": [row(0, 81, True), row(100, 12, False)], "probes": 100,
+            "probe_search": {"rounds": 3, "trays": 120, "trials": 1920, "box_successes": 700, "box_only": 100,
+                             "box_only_share": 0.143, "box_only_ci95": [0.12, 0.17], "jitter_runs": 3, "consistent": 0,
+                             "jittered_exact_success": 0.25},
+            "train_trials": {"box": 2400, "exact": 2400}, "train_successes": {"box": 900, "exact": 400}}
+    doc = {"experiment": "approximation-share", "size": "full", "wall_s": 60.0, "sizes": {"probes": 100},
+           "machine": {"cores": 2, "cpu": "x", "python": "3.11"}, "parts": {"hex_prism": part}}
+    (tmp_path / "approximation-share.json").write_text(json.dumps(doc))
+    save_curve_picture(tmp_path / "approximation-share.png", {"hex_prism": ([0, 100], [0.81, 0.12])}, xlabel="x",
+                       ylabel="y", intervals={"hex_prism": [(0.72, 0.88), (0.07, 0.2)]},
+                       hollow={"hex_prism": [False, True]})
+    text = write_report(tmp_path, tmp_path / "results.md").read_text()
+    assert "| 0 % | 0.70 (0.63–0.76) | 81/100 = 0.81 (0.10–0.90) | — | 0.30 |" in text
+    assert "| 100 % | 0.50 (0.43–0.57) **not learned** | 12/100 = 0.12" in text
+    assert ("**hex_prism**: 120 fresh one-box trays, 1920 trials, 700 box successes, of which 100 fail with the exact "
+            "shape (0.14, 0.12–0.17)") in text
+    assert (tmp_path / "results" / "approximation-share.png").stat().st_size > 0
+
+
+def test_jittered_grasps_move_position_and_yaw_by_the_given_spreads():
+    from warpick.replay import jittered_grasps
+
+    record = {"x_m": 0.1, "y_m": -0.2, "yaw_rad": 1.0, "opening_m": 0.04, "trial_index": 7}
+    moved = jittered_grasps(record, np.random.default_rng(3), 4000, position_sd_m=0.002, yaw_sd_rad=0.05)
+    offsets = np.array([[g["x_m"] - 0.1, g["y_m"] + 0.2, g["yaw_rad"] - 1.0] for g in moved])
+    np.testing.assert_allclose(offsets.std(axis=0), [0.002, 0.002, 0.05], rtol=0.05)
+    assert np.all(np.abs(offsets.mean(axis=0)) < 3 * np.array([0.002, 0.002, 0.05]) / np.sqrt(4000))  # 3 standard errors
+    assert all(g["opening_m"] == 0.04 and g["trial_index"] == 7 for g in moved) and record["x_m"] == 0.1

@@ -53,8 +53,23 @@ class Sizes:
     loop_trays: int = 6
     loop_parts: int = 8
     loop_attempts: int = 12
-    single_trays: int = 40
-    single_epochs: int = 8
+    single_trays: int = 150
+    """Training trays of one part in the share study, box and exact alike."""
+    single_trials: int = 16
+    """Trials per single-part tray."""
+    single_test_trays: int = 60
+    """Fresh exact-shape trays each share's model is tested on."""
+    single_epochs: int = 5
+    """Epochs of each share's model (the exact-shape hex prism model's validation accuracy is 0.89 after 4)."""
+    probes: int = 100
+    """Box-only probes to find per part (at least; whole rounds are kept)."""
+    probe_trays: int = 40
+    """Trays per round of the probe search."""
+    probe_rounds: int = 10
+    """Most rounds the probe search runs."""
+    probe_jitter_runs: int = 3
+    """Exact-shape runs of each probe with its grasp jittered (1 mm, 2 degrees): a probe none of whose
+    runs succeeds is a *consistent* one, not a grasp whose exact outcome turns on a millimetre."""
     replay_successes: int = 48
     """Successes of each approximated proxy in ``boxes`` run again with the exact shapes."""
     network: str = "cpu-small"
@@ -65,7 +80,8 @@ SIZES = {
     "full": Sizes(),
     "quick": Sizes(part_count=6, boxes_piles=4, boxes_trials=4, train_piles=12, test_piles=6, trials_per_pile=8,
                    test_per_class=None, epochs=2, reference_train_piles=8, isolated_successes=12, loop_trays=2,
-                   loop_parts=3, loop_attempts=3, single_trays=4, single_epochs=1, replay_successes=4),
+                   loop_parts=3, loop_attempts=3, single_trays=4, single_trials=8, single_test_trays=4, single_epochs=1,
+                   probes=4, probe_trays=4, probe_rounds=2, probe_jitter_runs=2, replay_successes=4),
 }
 
 
@@ -329,32 +345,41 @@ def _scored(grips: list[dict], chosen) -> dict:
 # --- 3 (b). the share of approximated objects -------------------------------------------------
 
 
-SHARES = tuple(range(0, 101, 10))
-"""Shares [%] of box-approximated trays in the training data (the paper's x axis)."""
+SHARES = (0, 10, 20, 30, 40, 50, 70, 100)
+"""Shares [%] of box-approximated trays in the training data (the paper's x axis: every 10 % up to
+half, where the paper's turn at about 30 % lies, then 70 and 100 %)."""
 
 
 def approximation_share(ctx: Context) -> dict:
     """A single part on the tray; the CNN trained with a share of box-approximated trays scores
-    grasps that succeeded only on the box's phantom volume (the paper: right below ~30 %)."""
+    grasps that succeeded only on the box's phantom volume (the paper: right below ~30 %).
+
+    Per part: box and exact training trays (the same seeds), fresh exact-shape test trays, and
+    box-only *probes*: successes on fresh box-simulated trays that fail when run again with the
+    exact shape from the same pose, searched in rounds of trays until ``Sizes.probes`` are found.
+    Each share's model is reported with the share of probes it scores below 0.5 (95 % Wilson
+    interval over the probes, for that one trained model) and whether it learned at all: its
+    accuracy on the balanced exact-shape test, whose interval must lie above chance (0.5)."""
+    from .evaluate import wilson_interval
     from .log import mix_shards
-    from .replay import replay, unrealistic_grips
     from .train import GraspModule, cnn_scores
     from .viz import save_curve_picture
 
     s = ctx.sizes
-    curves, results = {}, {}
+    curves, intervals, unlearned, results = {}, {}, {}, {}
     for name in ("hex_prism", "elliptic_cylinder"):
         part = ctx.parts([name])
-        single = dict(trials_per_pile=8, part_count=1, max_boxes=1, random_share=0.0)
+        single = dict(trials_per_pile=s.single_trials, part_count=1, max_boxes=1, random_share=0.0)
         box = ctx.dataset(f"single-box-{name}", part, ctx.simulate_config(piles=s.single_trays, seed=ctx.seed + 5, **single))
         exact = ctx.dataset(f"single-exact-{name}", part, ctx.simulate_config(
             piles=s.single_trays, seed=ctx.seed + 5, proxy="reference", **single))
-        probe_shards = ctx.dataset(f"single-box-probe-{name}", part, ctx.simulate_config(
-            piles=s.single_trays, seed=ctx.seed + 6, **single))
         exact_test = ctx.dataset(f"single-exact-test-{name}", part, ctx.simulate_config(
-            piles=max(4, s.single_trays // 4), seed=ctx.seed + 6, proxy="reference", **single))
-        candidates = unrealistic_grips(probe_shards, {name: part[0]})
-        probes = [c for c, exact_ok in zip(candidates, replay(part[0], candidates, gripper=ctx.gripper)) if not exact_ok]
+            piles=s.single_test_trays, seed=ctx.seed + 7, proxy="reference", **single))
+        probes, search = _box_only_probes(ctx, part[0], single)
+        jittered = _jittered_exact_successes(ctx, part[0], probes)
+        consistent = [j == 0 for j in jittered]
+        search.update(jitter_runs=s.probe_jitter_runs, consistent=int(sum(consistent)),
+                      jittered_exact_success=round(float(np.mean(jittered)) / s.probe_jitter_runs, 3) if probes else None)
         rows = []
         for share in SHARES:
             mixed = ctx.work / f"mixed-{name}-{share:03d}-{_key([str(box), str(exact)])}.mcap"
@@ -364,16 +389,100 @@ def approximation_share(ctx: Context) -> dict:
                                 test_per_class=None)
             module = GraspModule.load_from_checkpoint(trained["checkpoint"], map_location="cpu").eval()
             p = cnn_scores(module, probes)
-            rows.append({"share_percent": share, "probes": len(p), "mean_p": round(float(np.mean(p)), 3) if p else None,
-                         "correct": round(float(np.mean(np.array(p) < 0.5)), 3) if p else None,
-                         "exact_test": trained["table"]})
-        results[name] = {"rows": rows, "probes": len(probes)}
-        curves[name] = ([r["share_percent"] for r in rows], [r["mean_p"] or 0.0 for r in rows])
+            rows.append({"share_percent": share, "mean_p": round(float(np.mean(p)), 3) if p else None,
+                         **_called_failures(p), **_called_failures([x for x, c in zip(p, consistent) if c], "consistent_"),
+                         "exact_test": trained["table"], **learned(trained["table"])})
+        results[name] = {"rows": rows, "probes": len(probes), "probe_search": search,
+                         "train_trials": {"box": ctx.dataset_report(box)["trials"], "exact": ctx.dataset_report(exact)["trials"]},
+                         "train_successes": {"box": ctx.dataset_report(box)["successes"],
+                                             "exact": ctx.dataset_report(exact)["successes"]}}
+        for label, prefix in (("", ""), (", consistent probes", "consistent_")):
+            curves[name + label] = ([r["share_percent"] for r in rows], [r[f"{prefix}correct_share"] or 0.0 for r in rows])
+            intervals[name + label] = [tuple(r[f"{prefix}correct_ci95"] or (0.0, 0.0)) for r in rows]
+            unlearned[name + label] = [not r["learned"] for r in rows]
     save_curve_picture(ctx.out / "approximation-share.png", curves, xlabel="box-approximated trays in training [%]",
-                       ylabel="mean p(success) on phantom-volume grasps", threshold=0.5,
-                       title="below 0.5 = correct (the real part would not be held)")
+                       ylabel="box-only probes scored < 0.5", threshold=0.5, intervals=intervals, hollow=unlearned,
+                       title="share of probes a model calls failures (95 % Wilson); hollow: the model did not learn")
     return {"paper": "prediction correct (score < 0.5) while the approximated share is below about 30 %",
             "parts": results}
+
+
+def _called_failures(p: list[float], prefix: str = "") -> dict:
+    """How many of these probes' scores are below 0.5, with the share and its 95 % Wilson interval."""
+    from .evaluate import wilson_interval
+
+    correct = int(sum(x < 0.5 for x in p))
+    return {f"{prefix}probes": len(p), f"{prefix}correct": correct,
+            f"{prefix}correct_share": round(correct / len(p), 3) if p else None,
+            f"{prefix}correct_ci95": [round(x, 3) for x in wilson_interval(correct, len(p))] if p else None}
+
+
+def _jittered_exact_successes(ctx: Context, part, probes: list) -> list[int]:
+    """For each probe, its successes in ``Sizes.probe_jitter_runs`` exact-shape runs with the grasp
+    jittered (:func:`~warpick.replay.jittered_grasps`, seeded by the probe's trial); kept in the work
+    folder by the probes they were run for."""
+    import zlib
+
+    from .replay import jittered_grasps, replay
+
+    k = ctx.sizes.probe_jitter_runs
+    path = ctx.work / f"probe-jitter-{part.name}-{_key([[g['pile_id'], g['trial_index']] for g, _ in probes] + [k])}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    runs = []
+    for g, depth in probes:
+        rng = np.random.default_rng([ctx.seed, zlib.crc32(str(g["pile_id"]).encode()), int(g["trial_index"])])
+        runs += [(j, depth) for j in jittered_grasps(g, rng, k)]
+    ok = np.array(replay(part, runs, gripper=ctx.gripper), dtype=int).reshape(len(probes), k)
+    counts = ok.sum(axis=1).tolist()
+    path.write_text(json.dumps(counts))
+    return counts
+
+
+def learned(table: dict) -> dict:
+    """Did a model learn? Its accuracy on a balanced test (``TP``, ``FP``, ``FN``, ``TN``) with a
+    95 % Wilson interval; ``learned`` when the interval lies above 0.5, where a constant answer sits."""
+    from .evaluate import wilson_interval
+
+    n = table["TP"] + table["FP"] + table["FN"] + table["TN"]
+    right = table["TP"] + table["TN"]
+    low, high = wilson_interval(right, n)
+    return {"test_accuracy": round(right / n, 3) if n else None, "test_accuracy_ci95": [round(low, 3), round(high, 3)],
+            "learned": bool(n and low > 0.5)}
+
+
+def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
+    """Box-only successes of ``part`` on fresh one-box trays, searched round by round (each round
+    ``Sizes.probe_trays`` trays of its own seed, its replays kept beside its data) until
+    ``Sizes.probes`` are found or ``Sizes.probe_rounds`` are spent; with the search's counts."""
+    from .evaluate import wilson_interval
+    from .replay import replay, unrealistic_grips
+
+    s = ctx.sizes
+    probes, trials, successes = [], 0, 0
+    rounds = 0
+    for k in range(s.probe_rounds):
+        if len(probes) >= s.probes:
+            break
+        rounds += 1
+        shards = ctx.dataset(f"single-box-probe-{part.name}-{k}", [part], ctx.simulate_config(
+            piles=s.probe_trays, seed=ctx.seed + 6 + 100 * k, **single))
+        candidates = unrealistic_grips(shards, {part.name: part})
+        kept = shards[0].parent / "exact_replay.json"
+        if kept.exists():
+            exact_ok = json.loads(kept.read_text())
+        else:
+            exact_ok = replay(part, candidates, gripper=ctx.gripper)
+            kept.write_text(json.dumps(exact_ok))
+        if len(exact_ok) != len(candidates):
+            raise WarpickError(f"{kept} does not match its data set's successes; delete it to replay them again")
+        probes += [c for c, ok in zip(candidates, exact_ok) if not ok]
+        trials += ctx.dataset_report(shards)["trials"]
+        successes += len(candidates)
+    found = len(probes)
+    return probes, {"rounds": rounds, "trays": rounds * s.probe_trays, "trials": trials, "box_successes": successes,
+                    "box_only": found, "box_only_share": round(found / successes, 3) if successes else None,
+                    "box_only_ci95": [round(x, 3) for x in wilson_interval(found, successes)] if successes else None}
 
 
 # --- 4. closed-loop picking ---------------------------------------------------------------------

@@ -46,6 +46,19 @@ def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
     return out
 
 
+def jittered_grasps(record: dict, rng: np.random.Generator, count: int, *, position_sd_m: float = 0.001,
+                    yaw_sd_rad: float = float(np.radians(2.0))) -> list[dict]:
+    """``count`` copies of a grasp record (``x_m``, ``y_m`` [m], ``yaw_rad``) each moved by a normal
+    offset: ``position_sd_m`` per axis [m] and ``yaw_sd_rad`` in yaw [rad] (far below a planner's
+    grid pitch and a robot's error): how repeatable its outcome is."""
+    out = []
+    for _ in range(count):
+        dx, dy = rng.normal(0.0, position_sd_m, 2)
+        out.append({**record, "x_m": record["x_m"] + dx, "y_m": record["y_m"] + dy,
+                    "yaw_rad": record["yaw_rad"] + rng.normal(0.0, yaw_sd_rad)})
+    return out
+
+
 def replay(part, grips: list[tuple[dict, np.ndarray]], *, proxy: str = "reference", worlds: int = 32,
            gripper=None) -> list[bool]:
     """Run each grip's grasp again on its tray with the part's ``proxy`` geometry (by default the

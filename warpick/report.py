@@ -31,8 +31,8 @@ def write_report(out: str | Path, path: str | Path = "docs/results.md") -> Path:
     machine = any_doc["machine"]
     lines += [f"Machine: {machine['cores']} CPU cores ({machine['cpu']}), Python {machine['python']}, no GPU.", "",
               "Seeds (same seeds, same trials on the CPU): training piles 1, held-out piles 2, isolated parts 3,",
-              "closed-loop trays 4, single-part training trays 5 and their probes and tests 6, the boxes workload",
-              "10; network training `seed_everything` 0. Sizes of this run (`Sizes` in `warpick/experiments.py`): "
+              "closed-loop trays 4, single-part training trays 5, their probe rounds 6 + 100 k (round k) and their",
+              "tests 7, the boxes workload 10; network training `seed_everything` 0. Sizes of this run (`Sizes` in `warpick/experiments.py`): "
               + ", ".join(f"{k} {v}" for k, v in any_doc["sizes"].items()) + ".", ""]
     for name, doc in found.items():
         lines += _SECTIONS[name](doc) + ["", f"![{name}](results/{name}.png)", "",
@@ -123,25 +123,47 @@ def _closed_loop_section(doc: dict) -> list[str]:
 
 
 def _share_section(doc: dict) -> list[str]:
+    names = list(doc["parts"])
     lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
              "One part on the tray. Training trays are simulated with the part collided as one box (a seeded share",
              "of them) or with its exact shape (the reference decomposition); every depth image shows the exact",
              "shape. The probes are grasps on fresh trays that succeed in the box simulation and fail when run",
              "again with the exact shape from the same pose; a correct model scores them below 0.5. Paper: correct",
-             "while the approximated share is below about 30 %.", "",
-             "Each cell: the probes' mean p(success) / the share of probes scored below 0.5 / the model's F on",
-             "fresh exact-shape trays (0.667 = it calls every grasp a success: it did not learn).", "",
-             "| share of boxed trays | " + " | ".join(f"{n}: mean p / correct / F" for n in doc["parts"]) + " |",
-             "|---|" + "---|" * len(doc["parts"])]
-    names = list(doc["parts"])
-    for i, row in enumerate(doc["parts"][names[0]]["rows"]):
-        cells = []
-        for n in names:
-            r = doc["parts"][n]["rows"][i]
-            cells.append(f"{r['mean_p']} / {r['correct']} / {r['exact_test']['F']}")
-        lines.append(f"| {row['share_percent']} % | " + " | ".join(cells) + " |")
-    lines += ["", "Probes per part: " + ", ".join(f"{n} {doc['parts'][n]['probes']}" for n in names) + "."]
-    return lines
+             "while the approximated share is below about 30 %.", ""]
+    if "probe_search" not in doc["parts"][names[0]]:  # a result written before the probe search
+        return lines + ["*This result predates the probe search and its intervals; run the experiment again.*"]
+    lines += ["Each probe is also run again with the exact shape three times with its grasp jittered (1 mm, 2°);",
+              "a *consistent* probe fails every time, so its label does not turn on a millimetre. Per model (one",
+              "per share): its accuracy on balanced fresh exact-shape trays, then the probes it scores below 0.5,",
+              "all and consistent ones, with 95 % Wilson intervals over the probes (for that one trained model).",
+              "**not learned**: the accuracy's interval reaches 0.5, where a constant answer sits, so that",
+              "model's scores say nothing.", ""]
+    for n in names:
+        d = doc["parts"][n]
+        q = d["probe_search"]
+        lo, hi = q["box_only_ci95"] or (0, 0)
+        lines += [f"**{n}**: {q['trays']} fresh one-box trays, {q['trials']} trials, {q['box_successes']} box successes, "
+                  f"of which {q['box_only']} fail with the exact shape ({q['box_only_share']:.2f}, {lo:.2f}–{hi:.2f}): the "
+                  f"probes. Their jittered exact runs succeed {q['jittered_exact_success']:.2f} of the time; "
+                  f"{q['consistent']} probes are consistent. Training data: {d['train_trials']['box']} box trials "
+                  f"({d['train_successes']['box']} successes) and {d['train_trials']['exact']} exact-shape trials "
+                  f"({d['train_successes']['exact']} successes).", "",
+                  "| boxed trays | test accuracy (95 %) | probes < 0.5 | consistent probes < 0.5 | probes' mean p |",
+                  "|---|---|---|---|---|"]
+        for r in d["rows"]:
+            alo, ahi = r["test_accuracy_ci95"]
+            acc = f"{r['test_accuracy']:.2f} ({alo:.2f}–{ahi:.2f})" + ("" if r["learned"] else " **not learned**")
+            cells = []
+            for prefix in ("", "consistent_"):
+                if not r[f"{prefix}probes"]:
+                    cells.append("—")
+                    continue
+                clo, chi = r[f"{prefix}correct_ci95"]
+                cells.append(f"{r[f'{prefix}correct']}/{r[f'{prefix}probes']} = {r[f'{prefix}correct_share']:.2f} "
+                             f"({clo:.2f}–{chi:.2f})")
+            lines.append(f"| {r['share_percent']} % | {acc} | {cells[0]} | {cells[1]} | {r['mean_p']:.2f} |")
+        lines.append("")
+    return lines[:-1]
 
 
 _SECTIONS = {"boxes": _boxes_section, "table2": _table2_section, "approximation": _approximation_section,

@@ -206,12 +206,22 @@ def save_tradeoff_picture(path: str | Path, groups: dict[str, list[dict]], *, xl
 
 
 def save_curve_picture(path: str | Path, curves: dict[str, tuple[list[float], list[float]]], *, xlabel: str,
-                       ylabel: str, title: str = "", threshold: float | None = None) -> Path:
-    """One line per curve name: (x, y)."""
+                       ylabel: str, title: str = "", threshold: float | None = None,
+                       intervals: dict[str, list[tuple[float, float]]] | None = None,
+                       hollow: dict[str, list[bool]] | None = None) -> Path:
+    """One line per curve name: (x, y); with ``intervals``, each point's (low, high) as an error
+    bar; with ``hollow``, the points marked True drawn unfilled (say, a model that did not learn)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for name, (x, y) in curves.items():
-        ax.plot(x, y, "o-", label=name)
+        (line,) = ax.plot(x, y, "-", label=name)
+        colour = line.get_color()
+        if intervals and name in intervals:
+            low, high = np.array(intervals[name], dtype=float).reshape(-1, 2).T
+            ax.errorbar(x, y, yerr=[np.asarray(y) - low, high - np.asarray(y)], fmt="none", ecolor=colour, capsize=3)
+        empty = (hollow or {}).get(name, [False] * len(x))
+        for xi, yi, e in zip(x, y, empty):
+            ax.plot([xi], [yi], "o", color=colour, markerfacecolor="white" if e else colour)
     if threshold is not None:
         ax.axhline(threshold, color="grey", linestyle=":", linewidth=1)
     ax.set_xlabel(xlabel)
