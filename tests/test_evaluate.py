@@ -501,6 +501,10 @@ def test_the_probe_search_runs_rounds_until_enough_box_only_grasps_and_keeps_the
                       "box_only_ci95": search["box_only_ci95"]}
     again, _ = _box_only_probes(ctx, part, {})
     assert again == probes and replays == [5, 5]  # the kept replays
+    few = Context(tmp_path, replace(SIZES["quick"], probes=9, probe_trays=3, probe_rounds=2), progress=False)
+    monkeypatch.setattr(few, "dataset", dataset)
+    with pytest.warns(UserWarning, match="hex_prism: 4 box-only probes after 2 rounds of 3 trays, fewer than the 9"):
+        assert len(_box_only_probes(few, part, {})[0]) == 4
     (tmp_path / "single-box-probe-hex_prism-1" / "exact_replay.json").write_text("[true]")
     with pytest.raises(WarpickError, match="exact_replay.json does not match its data set's successes; delete it"):
         _box_only_probes(ctx, part, {})

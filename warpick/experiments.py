@@ -480,6 +480,11 @@ def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
         trials += ctx.dataset_report(shards)["trials"]
         successes += len(candidates)
     found = len(probes)
+    if found < s.probes:
+        import warnings
+
+        warnings.warn(f"{part.name}: {found} box-only probes after {rounds} rounds of {s.probe_trays} trays, fewer than "
+                      f"the {s.probes} asked for (Sizes.probes); more rounds: Sizes.probe_rounds", UserWarning, stacklevel=2)
     return probes, {"rounds": rounds, "trays": rounds * s.probe_trays, "trials": trials, "box_successes": successes,
                     "box_only": found, "box_only_share": round(found / successes, 3) if successes else None,
                     "box_only_ci95": [round(x, 3) for x in wilson_interval(found, successes)] if successes else None}
