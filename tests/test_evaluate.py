@@ -536,8 +536,8 @@ def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
                        ylabel="y", intervals={"hex_prism": [(0.72, 0.88), (0.07, 0.2)]},
                        hollow={"hex_prism": [False, True]})
     text = write_report(tmp_path, tmp_path / "results.md").read_text()
-    assert "| 0 % | 0.70 (0.63–0.76) | 81/100 = 0.81 (0.10–0.90) | — | 0.30 |" in text
-    assert "| 100 % | 0.50 (0.43–0.57) **not learned** | 12/100 = 0.12" in text
+    assert "| 0 % | 0.70 (0.63–0.76) | 1/2 = 0.50 (0.09–0.91) | 81/100 = 0.81 (0.10–0.90) | — | 0.30 |" in text
+    assert "| 100 % | 0.50 (0.43–0.57) **not learned** | 1/2 = 0.50 (0.09–0.91) | 12/100 = 0.12" in text
     assert ("**hex_prism**: 120 fresh one-box trays, 1920 trials, 700 box successes, of which 100 fail with the exact "
             "shape (0.14, 0.12–0.17)") in text
     assert (tmp_path / "results" / "approximation-share.png").stat().st_size > 0

@@ -122,6 +122,17 @@ def _closed_loop_section(doc: dict) -> list[str]:
     return lines
 
 
+def _tn_share(table: dict) -> str:
+    """The test's failures a model scores below 0.5: TN / (TN + FP), with its 95 % Wilson interval."""
+    from .evaluate import wilson_interval
+
+    n = table["TN"] + table["FP"]
+    if not n:
+        return "—"
+    lo, hi = wilson_interval(table["TN"], n)
+    return f"{table['TN']}/{n} = {table['TN'] / n:.2f} ({lo:.2f}–{hi:.2f})"
+
+
 def _share_section(doc: dict) -> list[str]:
     names = list(doc["parts"])
     lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
@@ -134,8 +145,9 @@ def _share_section(doc: dict) -> list[str]:
         return lines + ["*This result predates the probe search and its intervals; run the experiment again.*"]
     lines += ["Each probe is also run again with the exact shape three times with its grasp jittered (1 mm, 2°);",
               "a *consistent* probe fails every time, so its label does not turn on a millimetre. Per model (one",
-              "per share): its accuracy on balanced fresh exact-shape trays, then the probes it scores below 0.5,",
-              "all and consistent ones, with 95 % Wilson intervals over the probes (for that one trained model).",
+              "per share): its accuracy on balanced fresh exact-shape trays, the failures of that test it scores",
+              "below 0.5 (how well it calls an ordinary failure), then the probes it scores below 0.5, all and",
+              "consistent ones, with 95 % Wilson intervals over the probes (for that one trained model).",
               "**not learned**: the accuracy's interval reaches 0.5, where a constant answer sits, so that",
               "model's scores say nothing.", ""]
     for n in names:
@@ -148,8 +160,9 @@ def _share_section(doc: dict) -> list[str]:
                   f"{q['consistent']} probes are consistent. Training data: {d['train_trials']['box']} box trials "
                   f"({d['train_successes']['box']} successes) and {d['train_trials']['exact']} exact-shape trials "
                   f"({d['train_successes']['exact']} successes).", "",
-                  "| boxed trays | test accuracy (95 %) | probes < 0.5 | consistent probes < 0.5 | probes' mean p |",
-                  "|---|---|---|---|---|"]
+                  "| boxed trays | test accuracy (95 %) | test failures < 0.5 | probes < 0.5 | consistent probes < 0.5 | "
+                  "probes' mean p |",
+                  "|---|---|---|---|---|---|"]
         for r in d["rows"]:
             alo, ahi = r["test_accuracy_ci95"]
             acc = f"{r['test_accuracy']:.2f} ({alo:.2f}–{ahi:.2f})" + ("" if r["learned"] else " **not learned**")
@@ -161,7 +174,8 @@ def _share_section(doc: dict) -> list[str]:
                 clo, chi = r[f"{prefix}correct_ci95"]
                 cells.append(f"{r[f'{prefix}correct']}/{r[f'{prefix}probes']} = {r[f'{prefix}correct_share']:.2f} "
                              f"({clo:.2f}–{chi:.2f})")
-            lines.append(f"| {r['share_percent']} % | {acc} | {cells[0]} | {cells[1]} | {r['mean_p']:.2f} |")
+            lines.append(f"| {r['share_percent']} % | {acc} | {_tn_share(r['exact_test'])} | {cells[0]} | {cells[1]} | "
+                         f"{r['mean_p']:.2f} |")
         lines.append("")
     return lines[:-1]
 
