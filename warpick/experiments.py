@@ -223,7 +223,6 @@ def boxes(ctx: Context) -> dict:
     boxes, hulls and the reference; with each variant's mean excess over the pile's part types and,
     for the approximations, the share of their successes that fail when the same grasp is run
     again with the exact shapes from the same pose (:func:`warpick.replay.replay_trials`)."""
-    from .evaluate import wilson_interval
     from .proxy import REFERENCE_MAX_PARTS, Proxy, proxy_approximation
     from .replay import replay_trials
     from .viz import save_tradeoff_picture
@@ -247,7 +246,7 @@ def boxes(ctx: Context) -> dict:
             failed = sum(not ok for _, ok in again)
             exact = {"replayed_successes": len(again), "exact_failures": failed,
                      "exact_fail_share": round(failed / len(again), 3) if again else None,
-                     "exact_fail_ci95": [round(x, 3) for x in wilson_interval(failed, len(again))] if again else None}
+                     "exact_fail_ci95": _ci95(failed, len(again))}
         rows.append({**exact, "proxy": proxy, "max_shapes": n, "label": label, "shapes_per_part": dict(zip(PILE_PARTS, shapes)),
                      "mean_shapes": round(float(np.mean(shapes)), 2),
                      "mean_excess": round(float(np.mean([a.excess for a in approximations])), 3), "trials": done["trials"],
@@ -360,7 +359,6 @@ def approximation_share(ctx: Context) -> dict:
     Each share's model is reported with the share of probes it scores below 0.5 (95 % Wilson
     interval over the probes, for that one trained model) and whether it learned at all: its
     accuracy on the balanced exact-shape test, whose interval must lie above chance (0.5)."""
-    from .evaluate import wilson_interval
     from .log import mix_shards
     from .train import GraspModule, cnn_scores
     from .viz import save_curve_picture
@@ -392,10 +390,10 @@ def approximation_share(ctx: Context) -> dict:
             rows.append({"share_percent": share, "mean_p": round(float(np.mean(p)), 3) if p else None,
                          **_called_failures(p), **_called_failures([x for x, c in zip(p, consistent) if c], "consistent_"),
                          "exact_test": trained["table"], **learned(trained["table"])})
+        made = {"box": ctx.dataset_report(box), "exact": ctx.dataset_report(exact)}
         results[name] = {"rows": rows, "probes": len(probes), "probe_search": search,
-                         "train_trials": {"box": ctx.dataset_report(box)["trials"], "exact": ctx.dataset_report(exact)["trials"]},
-                         "train_successes": {"box": ctx.dataset_report(box)["successes"],
-                                             "exact": ctx.dataset_report(exact)["successes"]}}
+                         "train_trials": {k: r["trials"] for k, r in made.items()},
+                         "train_successes": {k: r["successes"] for k, r in made.items()}}
         for label, prefix in (("", ""), (", consistent probes", "consistent_")):
             curves[name + label] = ([r["share_percent"] for r in rows], [r[f"{prefix}correct_share"] or 0.0 for r in rows])
             intervals[name + label] = [tuple(r[f"{prefix}correct_ci95"] or (0.0, 0.0)) for r in rows]
@@ -407,14 +405,19 @@ def approximation_share(ctx: Context) -> dict:
             "parts": results}
 
 
-def _called_failures(p: list[float], prefix: str = "") -> dict:
-    """How many of these probes' scores are below 0.5, with the share and its 95 % Wilson interval."""
+def _ci95(successes: int, trials: int) -> list[float] | None:
+    """The 95 % Wilson interval of ``successes`` of ``trials``, rounded for the JSON; None without trials."""
     from .evaluate import wilson_interval
 
+    return [round(x, 3) for x in wilson_interval(successes, trials)] if trials else None
+
+
+def _called_failures(p: list[float], prefix: str = "") -> dict:
+    """How many of these probes' scores are below 0.5, with the share and its 95 % Wilson interval."""
     correct = int(sum(x < 0.5 for x in p))
     return {f"{prefix}probes": len(p), f"{prefix}correct": correct,
             f"{prefix}correct_share": round(correct / len(p), 3) if p else None,
-            f"{prefix}correct_ci95": [round(x, 3) for x in wilson_interval(correct, len(p))] if p else None}
+            f"{prefix}correct_ci95": _ci95(correct, len(p))}
 
 
 def _jittered_exact_successes(ctx: Context, part, probes: list) -> list[int]:
@@ -455,7 +458,6 @@ def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
     """Box-only successes of ``part`` on fresh one-box trays, searched round by round (each round
     ``Sizes.probe_trays`` trays of its own seed, its replays kept beside its data) until
     ``Sizes.probes`` are found or ``Sizes.probe_rounds`` are spent; with the search's counts."""
-    from .evaluate import wilson_interval
     from .replay import replay, unrealistic_grips
 
     s = ctx.sizes
@@ -487,7 +489,7 @@ def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
                       f"the {s.probes} asked for (Sizes.probes); more rounds: Sizes.probe_rounds", UserWarning, stacklevel=2)
     return probes, {"rounds": rounds, "trays": rounds * s.probe_trays, "trials": trials, "box_successes": successes,
                     "box_only": found, "box_only_share": round(found / successes, 3) if successes else None,
-                    "box_only_ci95": [round(x, 3) for x in wilson_interval(found, successes)] if successes else None}
+                    "box_only_ci95": _ci95(found, successes)}
 
 
 # --- 4. closed-loop picking ---------------------------------------------------------------------
