@@ -62,6 +62,8 @@ def _depth(seed=0, size=64) -> torch.Tensor:
     (LATTICE_NET, LATTICE_FEATURES, "whole_image"),
     (LATTICE_NET, FeatureConfig(crop_px=112, input_px=56, pixel_size_m=0.001), "whole_image"),  # area resizing
     (LATTICE_NET, FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, depth_reference="crop"), "per_position"),
+    (LATTICE_NET, FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, frame="grasp"), "grasp_frame"),
+    (LATTICE_NET, FeatureConfig(crop_px=112, input_px=56, pixel_size_m=0.001, frame="grasp"), "grasp_frame"),
 ])
 def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features, scoring):
     planner, meta = build_planner(_save_checkpoint(tmp_path / "m.ckpt", net_config, features, opening_m=0.03),
@@ -72,7 +74,7 @@ def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features
     out = planner(depth)
     net = planner.net
     for u, v, yaw, p in out["grasps"][::5]:
-        d = depth_crops(depth, u[None], v[None], features)
+        d = depth_crops(depth, u[None], v[None], features, yaw_rad=yaw[None])
         g = gripper_images(yaw[None], torch.tensor([0.03]), features)
         naive = torch.softmax(net(d, g), dim=1)[0, 1]
         assert abs(float(naive) - float(p)) <= 1e-5
@@ -82,9 +84,11 @@ def test_batched_scores_equal_naive_per_candidate(tmp_path, net_config, features
     np.testing.assert_allclose(sorted(set(out["grasps"][:, 2].tolist())), np.arange(8) * np.pi / 8, atol=1e-6)
 
 
-def test_scoring_the_callers_own_candidates_equals_the_naive_cnn(tmp_path):
+@pytest.mark.parametrize("features", [LATTICE_FEATURES, FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002,
+                                                                        frame="grasp")])
+def test_scoring_the_callers_own_candidates_equals_the_naive_cnn(tmp_path, features):
     """``score`` (exported) on positions and yaws off the grid = each candidate through the CNN."""
-    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, features, opening_m=0.03)
     export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
     planner = Planner.load(tmp_path / "p.pt")
     eager, _ = build_planner(path, image_hw=(96, 96))
@@ -93,8 +97,9 @@ def test_scoring_the_callers_own_candidates_equals_the_naive_cnn(tmp_path):
     u, v = rng.uniform(-5, 100, 7), rng.uniform(-5, 100, 7)  # some crops reach outside the image
     yaw = rng.uniform(0, np.pi, 7)
     p = planner.score(depth, u, v, yaw)
-    d = depth_crops(depth, torch.tensor(u, dtype=torch.float32), torch.tensor(v, dtype=torch.float32), LATTICE_FEATURES)
-    g = gripper_images(torch.tensor(yaw, dtype=torch.float32), torch.full((7,), 0.03), LATTICE_FEATURES)
+    d = depth_crops(depth, torch.tensor(u, dtype=torch.float32), torch.tensor(v, dtype=torch.float32), features,
+                    yaw_rad=torch.tensor(yaw, dtype=torch.float32))
+    g = gripper_images(torch.tensor(yaw, dtype=torch.float32), torch.full((7,), 0.03), features)
     naive = torch.softmax(eager.net(d, g), dim=1)[:, 1].detach().numpy()
     np.testing.assert_allclose(p, naive, atol=1e-5)
     grid = planner(depth)["grasps"][::9]  # on the grid's own candidates it agrees with the grid's scores
@@ -181,7 +186,10 @@ def test_checkpoints_from_before_depth_reference_normalise_per_crop(tmp_path):
         FeatureConfig(depth_reference="floor")
 
 
-def test_torchscript_equals_eager_and_carries_metadata(checkpoint, tmp_path):
+@pytest.mark.parametrize("frame", ["image", "grasp"])
+def test_torchscript_equals_eager_and_carries_metadata(tmp_path, frame):
+    checkpoint = _save_checkpoint(tmp_path / "model.ckpt", features=FeatureConfig(crop_px=32, input_px=32,
+                                                                                   pixel_size_m=0.004, frame=frame))
     eager, _ = build_planner(checkpoint, image_hw=(64, 64), grid=CandidateGrid(4, 3, 5))
     export_planner(checkpoint, tmp_path / "p.pt", image_hw=(64, 64), grid=CandidateGrid(4, 3, 5))
     planner = Planner.load(tmp_path / "p.pt")
@@ -190,6 +198,7 @@ def test_torchscript_equals_eager_and_carries_metadata(checkpoint, tmp_path):
     meta = planner.metadata
     assert meta["format"] == "warpick.planner" and meta["grid"] == asdict(CandidateGrid(4, 3, 5))
     assert meta["image_hw_px"] == [64, 64] and meta["features"]["depth_scale_m"] == 0.05
+    assert meta["features"]["frame"] == frame and (meta["scoring"] == "grasp_frame") == (frame == "grasp")
     assert len(meta["config_sha256"]) == 64
 
 

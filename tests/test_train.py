@@ -12,8 +12,8 @@ import trimesh
 
 from warpick import WarpickError
 from warpick.camera import DepthRenderer, OrthoCamera
-from warpick.data import DIHEDRAL, GraspDataModule, balance, load_trials, split_by_pile
-from warpick.features import FeatureConfig, augment_images, depth_crops, despeckled_m, gripper_images, rotate_yaw
+from warpick.data import GraspDataModule, balance, load_trials, split_by_pile
+from warpick.features import DIHEDRAL, GRASP_FRAME_SYMMETRIES, FeatureConfig, augment_images, depth_crops, despeckled_m, gripper_images, rotate_yaw
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
@@ -116,6 +116,72 @@ def test_turned_depth_crop_is_the_render_of_the_turned_scene(turns):
     assert same.float().mean() > 0.99
     # ... and the yaw turns with it: a world turn of +90 deg is rotate_yaw(turns=1).
     assert float(rotate_yaw(torch.tensor([0.2]), turns, False)) == pytest.approx((0.2 + turns * math.pi / 2) % math.pi)
+
+
+def _boxes_scene(seed: int):
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(6):
+        box = trimesh.creation.box(extents=rng.uniform(0.01, 0.04, 3),
+                                   transform=trimesh.transformations.euler_matrix(*rng.uniform(0, 3, 3)))
+        box.apply_translation([*rng.uniform(-0.05, 0.05, 2), 0.02])
+        boxes.append(box)
+    return trimesh.util.concatenate(boxes)
+
+
+@pytest.mark.parametrize("yaw", [0.6, 2.2])
+def test_a_grasp_frame_crop_is_the_image_crop_of_the_scene_turned_into_the_grasp_frame(yaw):
+    """Reference: render the scene turned by -yaw about the grasp (its closing axis then along the
+    image's u) and cut the image-frame crop; the grasp-frame crop of the unturned scene at ``yaw``
+    is that (to the nearest pixel). At yaw 0 it is the image-frame crop exactly, half a turn on it
+    is the crop turned by 180 deg, and the gripper is drawn at yaw 0."""
+    camera = OrthoCamera(96, 96, 0.002, position_m=(0.0, 0.0, 0.5))
+    u, v = 47.5, 50.5  # an even crop's centre lies between pixels: turn the scene about that point
+    grasp = camera.pixel_to_world(u, v, 0.5)
+    scene = _boxes_scene(2)
+    turned = scene.copy().apply_transform(
+        trimesh.transformations.rotation_matrix(-yaw, [0, 0, 1], point=[grasp[0], grasp[1], 0]))
+    image, grasp_frame = (FeatureConfig(crop_px=64, input_px=64, pixel_size_m=0.002, frame=f) for f in ("image", "grasp"))
+    render = lambda mesh: torch.from_numpy(DepthRenderer(camera, [mesh], [0]).render())  # noqa: E731
+    at = (torch.tensor([u]), torch.tensor([v]))
+    depth = render(scene)
+    ours = depth_crops(depth, *at, grasp_frame, yaw_rad=torch.tensor([yaw]))
+    reference = depth_crops(render(turned), *at, image)
+    # Heights within 2 mm (0.04 of the 50 mm scale) on nearly all pixels: nearest-pixel resampling and
+    # the two renders' own sampling of sloped faces differ by a pixel at edges (turning the other way
+    # agrees on under half).
+    assert ((ours - reference).abs() < 0.04).float().mean() > 0.93
+    assert not torch.allclose(ours, depth_crops(depth, *at, image))  # the turn is not a no-op
+    torch.testing.assert_close(depth_crops(depth, *at, grasp_frame, yaw_rad=torch.tensor([0.0])),
+                               depth_crops(depth, *at, image), rtol=0, atol=0)
+    half_turn = depth_crops(depth, *at, grasp_frame, yaw_rad=torch.tensor([yaw + math.pi]))
+    assert (augment_images(ours, 2, False) == half_turn).float().mean() > 0.99
+    opening = torch.tensor([0.03])
+    torch.testing.assert_close(gripper_images(torch.tensor([yaw]), opening, grasp_frame),
+                               gripper_images(torch.tensor([0.0]), opening, image))
+    with pytest.raises(WarpickError, match="need the grasps' yaws"):
+        depth_crops(depth, *at, grasp_frame)
+
+
+def test_grasp_frame_training_samples_keep_the_closing_axis_along_the_columns(tmp_path):
+    """In the grasp frame the data module augments with the 4 symmetries that keep the closing axis
+    (the gripper channel is the same image in every sample) and refuses more."""
+    shard = write_shard(tmp_path / "a.mcap", piles=4, trials=6)
+    dm = GraspDataModule([str(shard)], augment=4, crop_px=64, input_px=32, crop_frame="grasp", balance="none")
+    dm.setup()
+    assert dm.features.frame == "grasp"
+    samples = [dm.train_dataloader().dataset[i] for i in range(8)]
+    grippers = torch.stack([g for _, g, _ in samples])
+    assert (grippers == grippers[0]).all()
+    t, i = dm.table, int(dm.train_indices[0])
+    crop = depth_crops(t.depths[t.pile[i]], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), dm.features,
+                       yaw_rad=torch.tensor([t.yaw_rad[i]], dtype=torch.float32))[0]
+    for k, (turns, flip) in enumerate(GRASP_FRAME_SYMMETRIES):
+        torch.testing.assert_close(samples[k][0], augment_images(crop, turns, flip))
+    with pytest.raises(WarpickError, match="augment must be 1..4"):
+        GraspDataModule([str(shard)], augment=5, crop_frame="grasp")
+    with pytest.raises(WarpickError, match="crop_frame must be one of"):
+        GraspDataModule([str(shard)], crop_frame="gripper")
 
 
 def test_split_keeps_piles_whole_and_balance(tmp_path):

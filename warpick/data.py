@@ -10,7 +10,8 @@
   or ``"none"``.
 - Augmentation (training only): each sample appears in ``augment`` of the 8 flips × quarter
   turns of its channels (identity first), the yaw turned with them (``augment=6`` grows the
-  paper's 10,800 to 64,800).
+  paper's 10,800 to 64,800); in the grasp frame (``crop_frame="grasp"``) of the 4 that keep the
+  closing axis along the crop's columns.
 """
 
 from __future__ import annotations
@@ -26,11 +27,8 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from .errors import WarpickError
-from .features import FeatureConfig, augment_images, depth_crops, gripper_images, prepare_depth, rotate_yaw
+from .features import FRAMES, FeatureConfig, augment_images, depth_crops, gripper_images, prepare_depth, rotate_yaw
 from .log import expand_paths, read_shards
-
-DIHEDRAL = [(k, flip) for flip in (False, True) for k in range(4)]
-"""The 8 image symmetries as (quarter turns, left-right flip); identity first."""
 
 
 @dataclass
@@ -153,7 +151,8 @@ class GraspDataset(Dataset):
 
     def __init__(self, table: TrialTable, indices: np.ndarray, features: FeatureConfig, *, augment: int = 1):
         self.table, self.indices, self.features = table, np.asarray(indices), features
-        self.symmetries = DIHEDRAL[: max(1, min(int(augment), len(DIHEDRAL)))]
+        symmetries = features.symmetries
+        self.symmetries = symmetries[: max(1, min(int(augment), len(symmetries)))]
         self._prepared: dict[int, torch.Tensor] = {}
         """Each pile's image as crops are cut from it (despeckled once, on first use)."""
 
@@ -167,9 +166,9 @@ class GraspDataset(Dataset):
         pile = int(t.pile[i])
         if pile not in self._prepared:
             self._prepared[pile] = prepare_depth(t.depths[pile], self.features)
-        depth = depth_crops(self._prepared[pile], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), self.features,
-                            prepared=True)[0]
         yaw = torch.tensor([t.yaw_rad[i]], dtype=torch.float32)
+        depth = depth_crops(self._prepared[pile], torch.tensor([t.u_px[i]]), torch.tensor([t.v_px[i]]), self.features,
+                            yaw_rad=yaw, prepared=True)[0]
         gripper = gripper_images(rotate_yaw(yaw, turns, flip), torch.tensor([t.opening_m[i]]), self.features)[0]
         return augment_images(depth, turns, flip), gripper, torch.tensor(t.label[i])
 
@@ -190,6 +189,8 @@ class GraspDataModule(L.LightningDataModule):
             or ``crop`` (at the crop's).
         despeckle: run the 3 × 3 median over each depth image first (:mod:`warpick.features`; the
             planner then does the same).
+        crop_frame: ``image`` (the paper's crops along the image's axes) or ``grasp`` (crops in
+            each grasp's frame; at most 4 symmetries augment them; ``FeatureConfig.frame``).
         num_workers: DataLoader worker processes.
         test_paths: shards of fresh piles for ``test`` (balanced as ``balance`` says); without
             them ``test`` uses the validation piles.
@@ -210,6 +211,7 @@ class GraspDataModule(L.LightningDataModule):
         depth_scale_m: float = 0.05,
         depth_reference: Literal["image", "crop"] = "image",
         despeckle: bool = True,
+        crop_frame: Literal["image", "grasp"] = "image",
         num_workers: int = 0,
         test_paths: list[str] | None = None,
         test_per_class: int | None = None,
@@ -219,6 +221,11 @@ class GraspDataModule(L.LightningDataModule):
             raise WarpickError("no MCAP files given (--data.paths)")
         if not 1 <= augment <= 8:
             raise WarpickError(f"augment must be 1..8 (symmetries per sample), got {augment}")
+        if crop_frame not in FRAMES:
+            raise WarpickError(f"crop_frame must be one of {', '.join(FRAMES)}, got {crop_frame!r}")
+        if crop_frame == "grasp" and augment > 4:
+            raise WarpickError(f"grasp-frame crops have 4 symmetries that keep the closing axis; augment must be 1..4, "
+                               f"got {augment}")
         self.save_hyperparameters()
         self.table: TrialTable | None = None
         self.features: FeatureConfig | None = None
@@ -235,7 +242,8 @@ class GraspDataModule(L.LightningDataModule):
         fingers = {k: self.gripper["gripper"][k] for k in ("finger_thickness_m", "finger_width_m")}
         self.features = FeatureConfig(crop_px=h.crop_px, input_px=h.input_px, pixel_size_m=self.table.pixel_size_m,
                                       depth_scale_m=h.depth_scale_m, depth_reference=h.depth_reference,
-                                      despeckle=h.despeckle, floor_depth_m=self.table.floor_depth_m, **fingers)
+                                      despeckle=h.despeckle, floor_depth_m=self.table.floor_depth_m, frame=h.crop_frame,
+                                      **fingers)
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
         if h.balance == "subsample":
             train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)

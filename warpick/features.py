@@ -15,6 +15,13 @@
 - **Gripper channel**: an ``input_px`` square image of the gripper seen from above at the
   grasp's yaw: the segment between the fingers (``line_px`` wide) with the two finger
   rectangles at its ends, 1 inside and 0 outside.
+- **Frame** (``frame``): ``image`` (the paper's) cuts the crop along the image's axes and draws
+  the gripper at its yaw; ``grasp`` cuts it in the gripper's frame, its columns along the closing
+  axis (each crop pixel the nearest image pixel of the rotated square, turned about the crop's
+  centre; the same crop as ``image`` at yaw 0), and draws the gripper at yaw 0, so the network
+  never has to learn how a grasp's yaw relates to the depth under it (as grasp-quality networks
+  that align the image with the grasp axis do). Only the four symmetries that keep the closing
+  axis along the columns augment it (:data:`GRASP_FRAME_SYMMETRIES`).
 
 Image frame: ``u`` right, ``v`` down, so a world yaw ``θ`` (closing axis ``(cos θ, sin θ)`` in
 the world's xy) is the image angle ``-θ``. The gripper is symmetric under a half turn.
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -32,6 +40,11 @@ from .errors import WarpickError
 from .gripper import Gripper
 
 DEPTH_REFERENCES = ("image", "crop")
+FRAMES = ("image", "grasp")
+DIHEDRAL = [(k, flip) for flip in (False, True) for k in range(4)]
+"""The 8 image symmetries as (quarter turns, left-right flip); identity first."""
+GRASP_FRAME_SYMMETRIES = [(0, False), (2, False), (0, True), (2, True)]
+"""The symmetries of a grasp-frame crop that keep the closing axis along its columns; identity first."""
 
 
 @dataclass(frozen=True)
@@ -58,15 +71,24 @@ class FeatureConfig:
     floor_depth_m: float | None = None
     """The tray floor's depth in the training images [m] (the camera's height above it), when known:
     the planner calls a tray with nothing above it empty."""
+    frame: str = "image"
+    """``image`` or ``grasp``: the crop along the image's axes or the gripper's (module docstring)."""
 
     def __post_init__(self):
         if self.depth_reference not in DEPTH_REFERENCES:
             raise WarpickError(f"depth_reference must be one of {', '.join(DEPTH_REFERENCES)}, got {self.depth_reference!r}")
+        if self.frame not in FRAMES:
+            raise WarpickError(f"frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
+
+    @property
+    def symmetries(self) -> list[tuple[int, bool]]:
+        """The (quarter turns, flip) that augment this frame's channels, identity first."""
+        return GRASP_FRAME_SYMMETRIES if self.frame == "grasp" else DIHEDRAL
 
     @classmethod
     def from_dict(cls, saved: dict) -> FeatureConfig:
         """From :meth:`to_dict`; settings saved before ``depth_reference`` existed used ``crop``, before
-        ``despeckle`` none."""
+        ``despeckle`` none, before ``frame`` the image's."""
         return cls(**{"depth_reference": "crop", "despeckle": False, **saved})
 
     @property
@@ -79,17 +101,21 @@ class FeatureConfig:
 
 
 def depth_crops(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, config: FeatureConfig, *,
-                prepared: bool = False) -> torch.Tensor:
+                yaw_rad: torch.Tensor | None = None, prepared: bool = False) -> torch.Tensor:
     """Normalised depth channels [B, 1, input_px, input_px] around pixels (u, v) of one image [H, W] [m].
 
     The crop's centre (``(crop_px - 1) / 2``, between pixels for an even size, as in the gripper
     image) is placed on the grasp point to the nearest pixel, within half a pixel; parts outside
-    the image are NaN (then ``depth_clip``). ``prepared``: the image already went through
+    the image are NaN (then ``depth_clip``). ``yaw_rad`` [B] (world yaws [rad]): the grasps',
+    needed in the ``grasp`` frame. ``prepared``: the image already went through
     :func:`prepare_depth` (so many crops of one image despeckle it once).
     """
+    if config.frame == "grasp" and yaw_rad is None:
+        raise WarpickError("grasp-frame crops need the grasps' yaws (yaw_rad)")
     image = depth_m if prepared else prepare_depth(depth_m, config)
     return crop_and_normalise(image, u_px, v_px, config.crop_px, config.input_px, config.depth_scale_m,
-                              config.depth_clip, config.depth_reference == "image")
+                              config.depth_clip, config.depth_reference == "image",
+                              yaw_rad if config.frame == "grasp" else None)
 
 
 def prepare_depth(depth_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
@@ -104,7 +130,10 @@ def normalise_depth(crops_m: torch.Tensor, config: FeatureConfig) -> torch.Tenso
 
 
 def gripper_images(yaw_rad: torch.Tensor, opening_m: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
-    """Gripper channels [B, 1, input_px, input_px] for world yaws [rad] and openings [m] ([B])."""
+    """Gripper channels [B, 1, input_px, input_px] for world yaws [rad] and openings [m] ([B]); in
+    the ``grasp`` frame every gripper is drawn at yaw 0."""
+    if config.frame == "grasp":
+        yaw_rad = torch.zeros_like(yaw_rad)
     return draw_grippers(yaw_rad, opening_m, config.input_px, config.input_pixel_size_m, config.finger_thickness_m,
                          config.finger_width_m, config.line_px)
 
@@ -176,14 +205,28 @@ def crop_corners_px(u_px: torch.Tensor, v_px: torch.Tensor, crop_px: int) -> tup
 
 @torch.jit.script
 def crop_and_normalise(depth_m: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, crop_px: int, input_px: int,
-                       depth_scale_m: float, depth_clip: float, image_reference: bool = True) -> torch.Tensor:
+                       depth_scale_m: float, depth_clip: float, image_reference: bool = True,
+                       yaw_rad: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """:func:`depth_crops` on plain arguments: along the image's axes, or with ``yaw_rad`` [B]
+    (world yaws [rad]) in each grasp's frame."""
     h, w = depth_m.shape[0], depth_m.shape[1]
     offsets = torch.arange(crop_px, device=depth_m.device)
     top, left = crop_corners_px(u_px, v_px, crop_px)
-    rows = top[:, None] + offsets[None]  # [B, crop]
-    cols = left[:, None] + offsets[None]
-    outside = ((rows < 0) | (rows >= h))[:, :, None] | ((cols < 0) | (cols >= w))[:, None, :]
-    crops = depth_m.float()[rows.clamp(0, h - 1)[:, :, None], cols.clamp(0, w - 1)[:, None, :]]
+    if yaw_rad is None:
+        rows = (top[:, None] + offsets[None])[:, :, None]  # [B, crop, 1]
+        cols = (left[:, None] + offsets[None])[:, None, :]  # [B, 1, crop]
+    else:
+        # The square turned about the snapped centre: its columns along the closing axis, whose image
+        # angle is -yaw (v points down); at yaw 0 exactly the image-frame crop.
+        half = (crop_px - 1) / 2.0
+        o = offsets.double() - half
+        phi = -yaw_rad.double()[:, None, None]
+        along, across = o[None, None, :], o[None, :, None]
+        u = left.double()[:, None, None] + half + along * torch.cos(phi) - across * torch.sin(phi)
+        v = top.double()[:, None, None] + half + along * torch.sin(phi) + across * torch.cos(phi)
+        rows, cols = torch.floor(v + 0.5).long(), torch.floor(u + 0.5).long()  # [B, crop, crop]
+    outside = (rows < 0) | (rows >= h) | (cols < 0) | (cols >= w)
+    crops = depth_m.float()[rows.clamp(0, h - 1), cols.clamp(0, w - 1)]
     crops = torch.where(outside, torch.full_like(crops, float("nan")), crops)[:, None]  # outside: no return
     surface = surface_m(depth_m) if image_reference else surface_m(crops)
     return _resize(heights_below(crops, surface, depth_scale_m, depth_clip), input_px)

@@ -27,6 +27,8 @@ branch and conv-3 half are computed once, when the planner is built. The depth h
 - **once over the whole image** when the depth is normalised relative to the image
   (``depth_reference="image"``, the default) and the positions are snapped to the network's
   lattice (:class:`CandidateGrid` ``snap``): every crop is then a slice of one canvas;
+- once per candidate for crops in the grasp's frame (``FeatureConfig.frame="grasp"``), one yaw's
+  positions at a time (the gripper channel is then the same for every yaw);
 - otherwise once per position.
 
 Only pooling, conv 4 and the FC layers run per candidate. The result equals running every
@@ -40,7 +42,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -157,6 +159,7 @@ class PlannerModule(nn.Module):
         self.crop_px, self.input_px = features.crop_px, features.input_px
         self.depth_scale_m, self.depth_clip = features.depth_scale_m, features.depth_clip
         self.image_reference = features.depth_reference == "image"
+        self.grasp_frame = features.frame == "grasp"
         self.input_pixel_size_m = features.input_pixel_size_m
         self.finger_thickness_m, self.finger_width_m = features.finger_thickness_m, features.finger_width_m
         self.line_px = features.line_px
@@ -171,7 +174,7 @@ class PlannerModule(nn.Module):
         # The whole-image path: crops on the lattice are slices of one run over the image.
         self.resize = features.crop_px // features.input_px
         lattice = net.branch_lattice_px() * self.resize
-        self.whole_image = (self.image_reference and grid.snap and lattice > 0
+        self.whole_image = (self.image_reference and grid.snap and lattice > 0 and not self.grasp_frame
                             and features.crop_px % features.input_px == 0)
         self.lattice_px = lattice if self.whole_image else 1
         u, v = grid.positions_px(self.height_px, self.width_px, crop_px=self.crop_px, lattice_px=self.lattice_px)
@@ -181,8 +184,10 @@ class PlannerModule(nn.Module):
         top, left = crop_corners_px(self.u_px, self.v_px, self.crop_px)
         self.register_buffer("crop_top_px", top)
         self.register_buffer("crop_left_px", left)
-        # The gripper channel depends on the yaw only: its branch and conv-3 half are computed here.
-        grippers = draw_grippers(self.yaw_rad, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
+        # The gripper channel depends on the yaw only (in the grasp frame not even on that): its branch
+        # and conv-3 half are computed here.
+        drawn_yaw = torch.zeros_like(self.yaw_rad) if self.grasp_frame else self.yaw_rad
+        grippers = draw_grippers(drawn_yaw, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
                                  self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
                                  self.line_px)  # [Y, 1, N, N]
         with torch.no_grad():
@@ -240,9 +245,14 @@ class PlannerModule(nn.Module):
         p = torch.zeros(0)
         if u_px.shape[0] > 0:
             with torch.no_grad():
+                crop_yaw: Optional[torch.Tensor] = None
+                drawn_yaw = yaw_rad.float()
+                if self.grasp_frame:
+                    crop_yaw = yaw_rad.float()
+                    drawn_yaw = torch.zeros_like(drawn_yaw)
                 crops = crop_and_normalise(depth, u_px.float(), v_px.float(), self.crop_px, self.input_px,
-                                           self.depth_scale_m, self.depth_clip, self.image_reference)
-                grippers = draw_grippers(yaw_rad.float(), torch.full_like(yaw_rad.float(), self.opening_m),
+                                           self.depth_scale_m, self.depth_clip, self.image_reference, crop_yaw)
+                grippers = draw_grippers(drawn_yaw, torch.full_like(drawn_yaw, self.opening_m),
                                          self.input_px, self.input_pixel_size_m, self.finger_thickness_m,
                                          self.finger_width_m, self.line_px)
                 p = torch.softmax(self.net(crops, grippers), dim=1)[:, 1]
@@ -251,13 +261,16 @@ class PlannerModule(nn.Module):
     def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
         depth, top_height = self.checked_depth(depth)
         with torch.no_grad():
-            if self.whole_image:
+            if self.grasp_frame:
+                za = self.depth_conv3_grasp_frame(depth)  # [Y * P]: one gripper half serves every yaw
+            elif self.whole_image:
                 za = self.depth_conv3_whole_image(depth)
             else:
                 crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px,
                                            self.depth_scale_m, self.depth_clip, self.image_reference)
                 za = self.net.conv3_depth(self.net.depth_branch(crops))  # [P, C, S, S], once per position
-            p = torch.softmax(self.net.pair_logits(za, self.gripper_conv3), dim=1)[:, 1]  # yaw-major, as grasps
+            zb = self.gripper_conv3[:1] if self.grasp_frame else self.gripper_conv3
+            p = torch.softmax(self.net.pair_logits(za, zb), dim=1)[:, 1]  # yaw-major, as grasps
         positions = self.u_px.shape[0]
         scores = p.reshape(self.yaws, self.rows, self.cols)
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
@@ -270,6 +283,17 @@ class PlannerModule(nn.Module):
             status = 2
         return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
                 "top_height_m": top_height}
+
+    def depth_conv3_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
+        """Conv 3's depth half [Y * P, C, S, S] (yaw-major) of every candidate's grasp-frame crop,
+        one yaw's positions at a time (which bounds the memory of the turned crops)."""
+        halves: List[torch.Tensor] = []
+        for k in range(self.yaws):
+            yaw = self.yaw_rad[k].repeat(self.u_px.shape[0])
+            crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px, self.depth_scale_m,
+                                       self.depth_clip, self.image_reference, yaw)
+            halves.append(self.net.conv3_depth(self.net.depth_branch(crops)))
+        return torch.cat(halves)
 
     def depth_conv3_whole_image(self, depth: torch.Tensor) -> torch.Tensor:
         """Conv 3's depth half [P, C, S, S] of every position's crop, from one run of the depth
@@ -335,7 +359,8 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
         "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
         "depth_range_m": list(depth_range_m), "descent": descent_rule(), "reprojection": reprojection_rule(),
-        "scoring": "whole_image" if planner.whole_image else "per_position", "lattice_px": planner.lattice_px,
+        "scoring": "grasp_frame" if planner.grasp_frame else "whole_image" if planner.whole_image else "per_position",
+        "lattice_px": planner.lattice_px,
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
                     "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},

@@ -174,7 +174,8 @@ def cnn_scores(module, grips: list[tuple[dict, np.ndarray]]) -> list[float]:
 
     with torch.no_grad():
         return [float(module.net.success_probability(
-            depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features),
+            depth_crops(torch.from_numpy(d), torch.tensor([g["u_px"]]), torch.tensor([g["v_px"]]), module.features,
+                        yaw_rad=torch.tensor([g["yaw_rad"]])),
             gripper_images(torch.tensor([g["yaw_rad"]]), torch.tensor([g["opening_m"]]), module.features))[0])
             for g, d in grips]
 
