@@ -510,6 +510,39 @@ def test_the_probe_search_runs_rounds_until_enough_box_only_grasps_and_keeps_the
         _box_only_probes(ctx, part, {})
 
 
+def test_training_trays_come_in_rounds_until_the_exact_shapes_hold_enough_successes(tmp_path, monkeypatch):
+    """The share study's training data: box and exact rounds on the same seeds, round 0 under the
+    one-round study's names, more rounds only while the exact trays hold too few successes."""
+    from dataclasses import replace
+
+    from warpick.experiments import SIZES, Context, _training_rounds
+
+    made = []
+
+    def dataset(name, parts, config):
+        folder = tmp_path / name
+        folder.mkdir(exist_ok=True)
+        successes = {"reference": 250}.get(config.proxy, 900)  # the exact shape succeeds rarely
+        (folder / "done.json").write_text(json.dumps({"trials": 100, "successes": successes}))
+        made.append((name, config.seed, config.proxy))
+        return [folder / "trials-w0.mcap"]
+
+    part = _parts("hex_prism")
+    for needed, rounds in ((600, 3), (500, 2), (200, 1), (5000, 3)):
+        ctx = Context(tmp_path, replace(SIZES["quick"], single_min_exact_successes=needed, single_train_rounds=3),
+                      progress=False)
+        monkeypatch.setattr(ctx, "dataset", dataset)
+        made.clear()
+        box, exact, counts = _training_rounds(ctx, part, {})
+        assert counts == {"train_rounds": rounds, "train_trials": {"box": 100 * rounds, "exact": 100 * rounds},
+                          "train_successes": {"box": 900 * rounds, "exact": 250 * rounds}}
+        assert len(box) == len(exact) == rounds
+        seeds = [ctx.seed + 5 + 100 * k for k in range(rounds)]
+        assert [m[1] for m in made] == [seed for seed in seeds for _ in (0, 1)]  # box and exact on one seed
+        assert made[0][0] == "single-box-hex_prism" and made[1][0] == "single-exact-hex_prism"
+        assert all(m[0].endswith(f"-round{k // 2}") for k, m in enumerate(made) if k >= 2)
+
+
 def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
     """docs/results.md's VI-C table from an approximation-share result: intervals in every cell, an
     unlearned model named as such, the probe search's counts; the picture is drawn."""

@@ -184,6 +184,25 @@ def test_grasp_frame_training_samples_keep_the_closing_axis_along_the_columns(tm
         GraspDataModule([str(shard)], crop_frame="gripper")
 
 
+def test_max_per_class_caps_each_class_of_the_training_trials(tmp_path):
+    shard = write_shard(tmp_path / "a.mcap", piles=10, trials=10)
+    full = GraspDataModule([str(shard)], balance="none", crop_px=64, input_px=32)
+    full.setup()
+    labels = full.table.label
+    counts = np.bincount(labels[full.train_indices], minlength=2)
+    cap = int(counts.min()) - 2
+    capped = GraspDataModule([str(shard)], balance="none", crop_px=64, input_px=32, max_per_class=cap)
+    capped.setup()
+    assert np.bincount(labels[capped.train_indices], minlength=2).tolist() == [cap, cap]
+    assert set(capped.train_indices) <= set(full.train_indices)
+    np.testing.assert_array_equal(capped.val_indices, full.val_indices)  # validation is not cut
+    loose = GraspDataModule([str(shard)], balance="none", crop_px=64, input_px=32, max_per_class=10_000)
+    loose.setup()
+    np.testing.assert_array_equal(loose.train_indices, full.train_indices)
+    with pytest.raises(WarpickError, match="max_per_class must be >= 1"):
+        GraspDataModule([str(shard)], max_per_class=0)
+
+
 def test_split_keeps_piles_whole_and_balance(tmp_path):
     table = load_trials([write_shard(tmp_path / "a.mcap", piles=20)])
     train, val = split_by_pile(table, 0.1, seed=3)

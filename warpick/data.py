@@ -136,6 +136,12 @@ def balance(indices: np.ndarray, labels: np.ndarray, seed: int) -> np.ndarray:
     return per_class(indices, labels, min(successes, len(indices) - successes), seed)
 
 
+def cap_per_class(indices: np.ndarray, labels: np.ndarray, cap: int, seed: int) -> np.ndarray:
+    """At most ``cap`` of each class of ``indices``, drawn seeded (a class with fewer keeps them all)."""
+    rng = np.random.default_rng(seed)
+    return np.sort(np.concatenate([rng.permutation(indices[labels[indices] == c])[:cap] for c in (0, 1)]))
+
+
 def per_class(indices: np.ndarray, labels: np.ndarray, count: int, seed: int) -> np.ndarray:
     """``count`` successes and ``count`` failures drawn from ``indices``."""
     rng = np.random.default_rng(seed)
@@ -196,6 +202,8 @@ class GraspDataModule(L.LightningDataModule):
             them ``test`` uses the validation piles.
         test_per_class: with ``test_paths``, test on this many successes and as many failures
             (the paper: 600 + 600); an error if the shards have fewer.
+        max_per_class: train on at most this many trials of each class (after ``balance``; seeded),
+            which bounds an epoch's time on a large data set.
     """
 
     def __init__(
@@ -215,12 +223,15 @@ class GraspDataModule(L.LightningDataModule):
         num_workers: int = 0,
         test_paths: list[str] | None = None,
         test_per_class: int | None = None,
+        max_per_class: int | None = None,
     ):
         super().__init__()
         if not paths:
             raise WarpickError("no MCAP files given (--data.paths)")
         if not 1 <= augment <= 8:
             raise WarpickError(f"augment must be 1..8 (symmetries per sample), got {augment}")
+        if max_per_class is not None and max_per_class < 1:
+            raise WarpickError(f"max_per_class must be >= 1 (or unset), got {max_per_class}")
         if crop_frame not in FRAMES:
             raise WarpickError(f"crop_frame must be one of {', '.join(FRAMES)}, got {crop_frame!r}")
         if crop_frame == "grasp" and augment > 4:
@@ -247,6 +258,8 @@ class GraspDataModule(L.LightningDataModule):
         train, val = split_by_pile(self.table, h.val_fraction, h.seed)
         if h.balance == "subsample":
             train, val = balance(train, self.table.label, h.seed), balance(val, self.table.label, h.seed + 1)
+        if h.max_per_class is not None:
+            train = cap_per_class(train, self.table.label, h.max_per_class, h.seed + 3)
         if h.balance == "weight":
             counts = np.bincount(self.table.label[train], minlength=2).astype(np.float64)
             self.class_weights = torch.tensor(counts.sum() / (2 * np.maximum(counts, 1)), dtype=torch.float32)

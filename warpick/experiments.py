@@ -54,7 +54,17 @@ class Sizes:
     loop_parts: int = 8
     loop_attempts: int = 12
     single_trays: int = 150
-    """Training trays of one part in the share study, box and exact alike."""
+    """Training trays of one part per round in the share study, box and exact alike."""
+    single_min_exact_successes: int = 600
+    """The share study adds rounds of training trays (box and exact, the same seeds) until the
+    exact-shape trays hold this many successes: a part whose exact grasps rarely succeed (the
+    elliptic cylinder: 184 in a round's 2,400 trials) needs several for any model to learn."""
+    single_train_rounds: int = 3
+    """Most rounds of training trays per part."""
+    single_max_per_class: int = 1200
+    """A share's model trains on at most this many trials of each class (a round's trials can hold
+    no more, so one-round data sets are never cut): a box-heavy share of several rounds has
+    thousands of box successes, and this keeps its training time at one round's."""
     single_trials: int = 16
     """Trials per single-part tray."""
     single_test_trays: int = 60
@@ -158,9 +168,13 @@ class Context:
                           "seed": self.seed}
         return config
 
-    def train(self, name: str, train_paths, test_paths, *, epochs: int, test_per_class: int | None) -> dict:
-        """Train a model (:meth:`train_config`), test it on ``test_paths``; reused when done."""
+    def train(self, name: str, train_paths, test_paths, *, epochs: int, test_per_class: int | None,
+              max_per_class: int | None = None) -> dict:
+        """Train a model (:meth:`train_config`), test it on ``test_paths``; reused when done.
+        ``max_per_class``: at most this many training trials of each class (``--data.max_per_class``)."""
         config = self.train_config(train_paths, test_paths, epochs=epochs, test_per_class=test_per_class)
+        if max_per_class is not None:  # only when given: the models trained before it existed keep their keys
+            config["data"]["max_per_class"] = max_per_class
         # The key leaves out whether bars are shown (kept at True, as the first runs hashed it).
         folder = self.work / f"{name}-{_key({**config, 'trainer': {**config['trainer'], 'enable_progress_bar': True}})}"
         done = folder / "done.json"
@@ -368,9 +382,7 @@ def approximation_share(ctx: Context) -> dict:
     for name in ("hex_prism", "elliptic_cylinder"):
         part = ctx.parts([name])
         single = dict(trials_per_pile=s.single_trials, part_count=1, max_boxes=1, random_share=0.0)
-        box = ctx.dataset(f"single-box-{name}", part, ctx.simulate_config(piles=s.single_trays, seed=ctx.seed + 5, **single))
-        exact = ctx.dataset(f"single-exact-{name}", part, ctx.simulate_config(
-            piles=s.single_trays, seed=ctx.seed + 5, proxy="reference", **single))
+        box, exact, training = _training_rounds(ctx, part, single)
         exact_test = ctx.dataset(f"single-exact-test-{name}", part, ctx.simulate_config(
             piles=s.single_test_trays, seed=ctx.seed + 7, proxy="reference", **single))
         probes, search = _box_only_probes(ctx, part[0], single)
@@ -384,16 +396,14 @@ def approximation_share(ctx: Context) -> dict:
             if not mixed.exists():
                 mix_shards(box, exact, share / 100, mixed.with_suffix(".part"), ctx.seed).rename(mixed)
             trained = ctx.train(f"cnn-single-{name}-{share:03d}", [mixed], exact_test, epochs=s.single_epochs,
-                                test_per_class=None)
+                                test_per_class=None,
+                                max_per_class=s.single_max_per_class if training["train_rounds"] > 1 else None)
             module = GraspModule.load_from_checkpoint(trained["checkpoint"], map_location="cpu").eval()
             p = cnn_scores(module, probes)
             rows.append({"share_percent": share, "mean_p": round(float(np.mean(p)), 3) if p else None,
                          **_called_failures(p), **_called_failures([x for x, c in zip(p, consistent) if c], "consistent_"),
                          "exact_test": trained["table"], **learned(trained["table"])})
-        made = {"box": ctx.dataset_report(box), "exact": ctx.dataset_report(exact)}
-        results[name] = {"rows": rows, "probes": len(probes), "probe_search": search,
-                         "train_trials": {k: r["trials"] for k, r in made.items()},
-                         "train_successes": {k: r["successes"] for k, r in made.items()}}
+        results[name] = {"rows": rows, "probes": len(probes), "probe_search": search, **training}
         for label, prefix in (("", ""), (", consistent probes", "consistent_")):
             curves[name + label] = ([r["share_percent"] for r in rows], [r[f"{prefix}correct_share"] or 0.0 for r in rows])
             intervals[name + label] = [tuple(r[f"{prefix}correct_ci95"] or (0.0, 0.0)) for r in rows]
@@ -403,6 +413,28 @@ def approximation_share(ctx: Context) -> dict:
                        title="share of probes a model calls failures (95 % Wilson); hollow: the model did not learn")
     return {"paper": "prediction correct (score < 0.5) while the approximated share is below about 30 %",
             "parts": results}
+
+
+def _training_rounds(ctx: Context, part: list, single: dict) -> tuple[list, list, dict]:
+    """A part's box and exact-shape training shards, in rounds of ``Sizes.single_trays`` trays (round
+    ``k``: seed + 5 + 100 k, the same for both) until the exact ones hold
+    ``Sizes.single_min_exact_successes`` successes or ``Sizes.single_train_rounds`` are spent; with
+    the rounds, trials and successes of each."""
+    s, name = ctx.sizes, part[0].name
+    box, exact, made = [], [], {"box": [], "exact": []}
+    for k in range(s.single_train_rounds):
+        if k and sum(r["successes"] for r in made["exact"]) >= s.single_min_exact_successes:
+            break
+        suffix = f"-round{k}" if k else ""  # round 0 keeps the name the one-round study gave its data
+        config = dict(piles=s.single_trays, seed=ctx.seed + 5 + 100 * k, **single)
+        box_round = ctx.dataset(f"single-box-{name}{suffix}", part, ctx.simulate_config(**config))
+        exact_round = ctx.dataset(f"single-exact-{name}{suffix}", part, ctx.simulate_config(proxy="reference", **config))
+        box, exact = box + box_round, exact + exact_round
+        made["box"].append(ctx.dataset_report(box_round))
+        made["exact"].append(ctx.dataset_report(exact_round))
+    return box, exact, {"train_rounds": len(made["exact"]),
+                        "train_trials": {k: sum(r["trials"] for r in v) for k, v in made.items()},
+                        "train_successes": {k: sum(r["successes"] for r in v) for k, v in made.items()}}
 
 
 def _ci95(successes: int, trials: int) -> list[float] | None:
