@@ -41,7 +41,8 @@ def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift
                 ok = bool((k + p) % 2) if labels is None else labels
                 w.write_trial({"pile_id": f"{prefix}{p}", "x_m": 0.0, "y_m": 0.0, "u_px": float(rng.uniform(20, size - 20)),
                                "v_px": float(rng.uniform(20, size - 20)), "yaw_rad": float(rng.uniform(0, math.pi)),
-                               "opening_m": opening_m, "success": ok, "kind": "success" if ok else "miss"}, time_ns=p)
+                               "opening_m": opening_m, "success": ok, "kind": "success" if ok else "miss",
+                               "trial_index": k, "grasp_source": "graspability" if k < 3 else "sampled"}, time_ns=p)
     return path
 
 
@@ -205,6 +206,8 @@ def test_max_per_class_caps_each_class_of_the_training_trials(tmp_path):
 
 def test_split_keeps_piles_whole_and_balance(tmp_path):
     table = load_trials([write_shard(tmp_path / "a.mcap", piles=20)])
+    assert table.trial_index[:12].tolist() == list(range(10)) + [0, 1]  # each pile's trials in the order tried
+    assert table.grasp_source[:4].tolist() == ["graspability"] * 3 + ["sampled"]
     train, val = split_by_pile(table, 0.1, seed=3)
     assert set(table.pile[train]).isdisjoint(table.pile[val]) and len(val) > 0
     assert sorted(np.concatenate([train, val]).tolist()) == list(range(len(table.label)))

@@ -50,11 +50,15 @@ class TrialTable:
     """The tray floor's depth in the images [m] (the camera's height above it)."""
     gripper: dict
     """The gripper the trials were run with (``Gripper.to_dict()`` of the run's config)."""
+    trial_index: np.ndarray | None = None
+    """Each trial's index within its pile (the order it was tried in)."""
+    grasp_source: np.ndarray | None = None
+    """What aimed each trial (``sampled`` or the simulation's policy; ``""`` when not logged)."""
 
 
 def load_trials(paths) -> TrialTable:
     """Read every trial with its pile's depth from the shards; errors name the file."""
-    depths, keys, rows, pixel_size, floor_depth, gripper = [], [], [], None, None, None
+    depths, keys, rows, sources, pixel_size, floor_depth, gripper = [], [], [], [], None, None, None
     files = expand_paths(paths)
     for shard in read_shards(files):
         path = shard.path
@@ -92,7 +96,9 @@ def load_trials(paths) -> TrialTable:
             keys.append(f"{path}:{pile_id}")
         for t in shard.trials:
             if t["pile_id"] in index:
-                rows.append((index[t["pile_id"]], t["u_px"], t["v_px"], t["yaw_rad"], t["opening_m"], int(bool(t["success"]))))
+                rows.append((index[t["pile_id"]], t["u_px"], t["v_px"], t["yaw_rad"], t["opening_m"], int(bool(t["success"])),
+                             int(t.get("trial_index", -1))))
+                sources.append(str(t.get("grasp_source", "")))
     if not rows:
         raise WarpickError(f"no trials with a depth image in {', '.join(map(str, files))}")
     arr = np.array(rows, dtype=np.float64)
@@ -101,7 +107,7 @@ def load_trials(paths) -> TrialTable:
         only = "successes" if labels[0] else "failures"
         raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
     return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
-                      float(pixel_size), float(floor_depth), gripper or {})
+                      float(pixel_size), float(floor_depth), gripper or {}, arr[:, 6].astype(np.int64), np.array(sources))
 
 
 def gripper_record(table: TrialTable) -> dict:

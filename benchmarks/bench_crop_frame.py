@@ -1,0 +1,151 @@
+"""Crop frames compared: the paper's (along the image's axes) against the grasp's, out of fold.
+
+Run:  .venv/bin/python benchmarks/bench_crop_frame.py 'out/r/train-w*.mcap' ['out/r/test-w*.mcap' ...]
+          [--folds 3] [--epochs 12] [--network cpu-small] [--top 16] [--source graspability]
+
+The shards' piles are split into ``--folds`` folds (seeded). For each frame (``FeatureConfig.frame``)
+and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings; the frame, epochs and
+seed the run's, at most the 4 symmetries that keep the closing axis in the grasp frame) trains on
+the other folds' trials, failures subsampled to the successes, through warpick's own dataset and
+Lightning module, and scores the fold's trials: every trial gets a score from a model that never
+saw its pile. Printed per frame: the AUC over all trials, the balanced accuracy at 0.5, and per
+pile the success of the trial the model scores highest among the pile's first ``--top`` trials
+aimed by ``--source`` (the graspability index's proposals, in its order), beside the index's own
+first choice, each with its 95 % Wilson interval over piles; then the frames' picks paired pile by
+pile (exact two-sided sign test on the piles where exactly one succeeds). Last line: one JSON
+object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+
+def auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (the Mann-Whitney statistic, ties counted half)."""
+    pos, neg = scores[labels == 1], scores[labels == 0]
+    greater = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided binomial (sign) test of ``wins`` against ``losses`` at p = 1/2."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
+def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str, epochs: int, seed: int) -> np.ndarray:
+    """p(success) of every trial from the model trained on the other folds' piles."""
+    import lightning as L
+    import torch
+    from torch.utils.data import DataLoader
+
+    from warpick.data import GraspDataset, balance, gripper_record
+    from warpick.features import FeatureConfig
+    from warpick.train import GraspModule, training_config
+
+    config = training_config(network)
+    data = config.get("data", {})
+    fingers = {k: gripper_record(table)["gripper"][k] for k in ("finger_thickness_m", "finger_width_m")}
+    features = FeatureConfig(crop_px=data.get("crop_px", 250), input_px=data.get("input_px", 250),
+                             pixel_size_m=table.pixel_size_m, depth_scale_m=data.get("depth_scale_m", 0.05),
+                             floor_depth_m=table.floor_depth_m, frame=frame, **fingers)
+    augment = min(int(data.get("augment", 1)), len(features.symmetries))
+    scores = np.zeros(len(table.label))
+    for k, held in enumerate(folds):
+        L.seed_everything(seed + k, verbose=False)
+        test = np.flatnonzero(np.isin(table.pile, held))
+        train = balance(np.flatnonzero(~np.isin(table.pile, held)), table.label, seed + k)
+        module = GraspModule(**{**config.get("model", {}), "input_px": features.input_px})
+        loader = DataLoader(GraspDataset(table, train, features, augment=augment), batch_size=data.get("batch_size", 64),
+                            shuffle=True, generator=torch.Generator().manual_seed(seed + k))
+        trainer = L.Trainer(max_epochs=epochs, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False)
+        tick = time.perf_counter()
+        trainer.fit(module, train_dataloaders=loader)
+        module.eval()
+        with torch.no_grad():
+            p = [torch.softmax(module(depth, gripper), dim=1)[:, 1]
+                 for depth, gripper, _ in DataLoader(GraspDataset(table, test, features), batch_size=256)]
+        scores[test] = torch.cat(p).numpy()
+        print(f"{frame}: fold {k + 1}/{len(folds)} trained on {len(train)} trials in {time.perf_counter() - tick:.0f} s, "
+              f"AUC {auc(scores[test], table.label[test]):.3f} on its {len(test)}", flush=True)
+    return scores
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("shards", nargs="+")
+    parser.add_argument("--folds", type=int, default=3)
+    parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--network", default="cpu-small", help="a bundled training configuration (configs/NAME.yaml)")
+    parser.add_argument("--top", type=int, default=16, help="a pile's first N aimed trials are its proposals (16)")
+    parser.add_argument("--source", default="graspability", help="the grasp_source of the proposals")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.folds < 2:
+        raise SystemExit("--folds must be >= 2")
+
+    import torch
+
+    from warpick.data import load_trials
+    from warpick.evaluate import wilson_interval
+
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    table = load_trials(args.shards)
+    piles = np.unique(table.pile)
+    rng = np.random.default_rng(args.seed)
+    folds = np.array_split(rng.permutation(piles), args.folds)
+    proposals = []  # per pile: its first --top aimed trials, in the order tried
+    for pile in piles:
+        aimed = np.flatnonzero((table.pile == pile) & (table.grasp_source == args.source))
+        if len(aimed):
+            proposals.append(aimed[np.argsort(table.trial_index[aimed], kind="stable")][: args.top])
+    if not proposals:
+        raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
+    labels = table.label
+    figures = {"shards": args.shards, "trials": int(len(labels)), "successes": int(labels.sum()), "piles": int(len(piles)),
+               "folds": args.folds, "epochs": args.epochs, "network": args.network, "proposal_piles": len(proposals),
+               "proposals_per_pile": args.top, "source": args.source}
+    first = [int(labels[s[0]]) for s in proposals]
+    figures["index_first"] = {"successes": sum(first), "ci95": list(wilson_interval(sum(first), len(first)))}
+    picks = {}
+    for frame in ("image", "grasp"):
+        scores = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed)
+        picked = [int(labels[s[np.argmax(scores[s])]]) for s in proposals]
+        picks[frame] = np.array(picked)
+        balanced = float(np.mean([((scores > 0.5) == (labels == 1))[labels == c].mean() for c in (0, 1)]))
+        figures[frame] = {"auc": round(auc(scores, labels), 3), "balanced_accuracy": round(balanced, 3),
+                          "top_pick": {"successes": int(sum(picked)), "ci95": list(wilson_interval(sum(picked), len(picked)))}}
+    wins = int(((picks["grasp"] == 1) & (picks["image"] == 0)).sum())
+    losses = int(((picks["grasp"] == 0) & (picks["image"] == 1)).sum())
+    figures["paired"] = {"grasp_only": wins, "image_only": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
+    n = len(proposals)
+    print(f"{len(labels)} trials on {len(piles)} piles, {args.folds} folds by pile; {n} piles with {args.source} proposals")
+    print(f"{'index first':13s} {sum(first):4d} / {n} = {sum(first) / n:.3f}")
+    for frame in ("image", "grasp"):
+        f = figures[frame]
+        k, (lo, hi) = f["top_pick"]["successes"], f["top_pick"]["ci95"]
+        print(f"{frame + ' frame':13s} {k:4d} / {n} = {k / n:.3f} ({lo:.2f}-{hi:.2f})  AUC {f['auc']:.3f}  "
+              f"balanced accuracy {f['balanced_accuracy']:.3f}")
+    print(f"paired: {wins} piles only the grasp frame's pick succeeds, {losses} only the image frame's "
+          f"(sign test p = {figures['paired']['sign_test_p']})")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
