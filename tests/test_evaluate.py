@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import math
 from dataclasses import replace
 
@@ -508,6 +509,33 @@ def test_the_probe_search_runs_rounds_until_enough_box_only_grasps_and_keeps_the
     (tmp_path / "single-box-probe-hex_prism-1" / "exact_replay.json").write_text("[true]")
     with pytest.raises(WarpickError, match="exact_replay.json does not match its data set's successes; delete it"):
         _box_only_probes(ctx, part, {})
+
+
+def test_experiment_keys_do_not_depend_on_how_the_output_folder_is_spelt(tmp_path, monkeypatch):
+    """A rerun with ``--out`` relative instead of absolute, or from another directory, finds the
+    models and mixed shards it finished: their keys hold paths relative to the work folder."""
+    from warpick.experiments import SIZES, Context
+
+    monkeypatch.chdir(tmp_path)
+    relative = Context("out", SIZES["quick"], progress=False)
+    absolute = Context(tmp_path / "out", SIZES["quick"], progress=False)
+    shard = absolute.work / "mixed-a.mcap"
+    config = {"data": {"paths": [str(shard)], "test_paths": ["out/work/t/trials-w0.mcap"]}, "seed_everything": 0}
+    spelt_relative = {"data": {"paths": ["out/work/mixed-a.mcap"], "test_paths": [str(tmp_path / "out/work/t/trials-w0.mcap")]},
+                      "seed_everything": 0}
+    key = absolute.key(config)
+    assert relative.key(config) == absolute.key(spelt_relative) == key
+    assert absolute.key([[shard], [shard]]) == relative.key([[Path("out/work/mixed-a.mcap")]] * 2)
+    assert absolute.key({**config, "seed_everything": 1}) != absolute.key(config)
+    elsewhere = tmp_path / "sub"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert Context(tmp_path / "out", SIZES["quick"], progress=False).key(spelt_relative | {"data": {
+        "paths": [str(shard)], "test_paths": [str(tmp_path / "out/work/t/trials-w0.mcap")]}}) == key
+    other = Context(tmp_path / "other", SIZES["quick"], progress=False)  # another checkout's own work folder
+    moved = {"data": {"paths": [str(other.work / "mixed-a.mcap")], "test_paths": [str(other.work / "t/trials-w0.mcap")]},
+             "seed_everything": 0}
+    assert other.key(moved) == key
 
 
 def test_training_trays_come_in_rounds_until_the_exact_shapes_hold_enough_successes(tmp_path, monkeypatch):

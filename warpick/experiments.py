@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 import time
 from dataclasses import asdict, dataclass, replace
@@ -117,6 +118,22 @@ class Context:
         self.work = self.out / "work"
         self.work.mkdir(parents=True, exist_ok=True)
 
+    def key(self, doc) -> str:
+        """:func:`_key` of ``doc`` with every path in it written relative to the work folder: the same
+        key whether ``out`` was given relative or absolute, from any directory, in any checkout."""
+        work = self.work.resolve()
+
+        def portable(x):
+            if isinstance(x, dict):
+                return {k: portable(v) for k, v in x.items()}
+            if isinstance(x, (list, tuple)):
+                return [portable(v) for v in x]
+            if isinstance(x, Path) or (isinstance(x, str) and x.endswith(".mcap")):
+                return Path(os.path.relpath(Path(x).resolve(), work)).as_posix()
+            return x
+
+        return _key(portable(doc))
+
     def parts(self, names=PILE_PARTS):
         from .mesh import bundled_parts
 
@@ -176,7 +193,7 @@ class Context:
         if max_per_class is not None:  # only when given: the models trained before it existed keep their keys
             config["data"]["max_per_class"] = max_per_class
         # The key leaves out whether bars are shown (kept at True, as the first runs hashed it).
-        folder = self.work / f"{name}-{_key({**config, 'trainer': {**config['trainer'], 'enable_progress_bar': True}})}"
+        folder = self.work / f"{name}-{self.key({**config, 'trainer': {**config['trainer'], 'enable_progress_bar': True}})}"
         done = folder / "done.json"
         if done.exists():
             self.say(f"{name}: reusing the model in {folder}")
@@ -392,7 +409,7 @@ def approximation_share(ctx: Context) -> dict:
                       jittered_exact_success=round(float(np.mean(jittered)) / s.probe_jitter_runs, 3) if probes else None)
         rows = []
         for share in SHARES:
-            mixed = ctx.work / f"mixed-{name}-{share:03d}-{_key([str(box), str(exact)])}.mcap"
+            mixed = ctx.work / f"mixed-{name}-{share:03d}-{ctx.key([box, exact])}.mcap"
             if not mixed.exists():
                 mix_shards(box, exact, share / 100, mixed.with_suffix(".part"), ctx.seed).rename(mixed)
             trained = ctx.train(f"cnn-single-{name}-{share:03d}", [mixed], exact_test, epochs=s.single_epochs,
