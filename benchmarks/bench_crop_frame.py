@@ -1,11 +1,12 @@
 """Crop frames compared: the paper's (along the image's axes) against the grasp's, out of fold.
 
 Run:  .venv/bin/python benchmarks/bench_crop_frame.py 'out/r/train-w*.mcap' ['out/r/test-w*.mcap' ...]
-          [--folds 3] [--epochs 12] [--network cpu-small] [--top 16] [--source graspability]
+          [--folds 3] [--epochs 12] [--network cpu-small] [--lr 0.0005] [--dropout 0.5] [--top 16]
+          [--source graspability]
 
 The shards' piles are split into ``--folds`` folds (seeded). For each frame (``FeatureConfig.frame``)
-and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings; the frame, epochs and
-seed the run's, at most the 4 symmetries that keep the closing axis in the grasp frame) trains on
+and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings, ``--lr`` and ``--dropout`` over them;
+the frame, epochs and seed the run's, at most the 4 symmetries that keep the closing axis in the grasp frame) trains on
 the other folds' trials, failures subsampled to the successes, through warpick's own dataset and
 Lightning module, and scores the fold's trials: every trial gets a score from a model that never
 saw its pile. Printed per frame: the AUC over all trials, the balanced accuracy at 0.5, and per
@@ -48,7 +49,8 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2 * tail)
 
 
-def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str, epochs: int, seed: int) -> np.ndarray:
+def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str, epochs: int, seed: int,
+                       overrides: dict) -> np.ndarray:
     """p(success) of every trial from the model trained on the other folds' piles."""
     import lightning as L
     import torch
@@ -70,7 +72,7 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
         L.seed_everything(seed + k, verbose=False)
         test = np.flatnonzero(np.isin(table.pile, held))
         train = balance(np.flatnonzero(~np.isin(table.pile, held)), table.label, seed + k)
-        module = GraspModule(**{**config.get("model", {}), "input_px": features.input_px})
+        module = GraspModule(**{**config.get("model", {}), **overrides, "input_px": features.input_px})
         loader = DataLoader(GraspDataset(table, train, features, augment=augment), batch_size=data.get("batch_size", 64),
                             shuffle=True, generator=torch.Generator().manual_seed(seed + k))
         trainer = L.Trainer(max_epochs=epochs, accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
@@ -96,6 +98,8 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=16, help="a pile's first N aimed trials are its proposals (16)")
     parser.add_argument("--source", default="graspability", help="the grasp_source of the proposals")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lr", type=float, default=None, help="learning rate (default: the configuration's)")
+    parser.add_argument("--dropout", type=float, default=None, help="dropout (default: the configuration's)")
     args = parser.parse_args()
     if args.folds < 2:
         raise SystemExit("--folds must be >= 2")
@@ -119,13 +123,14 @@ def main() -> None:
         raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
     labels = table.label
     figures = {"shards": args.shards, "trials": int(len(labels)), "successes": int(labels.sum()), "piles": int(len(piles)),
-               "folds": args.folds, "epochs": args.epochs, "network": args.network, "proposal_piles": len(proposals),
+               "folds": args.folds, "epochs": args.epochs, "network": args.network, "lr": args.lr, "dropout": args.dropout, "proposal_piles": len(proposals),
                "proposals_per_pile": args.top, "source": args.source}
     first = [int(labels[s[0]]) for s in proposals]
     figures["index_first"] = {"successes": sum(first), "ci95": list(wilson_interval(sum(first), len(first)))}
     picks = {}
     for frame in ("image", "grasp"):
-        scores = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed)
+        overrides = {k: v for k, v in (("lr", args.lr), ("dropout", args.dropout)) if v is not None}
+        scores = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed, overrides)
         picked = [int(labels[s[np.argmax(scores[s])]]) for s in proposals]
         picks[frame] = np.array(picked)
         balanced = float(np.mean([((scores > 0.5) == (labels == 1))[labels == c].mean() for c in (0, 1)]))
