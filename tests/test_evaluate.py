@@ -590,8 +590,11 @@ def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
                              "box_only_share": 0.143, "box_only_ci95": [0.12, 0.17], "jitter_runs": 3, "consistent": 0,
                              "jittered_exact_success": 0.25},
             "train_trials": {"box": 2400, "exact": 2400}, "train_successes": {"box": 900, "exact": 400}}
-    doc = {"experiment": "approximation-share", "size": "full", "wall_s": 60.0, "sizes": {"probes": 100},
-           "machine": {"cores": 2, "cpu": "x", "python": "3.11"}, "parts": {"hex_prism": part}}
+    grown = {**part, "train_rounds": 3, "train_trials": {"box": 7200, "exact": 7200},
+             "train_successes": {"box": 2700, "exact": 650}}
+    doc = {"experiment": "approximation-share", "size": "full", "wall_s": 60.0,
+           "sizes": {"probes": 100, "single_trays": 150, "single_min_exact_successes": 600, "single_max_per_class": 1200},
+           "machine": {"cores": 2, "cpu": "x", "python": "3.11"}, "parts": {"hex_prism": part, "elliptic_cylinder": grown}}
     (tmp_path / "approximation-share.json").write_text(json.dumps(doc))
     save_curve_picture(tmp_path / "approximation-share.png", {"hex_prism": ([0, 100], [0.81, 0.12])}, xlabel="x",
                        ylabel="y", intervals={"hex_prism": [(0.72, 0.88), (0.07, 0.2)]},
@@ -601,6 +604,9 @@ def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
     assert "| 100 % | 0.50 (0.43–0.57) **not learned** | 1/2 = 0.50 (0.09–0.91) | 12/100 = 0.12" in text
     assert ("**hex_prism**: 120 fresh one-box trays, 1920 trials, 700 box successes, of which 100 fail with the exact "
             "shape (0.14, 0.12–0.17)") in text
+    assert "probes are consistent. Training data: 2400 box trials (900 successes)" in text  # one round: no remark
+    assert ("Training data (3 rounds of 150 trays, grown until the exact shapes held 600 successes; each model trains "
+            "on at most 1200 trials per class): 7200 box trials (2700 successes)") in text
     assert (tmp_path / "results" / "approximation-share.png").stat().st_size > 0
 
 

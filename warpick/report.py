@@ -133,6 +133,18 @@ def _tn_share(table: dict) -> str:
     return f"{table['TN']}/{n} = {table['TN'] / n:.2f} ({lo:.2f}–{hi:.2f})"
 
 
+def _rounds(doc: dict, part: dict) -> str:
+    """How a part's share-study training data was grown, when it took more than one round."""
+    rounds = part.get("train_rounds", 1)
+    if rounds == 1:
+        return ""
+    sizes = doc.get("sizes", {})
+    cap = sizes.get("single_max_per_class")
+    return (f" ({rounds} rounds of {sizes.get('single_trays', '?')} trays, grown until the exact shapes held "
+            f"{sizes.get('single_min_exact_successes', '?')} successes; each model trains on at most {cap} trials "
+            "per class)")
+
+
 def _share_section(doc: dict) -> list[str]:
     names = list(doc["parts"])
     lines = ["## 3 (b). Share of approximated objects in the training data (Section VI-C)", "",
@@ -157,8 +169,8 @@ def _share_section(doc: dict) -> list[str]:
         lines += [f"**{n}**: {q['trays']} fresh one-box trays, {q['trials']} trials, {q['box_successes']} box successes, "
                   f"of which {q['box_only']} fail with the exact shape ({q['box_only_share']:.2f}, {lo:.2f}–{hi:.2f}): the "
                   f"probes. Their jittered exact runs succeed {q['jittered_exact_success']:.2f} of the time; "
-                  f"{q['consistent']} probes are consistent. Training data: {d['train_trials']['box']} box trials "
-                  f"({d['train_successes']['box']} successes) and {d['train_trials']['exact']} exact-shape trials "
+                  f"{q['consistent']} probes are consistent. Training data{_rounds(doc, d)}: {d['train_trials']['box']} box "
+                  f"trials ({d['train_successes']['box']} successes) and {d['train_trials']['exact']} exact-shape trials "
                   f"({d['train_successes']['exact']} successes).", "",
                   "| boxed trays | test accuracy (95 %) | test failures < 0.5 | probes < 0.5 | consistent probes < 0.5 | "
                   "probes' mean p |",
