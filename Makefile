@@ -51,7 +51,7 @@ demo: $(VENV)/.installed
 	@echo "  closed_loop.json, closed_loop.png  picking fresh trays: the CNN against the baselines"
 	@echo "  fresh_tray.npy, plan.png         a tray it never saw, and its 288 scored candidates"
 
-# The experiments of docs/results.md (about two hours on 2 cores from scratch); reuses data and models in out/experiments.
+# The experiments of docs/results.md (about three hours on 2 cores from scratch); reuses data and models in out/experiments.
 results: $(VENV)/.installed
 	$(WARPICK) experiment all --out out/experiments --report docs/results.md
 
