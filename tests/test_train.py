@@ -98,14 +98,7 @@ def test_turned_depth_crop_is_the_render_of_the_turned_scene(turns):
     camera = OrthoCamera(96, 96, 0.002, position_m=(0.0, 0.0, 0.5))
     u, v = 47.5, 50.5  # an even crop's centre lies between pixels: turn the scene about that point
     grasp = camera.pixel_to_world(u, v, 0.5)
-    rng = np.random.default_rng(1)
-    boxes = []
-    for _ in range(6):
-        box = trimesh.creation.box(extents=rng.uniform(0.01, 0.04, 3),
-                                   transform=trimesh.transformations.euler_matrix(*rng.uniform(0, 3, 3)))
-        box.apply_translation([*rng.uniform(-0.05, 0.05, 2), 0.02])
-        boxes.append(box)
-    scene = trimesh.util.concatenate(boxes)
+    scene = _boxes_scene(1)
     turned = scene.copy().apply_transform(
         trimesh.transformations.rotation_matrix(turns * math.pi / 2, [0, 0, 1], point=[grasp[0], grasp[1], 0]))
     cfg = FeatureConfig(crop_px=64, input_px=64, pixel_size_m=0.002)
