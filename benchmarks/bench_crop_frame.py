@@ -2,18 +2,20 @@
 
 Run:  .venv/bin/python benchmarks/bench_crop_frame.py 'out/r/train-w*.mcap' ['out/r/test-w*.mcap' ...]
           [--folds 3] [--epochs 12] [--network cpu-small] [--lr 0.0005] [--dropout 0.5] [--top 16]
-          [--source graspability]
+          [--source graspability] [--frames image grasp] [--train-share 1.0]
 
 The shards' piles are split into ``--folds`` folds (seeded). For each frame (``FeatureConfig.frame``)
 and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings, ``--lr`` and ``--dropout`` over them;
 the frame, epochs and seed the run's, at most the 4 symmetries that keep the closing axis in the grasp frame) trains on
 the other folds' trials, failures subsampled to the successes, through warpick's own dataset and
 Lightning module, and scores the fold's trials: every trial gets a score from a model that never
-saw its pile. Printed per frame: the AUC over all trials, the balanced accuracy at 0.5, and per
+saw its pile (``--train-share S``: a seeded share S of the other folds' piles, for a learning curve).
+Each frame is scored twice by the same models: on the crop as it is, and averaged over the
+symmetries it was trained with (``FRAME+symmetries``, test-time augmentation). Printed per frame: the AUC over all trials, the balanced accuracy at 0.5, and per
 pile the success of the trial the model scores highest among the pile's first ``--top`` trials
 aimed by ``--source`` (the graspability index's proposals, in its order), beside the index's own
-first choice, each with its 95 % Wilson interval over piles; then the frames' picks paired pile by
-pile (exact two-sided sign test on the piles where exactly one succeeds). Last line: one JSON
+first choice, each with its 95 % Wilson interval over piles; then picks paired pile by pile (the
+frames' plain picks, and each frame's averaged against its plain) (exact two-sided sign test on the piles where exactly one succeeds). Last line: one JSON
 object with the figures.
 """
 
@@ -50,8 +52,9 @@ def sign_test_p(wins: int, losses: int) -> float:
 
 
 def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str, epochs: int, seed: int,
-                       overrides: dict) -> np.ndarray:
-    """p(success) of every trial from the model trained on the other folds' piles."""
+                       overrides: dict, *, train_share: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """p(success) of every trial from the model trained on the other folds' piles: of the crop as
+    it is, and averaged over the symmetries the model was trained with (test-time augmentation)."""
     import lightning as L
     import torch
     from torch.utils.data import DataLoader
@@ -67,11 +70,13 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
                              pixel_size_m=table.pixel_size_m, depth_scale_m=data.get("depth_scale_m", 0.05),
                              floor_depth_m=table.floor_depth_m, frame=frame, **fingers)
     augment = min(int(data.get("augment", 1)), len(features.symmetries))
-    scores = np.zeros(len(table.label))
+    scores, averaged = np.zeros(len(table.label)), np.zeros(len(table.label))
     for k, held in enumerate(folds):
         L.seed_everything(seed + k, verbose=False)
         test = np.flatnonzero(np.isin(table.pile, held))
-        train = balance(np.flatnonzero(~np.isin(table.pile, held)), table.label, seed + k)
+        others = np.setdiff1d(np.unique(table.pile), held)
+        kept = np.random.default_rng(seed + k).permutation(others)[: max(1, round(train_share * len(others)))]
+        train = balance(np.flatnonzero(np.isin(table.pile, kept)), table.label, seed + k)
         module = GraspModule(**{**config.get("model", {}), **overrides, "input_px": features.input_px})
         loader = DataLoader(GraspDataset(table, train, features, augment=augment), batch_size=data.get("batch_size", 64),
                             shuffle=True, generator=torch.Generator().manual_seed(seed + k))
@@ -80,13 +85,14 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
         tick = time.perf_counter()
         trainer.fit(module, train_dataloaders=loader)
         module.eval()
-        with torch.no_grad():
+        with torch.no_grad():  # each trial's symmetries in a row, the identity first
             p = [torch.softmax(module(depth, gripper), dim=1)[:, 1]
-                 for depth, gripper, _ in DataLoader(GraspDataset(table, test, features), batch_size=256)]
-        scores[test] = torch.cat(p).numpy()
+                 for depth, gripper, _ in DataLoader(GraspDataset(table, test, features, augment=augment), batch_size=256)]
+        p = torch.cat(p).numpy().reshape(len(test), augment)
+        scores[test], averaged[test] = p[:, 0], p.mean(axis=1)
         print(f"{frame}: fold {k + 1}/{len(folds)} trained on {len(train)} trials in {time.perf_counter() - tick:.0f} s, "
               f"AUC {auc(scores[test], table.label[test]):.3f} on its {len(test)}", flush=True)
-    return scores
+    return scores, averaged
 
 
 def main() -> None:
@@ -100,9 +106,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--lr", type=float, default=None, help="learning rate (default: the configuration's)")
     parser.add_argument("--dropout", type=float, default=None, help="dropout (default: the configuration's)")
+    parser.add_argument("--frames", nargs="+", choices=("image", "grasp"), default=["image", "grasp"],
+                        help="the crop frames to train and score (both)")
+    parser.add_argument("--train-share", type=float, default=1.0,
+                        help="each fold's model trains on this seeded share of the other folds' piles (1): a learning curve")
     args = parser.parse_args()
     if args.folds < 2:
         raise SystemExit("--folds must be >= 2")
+    if not 0.0 < args.train_share <= 1.0:
+        raise SystemExit(f"--train-share must be in (0, 1], got {args.train_share}")
 
     import torch
 
@@ -123,32 +135,41 @@ def main() -> None:
         raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
     labels = table.label
     figures = {"shards": args.shards, "trials": int(len(labels)), "successes": int(labels.sum()), "piles": int(len(piles)),
-               "folds": args.folds, "epochs": args.epochs, "network": args.network, "lr": args.lr, "dropout": args.dropout, "proposal_piles": len(proposals),
+               "folds": args.folds, "epochs": args.epochs, "network": args.network, "lr": args.lr, "dropout": args.dropout, "train_share": args.train_share, "proposal_piles": len(proposals),
                "proposals_per_pile": args.top, "source": args.source}
     first = [int(labels[s[0]]) for s in proposals]
     figures["index_first"] = {"successes": sum(first), "ci95": list(wilson_interval(sum(first), len(first)))}
     picks = {}
-    for frame in ("image", "grasp"):
-        overrides = {k: v for k, v in (("lr", args.lr), ("dropout", args.dropout)) if v is not None}
-        scores = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed, overrides)
-        picked = [int(labels[s[np.argmax(scores[s])]]) for s in proposals]
-        picks[frame] = np.array(picked)
-        balanced = float(np.mean([((scores > 0.5) == (labels == 1))[labels == c].mean() for c in (0, 1)]))
-        figures[frame] = {"auc": round(auc(scores, labels), 3), "balanced_accuracy": round(balanced, 3),
-                          "top_pick": {"successes": int(sum(picked)), "ci95": list(wilson_interval(sum(picked), len(picked)))}}
-    wins = int(((picks["grasp"] == 1) & (picks["image"] == 0)).sum())
-    losses = int(((picks["grasp"] == 0) & (picks["image"] == 1)).sum())
-    figures["paired"] = {"grasp_only": wins, "image_only": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
+    overrides = {k: v for k, v in (("lr", args.lr), ("dropout", args.dropout)) if v is not None}
+    for frame in args.frames:
+        plain, averaged = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed, overrides,
+                                             train_share=args.train_share)
+        for name, scores in ((frame, plain), (f"{frame}+symmetries", averaged)):
+            picked = np.array([int(labels[s[np.argmax(scores[s])]]) for s in proposals])
+            picks[name] = picked
+            balanced = float(np.mean([((scores > 0.5) == (labels == 1))[labels == c].mean() for c in (0, 1)]))
+            figures[name] = {"auc": round(auc(scores, labels), 3), "balanced_accuracy": round(balanced, 3),
+                             "top_pick": {"successes": int(picked.sum()), "ci95": list(wilson_interval(int(picked.sum()), len(picked)))}}
+    pairs = [(f"{f}+symmetries", f) for f in args.frames]
+    if {"image", "grasp"} <= set(args.frames):
+        pairs.insert(0, ("grasp", "image"))
+    figures["paired"] = {}
+    for a, b in pairs:
+        wins, losses = int(((picks[a] == 1) & (picks[b] == 0)).sum()), int(((picks[a] == 0) & (picks[b] == 1)).sum())
+        figures["paired"][f"{a} vs {b}"] = {"only_first": wins, "only_second": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
     n = len(proposals)
-    print(f"{len(labels)} trials on {len(piles)} piles, {args.folds} folds by pile; {n} piles with {args.source} proposals")
-    print(f"{'index first':13s} {sum(first):4d} / {n} = {sum(first) / n:.3f}")
-    for frame in ("image", "grasp"):
-        f = figures[frame]
+    print(f"{len(labels)} trials on {len(piles)} piles, {args.folds} folds by pile (training on {args.train_share:g} of the "
+          f"other folds' piles); {n} piles with {args.source} proposals")
+    print(f"{'index first':22s} {sum(first):4d} / {n} = {sum(first) / n:.3f}")
+    for name in picks:
+        f = figures[name]
         k, (lo, hi) = f["top_pick"]["successes"], f["top_pick"]["ci95"]
-        print(f"{frame + ' frame':13s} {k:4d} / {n} = {k / n:.3f} ({lo:.2f}-{hi:.2f})  AUC {f['auc']:.3f}  "
+        print(f"{name + ' frame':22s} {k:4d} / {n} = {k / n:.3f} ({lo:.2f}-{hi:.2f})  AUC {f['auc']:.3f}  "
               f"balanced accuracy {f['balanced_accuracy']:.3f}")
-    print(f"paired: {wins} piles only the grasp frame's pick succeeds, {losses} only the image frame's "
-          f"(sign test p = {figures['paired']['sign_test_p']})")
+    for pair, f in figures["paired"].items():
+        a, b = pair.split(" vs ")
+        print(f"paired: {f['only_first']} piles only {a}'s pick succeeds, {f['only_second']} only {b}'s "
+              f"(sign test p = {f['sign_test_p']})")
     print(json.dumps(figures))
 
 
