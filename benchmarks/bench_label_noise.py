@@ -19,6 +19,14 @@ index's own first choice and a random proposal on the same half. Shares of trial
 95 % Wilson intervals; the per-pile figures a percentile bootstrap interval over piles. Usage::
 
     python benchmarks/bench_label_noise.py 'test-w*.mcap' [--piles 24] [--repeats 4] [--jitter-mm 1]
+        [--proxy reference] [--runs-out runs.json]
+
+``--proxy`` runs the trials again with another collision geometry than the logged run's (say the
+reference geometry, the closed loop's, for trials logged with boxes; from the logged poses, so
+parts settled on boxes start up to the boxes' phantom gap above their supports): then ``exact``
+is how many logged labels carry over, printed apart for the logged successes and failures, with
+the index's first choice run again. ``--repeats 0`` runs only the exact grasps. ``--runs-out``
+writes every trial's labels (pile id, trial index, logged, run again) for analyses of their own.
 
 Last line: one JSON object with the figures.
 """
@@ -50,9 +58,14 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--every-part", action="store_true", help="simulate every part (default: near-only, as logged)")
+    parser.add_argument("--proxy", choices=("boxes", "refined", "hulls", "reference"), default=None,
+                        help="collision geometry of the runs again (default: the logged run's); another one measures "
+                        "how the logged labels carry over to it")
+    parser.add_argument("--runs-out", type=Path, default=None, metavar="FILE.json",
+                        help="also write every trial's runs: pile id, trial index, logged label, labels run again")
     args = parser.parse_args()
-    if args.repeats < 2 or args.repeats % 2:
-        raise SystemExit(f"--repeats must be even and >= 2, got {args.repeats}")
+    if args.repeats < 0 or args.repeats % 2:
+        raise SystemExit(f"--repeats must be even and >= 0 (0: the exact runs only), got {args.repeats}")
 
     from warpick.evaluate import wilson_interval
     from warpick.log import read_shards
@@ -74,11 +87,14 @@ def main() -> None:
 
     def variants(t: dict) -> list[dict]:
         rng = np.random.default_rng([args.seed, zlib.crc32(str(t["pile_id"]).encode()), int(t["trial_index"])])
+        if not args.repeats:
+            return [t]
         return [t] + jittered_grasps(t, rng, args.repeats, position_sd_m=args.jitter_mm / 1000.0,
                                      yaw_sd_rad=float(np.radians(args.jitter_deg)))
 
     start = time.perf_counter()
-    runs = replay_trials(args.shards, parts, proxy=config["proxy"], worlds=args.worlds,
+    proxy = args.proxy or config["proxy"]
+    runs = replay_trials(args.shards, parts, proxy=proxy, worlds=args.worlds,
                          select=lambda t: t.get("grasp_source") == args.source and t["pile_id"] in keys,
                          trial=TrialConfig(near_margin_m=None) if args.every_part else None, variants=variants)
     wall_s = time.perf_counter() - start
@@ -87,41 +103,56 @@ def main() -> None:
     if not trials:
         raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
     n = len(trials)
-    exact = sum(bool(t["success"]) == bool(r[0]) for t, r in trials)
-    stable = sum(bool((r[1:] == bool(t["success"])).all()) for t, r in trials)
-    mixed = sum(bool(r[1:].any() and not r[1:].all()) for t, r in trials)
+    logged = np.array([bool(t["success"]) for t, _ in trials])
+    again = np.array([bool(r[0]) for _, r in trials])
+    share = lambda k_, n_: {"k": int(k_), "n": int(n_), "share": k_ / max(n_, 1), "ci95": list(wilson_interval(int(k_), n_))}  # noqa: E731
     by_pile = defaultdict(list)
     for t, r in trials:
-        by_pile[t["pile_id"]].append((t["trial_index"], r[1:]))
-    half = args.repeats // 2
-    picks = defaultdict(list)
+        by_pile[t["pile_id"]].append((t["trial_index"], r))
     for pile in by_pile.values():
         pile.sort(key=lambda x: x[0])
-        known = np.array([r[:half].mean() for _, r in pile])
-        later = np.array([r[half:].mean() for _, r in pile])
-        picks["oracle"].append(later[int(np.argmax(known))])
-        picks["graspability"].append(later[0])
-        picks["random"].append(later.mean())
-    piles = len(by_pile)
-    share = lambda k_, n_: {"k": int(k_), "n": int(n_), "share": k_ / n_, "ci95": list(wilson_interval(int(k_), n_))}  # noqa: E731
     figures = {
-        "shards": args.shards, "source": args.source, "proxy": config["proxy"], "part_count": config.get("part_count"),
-        "parts": [p.name for p in parts], "piles": piles, "trials": n, "repeats": args.repeats,
-        "jitter_mm": args.jitter_mm, "jitter_deg": args.jitter_deg, "every_part": args.every_part,
-        "logged_success": share(sum(bool(t["success"]) for t, _ in trials), n),
-        "exact": share(exact, n), "stable": share(stable, n), "mixed": share(mixed, n),
-        # Per pile, the chosen proposal's success over the second half's runs; mean over piles
-        # with a percentile bootstrap interval over piles (a pile's runs are not independent).
-        "second_half": {name: _mean_ci(v, args.seed) for name, v in picks.items()},
+        "shards": args.shards, "source": args.source, "logged_proxy": config["proxy"], "proxy": proxy,
+        "part_count": config.get("part_count"), "parts": [p.name for p in parts], "piles": len(by_pile), "trials": n,
+        "repeats": args.repeats, "jitter_mm": args.jitter_mm, "jitter_deg": args.jitter_deg, "every_part": args.every_part,
+        "logged_success": share(logged.sum(), n), "exact": share((logged == again).sum(), n),
+        "again_success": share(again.sum(), n),
+        # how the logged labels carry over, by class
+        "logged_successes_failing": share((logged & ~again).sum(), logged.sum()),
+        "logged_failures_succeeding": share((~logged & again).sum(), (~logged).sum()),
+        # the index's first choice on each pile, run again
+        "first_choice_again": share(sum(bool(p[0][1][0]) for p in by_pile.values()), len(by_pile)),
         "wall_s": round(wall_s, 1), "trials_run": len(runs),
     }
-    print(f"{n} trials of {piles} piles, {args.repeats} jittered runs each ({args.jitter_mm:g} mm, "
-          f"{args.jitter_deg:g} deg), {len(runs)} runs in {wall_s:.0f} s")
-    for name in ("logged_success", "exact", "stable", "mixed"):
+    names = ["logged_success", "exact", "again_success", "logged_successes_failing", "logged_failures_succeeding",
+             "first_choice_again"]
+    if args.repeats:
+        jittered = [(t, r[1:]) for t, r in trials]
+        figures["stable"] = share(sum(bool((r == bool(t["success"])).all()) for t, r in jittered), n)
+        figures["mixed"] = share(sum(bool(r.any() and not r.all()) for _, r in jittered), n)
+        names += ["stable", "mixed"]
+        half = args.repeats // 2
+        picks = defaultdict(list)
+        for pile in by_pile.values():
+            known = np.array([r[1 : 1 + half].mean() for _, r in pile])
+            later = np.array([r[1 + half :].mean() for _, r in pile])
+            picks["oracle"].append(later[int(np.argmax(known))])
+            picks["graspability"].append(later[0])
+            picks["random"].append(later.mean())
+        # Per pile, the chosen proposal's success over the second half's runs; mean over piles
+        # with a percentile bootstrap interval over piles (a pile's runs are not independent).
+        figures["second_half"] = {name: _mean_ci(v, args.seed) for name, v in picks.items()}
+    if args.runs_out is not None:
+        args.runs_out.write_text(json.dumps([{"pile_id": t["pile_id"], "trial_index": int(t["trial_index"]),
+                                              "logged": bool(t["success"]), "again": [bool(x) for x in r]}
+                                             for t, r in trials]))
+    print(f"{n} trials of {len(by_pile)} piles logged with {config['proxy']}, run again with {proxy}; "
+          f"{args.repeats} jittered runs each ({args.jitter_mm:g} mm, {args.jitter_deg:g} deg), {len(runs)} runs in {wall_s:.0f} s")
+    for name in names:
         f = figures[name]
-        print(f"{name:22s} {f['k']:5d} / {f['n']:5d} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")
-    for name, f in figures["second_half"].items():
-        print(f"{name + ' pick':22s} {f['mean']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f}) per pile, jittered runs")
+        print(f"{name:28s} {f['k']:5d} / {f['n']:5d} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")
+    for name, f in figures.get("second_half", {}).items():
+        print(f"{name + ' pick':28s} {f['mean']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f}) per pile, jittered runs")
     print(json.dumps(figures))
 
 
