@@ -9,14 +9,15 @@ and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings, ``--
 the frame, epochs and seed the run's, at most the 4 symmetries that keep the closing axis in the grasp frame) trains on
 the other folds' trials, failures subsampled to the successes, through warpick's own dataset and
 Lightning module, and scores the fold's trials: every trial gets a score from a model that never
-saw its pile (``--train-share S``: a seeded share S of the other folds' piles, for a learning curve).
-Each frame is scored twice by the same models: on the crop as it is, and averaged over the
-symmetries it was trained with (``FRAME+symmetries``, test-time augmentation). Printed per frame: the AUC over all trials, the balanced accuracy at 0.5, and per
-pile the success of the trial the model scores highest among the pile's first ``--top`` trials
-aimed by ``--source`` (the graspability index's proposals, in its order), beside the index's own
-first choice, each with its 95 % Wilson interval over piles; then picks paired pile by pile (the
-frames' plain picks, and each frame's averaged against its plain) (exact two-sided sign test on the piles where exactly one succeeds). Last line: one JSON
-object with the figures.
+saw its pile (``--train-share S``: a seeded share S of the other folds' piles, for a learning
+curve). Each frame is scored twice by the same models: on the crop as it is, and averaged over
+the symmetries it was trained with (``FRAME+symmetries``, test-time augmentation). Printed per
+frame: the AUC over all trials, the balanced accuracy at 0.5, and per pile the success of the
+trial the model scores highest among the pile's first ``--top`` trials aimed by ``--source`` (the
+graspability index's proposals, in its order), beside the index's own first choice, each with its
+95 % Wilson interval over piles. Then picks paired pile by pile, each pair with an exact two-sided
+sign test on the piles where exactly one succeeds: the two frames' plain picks, and each frame's
+averaged picks against its plain ones. Last line: one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -160,11 +161,12 @@ def main() -> None:
     n = len(proposals)
     print(f"{len(labels)} trials on {len(piles)} piles, {args.folds} folds by pile (training on {args.train_share:g} of the "
           f"other folds' piles); {n} piles with {args.source} proposals")
-    print(f"{'index first':22s} {sum(first):4d} / {n} = {sum(first) / n:.3f}")
+    print(f"{'index first':36s} {sum(first):4d} / {n} = {sum(first) / n:.3f}")
     for name in picks:
         f = figures[name]
         k, (lo, hi) = f["top_pick"]["successes"], f["top_pick"]["ci95"]
-        print(f"{name + ' frame':22s} {k:4d} / {n} = {k / n:.3f} ({lo:.2f}-{hi:.2f})  AUC {f['auc']:.3f}  "
+        label = name.replace("+symmetries", " frame, symmetry-averaged") if "+" in name else f"{name} frame"
+        print(f"{label:36s} {k:4d} / {n} = {k / n:.3f} ({lo:.2f}-{hi:.2f})  AUC {f['auc']:.3f}  "
               f"balanced accuracy {f['balanced_accuracy']:.3f}")
     for pair, f in figures["paired"].items():
         a, b = pair.split(" vs ")

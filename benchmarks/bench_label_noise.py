@@ -121,7 +121,7 @@ def main() -> None:
         "logged_successes_failing": share((logged & ~again).sum(), logged.sum()),
         "logged_failures_succeeding": share((~logged & again).sum(), (~logged).sum()),
         # the index's first choice on each pile, run again
-        "first_choice_again": share(sum(bool(p[0][1][0]) for p in by_pile.values()), len(by_pile)),
+        "first_choice_again": share(sum(bool(first_runs[0]) for (_, first_runs), *_ in by_pile.values()), len(by_pile)),
         "wall_s": round(wall_s, 1), "trials_run": len(runs),
     }
     names = ["logged_success", "exact", "again_success", "logged_successes_failing", "logged_failures_succeeding",
