@@ -61,4 +61,6 @@ def _draw(path: Path, rows) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from warpick.errors import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, prog=__file__.rsplit("/", 1)[-1]))

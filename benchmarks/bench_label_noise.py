@@ -166,9 +166,6 @@ def _mean_ci(values, seed: int, resamples: int = 2000) -> dict:
 
 
 if __name__ == "__main__":
-    from warpick.errors import WarpickError
+    from warpick.errors import run_reporting_errors
 
-    try:
-        main()
-    except WarpickError as exc:  # bad input: one line, no traceback
-        raise SystemExit(f"error: {exc}") from None
+    raise SystemExit(run_reporting_errors(main, prog=__file__.rsplit("/", 1)[-1]))

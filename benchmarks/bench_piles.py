@@ -123,4 +123,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from warpick.errors import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, prog=__file__.rsplit("/", 1)[-1]))

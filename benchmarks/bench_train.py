@@ -89,4 +89,6 @@ def _data_rate(batch: int) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from warpick.errors import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, prog=__file__.rsplit("/", 1)[-1]))

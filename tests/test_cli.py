@@ -164,3 +164,13 @@ def test_a_target_excess_without_the_refined_method_is_one_line_before_any_outpu
         captured = capsys.readouterr()
         assert captured.out == "" and captured.err.strip() == f"warpick: error: {message}"
     assert not out.exists()
+
+
+@pytest.mark.parametrize("script, args", [("bench_top_pick.py", ["missing.pt", "missing.mcap"]),
+                                          ("bench_crop_frame.py", ["missing.mcap"])])
+def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
+                            cwd=tmp_path)
+    err = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(err) == 1, result.stderr
+    assert err[0].startswith(f"{script}: error: missing.") and "Traceback" not in result.stderr

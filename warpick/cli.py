@@ -13,7 +13,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from .errors import WarpickError
+from .errors import WarpickError, run_reporting_errors
 
 
 def _decompose(args: argparse.Namespace) -> int:
@@ -663,14 +663,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.showwarning = _show_warning
-    try:
-        return args.run(args)
-    except WarpickError as exc:
-        print(f"warpick: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("warpick: interrupted", file=sys.stderr)
-        return 130
+    return run_reporting_errors(lambda: args.run(args), prog="warpick")
 
 
 if __name__ == "__main__":

@@ -19,3 +19,22 @@ class ApproximationWarning(UserWarning):
 
 class UngraspableWarning(UserWarning):
     """A part whose narrowest side is wider than the gripper opens: no trial can lift it."""
+
+
+def run_reporting_errors(main, *, prog: str) -> int:
+    """Run a command's ``main()`` as a user sees it: its exit status, 0 where it returns ``None``.
+
+    Bad input (a :class:`WarpickError`) prints one line, ``PROG: error: MESSAGE``, on stderr and
+    gives 2; Ctrl-C prints ``PROG: interrupted`` and gives 130. Other exceptions are bugs and keep
+    their traceback.
+    """
+    import sys
+
+    try:
+        return main() or 0
+    except WarpickError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130

@@ -19,7 +19,7 @@ import torch
 import torchmetrics
 from torch import nn
 
-from .errors import WarpickError
+from .errors import WarpickError, run_reporting_errors
 from .features import FeatureConfig
 from .model import GraspCNN, NetConfig
 
@@ -222,16 +222,15 @@ def main(args: list[str] | None = None) -> None:
     Bad input (no or unreadable shards, one class only, a checkpoint that is not there) prints
     one line ``warpick-train: error: ...`` and exits with status 2.
     """
-    import sys
+    def run() -> None:
+        try:
+            run_cli(args)
+        except FileNotFoundError as exc:  # e.g. test --ckpt_path of a missing file
+            raise WarpickError(f"{exc.filename or str(exc).splitlines()[0]}: file not found") from None
 
-    try:
-        run_cli(args)
-    except WarpickError as exc:
-        print(f"warpick-train: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    except FileNotFoundError as exc:  # e.g. test --ckpt_path of a missing file
-        print(f"warpick-train: error: {exc.filename or str(exc).splitlines()[0]}: file not found", file=sys.stderr)
-        raise SystemExit(2) from None
+    status = run_reporting_errors(run, prog="warpick-train")
+    if status:
+        raise SystemExit(status)
 
 
 def run_cli(args: list[str] | None = None):
