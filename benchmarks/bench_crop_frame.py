@@ -3,7 +3,7 @@
 Run:  .venv/bin/python benchmarks/bench_crop_frame.py 'out/r/train-w*.mcap' ['out/r/test-w*.mcap' ...]
           [--folds 3] [--epochs 12] [--network cpu-small] [--lr 0.0005] [--dropout 0.5] [--top 16]
           [--source graspability] [--frames image grasp] [--train-share 1.0]
-          [--extra 'out/r/train3-w*.mcap' ...] [--save-models DIR]
+          [--extra 'out/r/train3-w*.mcap' ...] [--save-models DIR] [--scores-out scores.npz]
 
 The shards' piles are split into ``--folds`` folds (seeded). For each frame (``FeatureConfig.frame``)
 and fold, a model of ``configs/NETWORK.yaml`` (its model and data settings, ``--lr`` and ``--dropout`` over them;
@@ -20,8 +20,9 @@ graspability index's proposals, in its order), beside the index's own first choi
 95 % Wilson interval over piles. Then picks paired pile by pile, each pair with an exact two-sided
 sign test on the piles where exactly one succeeds: the two frames' plain picks, and each frame's
 averaged picks against its plain ones. ``--save-models DIR`` keeps each fold's model as
-``DIR/FRAME-foldK.ckpt``, a checkpoint ``warpick export`` turns into a planner. Last line: one JSON
-object with the figures.
+``DIR/FRAME-foldK.ckpt``, a checkpoint ``warpick export`` turns into a planner; ``--scores-out``
+writes every scored trial's out-of-fold scores beside its pile, order, aim and label (``.npz``) for
+analyses that need no retraining. Last line: one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -128,6 +129,8 @@ def main() -> None:
                         help="shards whose trials join every fold's training set and are never scored")
     parser.add_argument("--save-models", type=Path, default=None, metavar="DIR",
                         help="keep each fold's model as DIR/FRAME-foldK.ckpt")
+    parser.add_argument("--scores-out", type=Path, default=None, metavar="FILE",
+                        help="write the scored trials' out-of-fold scores, piles, order, aims and labels (.npz)")
     args = parser.parse_args()
     if args.folds < 2:
         raise SystemExit("--folds must be >= 2")
@@ -142,7 +145,7 @@ def main() -> None:
     from warpick.log import expand_paths
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))
-    scored_files, extra_files = ({str(p) for p in expand_paths(g)} for g in (args.shards, args.extra))
+    scored_files, extra_files = ({str(p) for p in expand_paths(g)} if g else set() for g in (args.shards, args.extra))
     if scored_files & extra_files:
         raise WarpickError(f"{', '.join(sorted(scored_files & extra_files))}: both scored and --extra; give a shard once")
     table = load_trials([*args.shards, *args.extra])
@@ -165,7 +168,7 @@ def main() -> None:
                "proposals_per_pile": args.top, "source": args.source}
     first = [int(labels[s[0]]) for s in proposals]
     figures["index_first"] = {"successes": sum(first), "ci95": list(wilson_interval(sum(first), len(first)))}
-    picks = {}
+    picks, all_scores = {}, {}
     overrides = {k: v for k, v in (("lr", args.lr), ("dropout", args.dropout)) if v is not None}
     for frame in args.frames:
         plain, averaged = out_of_fold_scores(table, folds, frame, args.network, args.epochs, args.seed, overrides,
@@ -173,7 +176,7 @@ def main() -> None:
                                              save_dir=args.save_models)
         for name, scores in ((frame, plain), (f"{frame}+symmetries", averaged)):
             picked = np.array([int(labels[s[np.argmax(scores[s])]]) for s in proposals])
-            picks[name] = picked
+            picks[name], all_scores[name] = picked, scores
             s, y = scores[in_folds], labels[in_folds]
             balanced = float(np.mean([((s > 0.5) == (y == 1))[y == c].mean() for c in (0, 1)]))
             figures[name] = {"auc": round(auc(s, y), 3), "balanced_accuracy": round(balanced, 3),
@@ -185,6 +188,12 @@ def main() -> None:
     for a, b in pairs:
         wins, losses = int(((picks[a] == 1) & (picks[b] == 0)).sum()), int(((picks[a] == 0) & (picks[b] == 1)).sum())
         figures["paired"][f"{a} vs {b}"] = {"only_first": wins, "only_second": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
+    if args.scores_out is not None:
+        args.scores_out.parent.mkdir(parents=True, exist_ok=True)
+        rows = np.flatnonzero(in_folds)
+        np.savez_compressed(args.scores_out, pile_key=np.array(table.pile_keys)[table.pile[rows]], pile=table.pile[rows],
+                            trial_index=table.trial_index[rows], grasp_source=table.grasp_source[rows],
+                            label=labels[rows], **{f"score_{name}": all_scores[name][rows] for name in picks})
     n = len(proposals)
     extra = f" and all {figures['extra_trials']} trials of {len(extra_piles)} --extra piles" if len(extra_piles) else ""
     print(f"{figures['trials']} trials on {len(piles)} piles, {args.folds} folds by pile (training on {args.train_share:g} of the "
