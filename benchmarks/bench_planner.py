@@ -33,7 +33,7 @@ def main() -> None:
     from warpick.features import FeatureConfig
     from warpick.gripper import Gripper
     from warpick.model import CPU_SMALL, PAPER, GraspCNN
-    from warpick.planner import CandidateGrid, build_planner
+    from warpick.export import CandidateGrid, build_planner
 
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)

@@ -17,7 +17,8 @@ from warpick.cli import main
 from warpick.features import FeatureConfig, depth_crops, gripper_images
 from warpick.gripper import Gripper
 from warpick.model import GraspCNN, NetConfig
-from warpick.planner import STATUS, CandidateGrid, Planner, build_planner, export_planner
+from warpick.export import STATUS, CandidateGrid, build_planner, export_planner
+from warpick.planner import Planner
 
 NET = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddings=(0, 0, 1, 1),
                 channels=(4, 8, 8, 8), fc=16, dropout=0.0)
@@ -327,7 +328,7 @@ def test_a_corrupted_planner_is_refused_not_answered(checkpoint, tmp_path):
 
 
 def test_export_refuses_a_checkpoint_whose_weights_do_not_match_its_hash(tmp_path):
-    from warpick.planner import checkpoint_weights, weights_sha256
+    from warpick.export import checkpoint_weights, weights_sha256
 
     path = _save_checkpoint(tmp_path / "m.ckpt")
     saved = torch.load(path, weights_only=False)

@@ -18,7 +18,8 @@ from warpick import WarpickError
 from warpick.camera import BinPose, Camera, DepthRenderer, OrthoCamera, PinholeCamera, quat_matrix
 from warpick.cli import main
 from warpick.features import FeatureConfig
-from warpick.planner import Planner, export_planner
+from warpick.export import export_planner
+from warpick.planner import Planner
 from warpick.sensor import DepthNoise, depth_edges, reproject, sensor_depth_m
 from warpick.tray import Tray
 

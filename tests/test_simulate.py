@@ -293,7 +293,8 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     import torch
 
     from warpick.features import FeatureConfig
-    from warpick.planner import Planner, export_planner
+    from warpick.export import export_planner
+    from warpick.planner import Planner
 
     from test_sensor import _height_seeking_checkpoint
 

@@ -289,7 +289,7 @@ def test_cli_fit_one_step(tmp_path):
     saved = torch.load(ckpt, weights_only=False)
     assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
     assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
-    from warpick.planner import checkpoint_weights, weights_sha256
+    from warpick.export import checkpoint_weights, weights_sha256
 
     assert saved["warpick_weights_sha256"] == weights_sha256(checkpoint_weights(saved["state_dict"]))
     module = GraspModule.load_from_checkpoint(ckpt)
@@ -422,7 +422,8 @@ def test_cnn_scores_of_trial_records_are_the_planners_scores(tmp_path):
     """cnn_scores (the experiments' score of a logged trial) = the exported planner's p at that candidate."""
     import torch
 
-    from warpick.planner import Planner, export_planner
+    from warpick.export import export_planner
+    from warpick.planner import Planner
     from warpick.train import GraspModule, cnn_scores
 
     from test_planner import FEATURES, NET, _depth, _save_checkpoint

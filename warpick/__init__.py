@@ -65,9 +65,10 @@ _EXPORTS = {
     "NetConfig": "model",
     "GraspDataModule": "data",
     "GraspModule": "train",
-    # planner
+    # planner: the artefact exported from a checkpoint, then loaded and run
+    "CandidateGrid": "export",
+    "export_planner": "export",
     "Planner": "planner",
-    "CandidateGrid": "planner",
     # generation runs and evaluation
     "SimulateConfig": "simulate",
     "simulate_on_ray": "cluster",

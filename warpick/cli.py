@@ -196,7 +196,7 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from .planner import CandidateGrid, export_planner
+    from .export import CandidateGrid, export_planner
 
     _check_writable(args.out)
     grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)

@@ -220,7 +220,7 @@ class Context:
 
     def planner(self, trained: dict, grid=None) -> Path:
         """The checkpoint's exported planner (the paper's grid, or ``grid``)."""
-        from .planner import CandidateGrid, export_planner
+        from .export import CandidateGrid, export_planner
 
         grid = grid or CandidateGrid()
         path = Path(trained["checkpoint"]).with_suffix(f".planner-{grid.yaws}x{grid.rows}x{grid.cols}.pt")
@@ -546,7 +546,7 @@ def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
 
 def closed_loop_experiment(ctx: Context) -> dict:
     from .evaluate import ClosedLoopConfig, closed_loop, headline, headline_intervals
-    from .planner import CandidateGrid
+    from .export import CandidateGrid
     from .policies import GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy
     from .viz import save_bars_picture
 

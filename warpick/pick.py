@@ -532,7 +532,7 @@ class TrialRunner:
         """Begin the next queued trial in each of ``worlds`` (or park the world when none is left)."""
         from .kernels.gripper import PHASE_DESCEND, PHASE_DONE
 
-        scene, cfg = self.scene, self.config
+        scene = self.scene
         wp = scene.wp
         arrays = {name: getattr(self, name).numpy().copy() for name in (
             "grasp_x", "grasp_y", "grasp_yaw", "z_target", "z_tip", "vz_palm", "phase", "phase_time", "blocked",

@@ -132,7 +132,7 @@ class RandomPolicy(_Baseline):
     name = "random"
 
     def __init__(self, *, yaws: int = 8, rows: int = 6, cols: int = 6):
-        from .planner import CandidateGrid
+        from .export import CandidateGrid
 
         self.grid = CandidateGrid(yaws, rows, cols, snap=False)
 

@@ -1,0 +1,405 @@
+"""The planner artefact (the paper's Section IV-C): a checkpoint's CNN scripted to score a grid of candidates.
+
+Candidates: ``yaws`` yaws evenly in ``[0, π)`` × ``rows`` × ``cols`` positions at the centres of
+a grid of equal cells over the image (the paper: 8 × 6 × 6 = 288). Each candidate's depth crop
+and gripper image (:mod:`warpick.features`, the code training used) go through the CNN; the
+best p(success) is the grasp.
+
+:class:`PlannerModule` is an ``nn.Module`` that scripts to a self-contained TorchScript
+artefact: ``forward(depth [H, W] float32 metres, min_p=0.0) -> Dict[str, Tensor]`` with ``best``
+``[u_px, v_px, yaw_rad, p_success]``, ``scores`` ``[yaws, rows, cols]``, ``grasps``
+``[yaws * rows * cols, 4]`` (u, v, yaw, p), ``status`` (0: pick ``best``; 1: nothing to pick,
+the tray is empty: no surface ``empty_height_m`` above the floor; 2: nothing to pick, the best
+p is below the caller's ``min_p``; :data:`STATUS`) and ``top_height_m`` (the highest surface
+above the floor [m], NaN when the floor's depth is unknown). ``score(depth, u_px, v_px, yaw_rad)
+-> p [N]`` scores candidates of the caller's own (another sampler's), each through the whole CNN.
+It refuses input it was not made for. :func:`export_planner` builds it from a ``warpick-train``
+checkpoint (:func:`build_planner`) and saves it; :class:`warpick.planner.Planner` loads and runs
+it. Its metadata (image size, camera and axes, gripper, normalisation, grid, a config hash) is
+the ``warpick.json`` extra file, readable from Python (``torch.jit.load(path,
+_extra_files=...)``) and C++.
+
+The image is despeckled (a 3 × 3 median, :func:`warpick.features.despeckled_m`) before anything
+else when the network was trained so: a stray pixel moves neither a crop nor the height reference.
+
+Scoring shares what candidates share. Conv 3 is split into its depth and gripper halves (its
+input is the two branches' concatenation). The gripper channel depends on the yaw only, so its
+branch and conv-3 half are computed once, when the planner is built. The depth half runs
+
+- **once over the whole image** when the depth is normalised relative to the image
+  (``depth_reference="image"``, the default) and the positions are snapped to the network's
+  lattice (:class:`CandidateGrid` ``snap``): every crop is then a slice of one canvas;
+- once per candidate for crops in the grasp's frame (``FeatureConfig.frame="grasp"``), one yaw's
+  positions at a time (the gripper channel is then the same for every yaw);
+- otherwise once per position.
+
+Only pooling, conv 4 and the FC layers run per candidate. The result equals running every
+candidate through the CNN (tested to 1e-5).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .errors import WarpickError
+from .features import FeatureConfig, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers, heights, surface_m
+from .model import GraspCNN, NetConfig
+
+METADATA_FILE = "warpick.json"
+
+
+def weights_checksum(tensors: List[torch.Tensor]) -> int:
+    """An exact, order-fixed checksum of tensors' values (scriptable; -1 when a float is not finite).
+
+    Floats are split into their exact mantissa and exponent (``frexp``), so the sum is integer
+    arithmetic modulo a prime: the same on every machine, in Python and in C++, and changed by
+    any flipped bit of a weight (but for one chance in two billion).
+    """
+    p = 2147483647  # a prime
+    total = 0
+    offset = 0
+    for t in tensors:
+        x = t.detach().flatten()
+        if x.is_floating_point():
+            if not bool(torch.isfinite(x).all()):
+                return -1
+            m, e = torch.frexp(x.double())
+            w = (m * 9007199254740992.0).to(torch.int64) * 64 + e.to(torch.int64)  # mantissa * 2^53, exponent
+        else:
+            w = x.to(torch.int64)
+        i = torch.arange(w.numel(), dtype=torch.int64) + offset
+        term = ((w % p) * ((i * 2654435761) % 1000003 + 1)) % p
+        total = (total + int(term.sum())) % p
+        offset += w.numel()
+    return total
+
+
+def weights_sha256(tensors) -> str:
+    """SHA-256 of tensors' raw bytes, in order (for checkpoints and the planner's metadata)."""
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def checkpoint_weights(state_dict: dict) -> list:
+    """The network's tensors of a checkpoint's ``state_dict``, in name order (what its hash covers)."""
+    return [state_dict[k] for k in sorted(state_dict) if k.startswith("net.")]
+FORMAT = "warpick.planner"
+FORMAT_VERSION = 1
+STATUS = ("grasp", "empty", "below_min_p")
+"""The planner's ``status`` codes, in order: pick ``best``; the tray is empty; the best p is below ``min_p``."""
+
+
+@dataclass(frozen=True)
+class CandidateGrid:
+    """Candidate grasps: ``yaws`` in [0, π) × ``rows`` × ``cols`` cell centres over the image.
+
+    ``snap``: move each position (by at most half of the network's lattice, 4 px = 2 mm for the
+    paper's network) so that its crop's corner lies on the lattice, which lets the planner run
+    the depth branch once over the whole image (only with ``depth_reference="image"``).
+    """
+
+    yaws: int = 8
+    rows: int = 6
+    cols: int = 6
+    snap: bool = True
+
+    def __post_init__(self):
+        if min(self.yaws, self.rows, self.cols) < 1:
+            raise WarpickError(f"the candidate grid needs at least one yaw, row and column, got {self}")
+
+    def positions_px(self, height_px: int, width_px: int, *, crop_px: int = 1,
+                     lattice_px: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """(u, v) [px] of the cell centres, each [rows, cols]; with ``lattice_px > 1`` each moved to
+        the nearest point whose ``crop_px`` crop has its top-left corner on a multiple of it."""
+        u = (torch.arange(self.cols, dtype=torch.float64) + 0.5) * width_px / self.cols - 0.5
+        v = (torch.arange(self.rows, dtype=torch.float64) + 0.5) * height_px / self.rows - 0.5
+        if lattice_px > 1:
+            half = (crop_px - 1) / 2
+            u = torch.round((u - half) / lattice_px) * lattice_px + half
+            v = torch.round((v - half) / lattice_px) * lattice_px + half
+        vv, uu = torch.meshgrid(v, u, indexing="ij")
+        return uu, vv
+
+    def yaws_rad(self) -> torch.Tensor:
+        return torch.arange(self.yaws, dtype=torch.float64) * math.pi / self.yaws
+
+
+class PlannerModule(nn.Module):
+    """Scores every candidate of a depth image; scriptable (see the module docstring).
+
+    Args:
+        net: the trained CNN. features: its input settings. grid: the candidates.
+        image_hw: the depth image size it accepts [px]. opening_m: the gripper opening drawn.
+        depth_range_m: valid depth values [m]; more than ``max_invalid_share`` of pixels outside
+            it (or NaN) is refused.
+        empty_height_m: a tray whose highest (despeckled) surface is less than this above the
+            floor (``features.floor_depth_m``) is empty [m].
+    """
+
+    def __init__(self, net: GraspCNN, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
+                 opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05,
+                 empty_height_m: float = 0.005):
+        super().__init__()
+        self.net = net.eval()
+        self.height_px, self.width_px = int(image_hw[0]), int(image_hw[1])
+        self.crop_px, self.input_px = features.crop_px, features.input_px
+        self.depth_scale_m, self.depth_clip = features.depth_scale_m, features.depth_clip
+        self.image_reference = features.depth_reference == "image"
+        self.grasp_frame = features.frame == "grasp"
+        self.input_pixel_size_m = features.input_pixel_size_m
+        self.finger_thickness_m, self.finger_width_m = features.finger_thickness_m, features.finger_width_m
+        self.line_px = features.line_px
+        self.opening_m = float(opening_m)
+        self.depth_min_m, self.depth_max_m = float(depth_range_m[0]), float(depth_range_m[1])
+        self.max_invalid_share = float(max_invalid_share)
+        self.despeckle = bool(features.despeckle)
+        self.floor_known = features.floor_depth_m is not None
+        self.floor_depth_m = float(features.floor_depth_m) if features.floor_depth_m is not None else 0.0
+        self.empty_height_m = float(empty_height_m)
+        self.yaws, self.rows, self.cols = grid.yaws, grid.rows, grid.cols
+        # The whole-image path: crops on the lattice are slices of one run over the image.
+        self.resize = features.crop_px // features.input_px
+        lattice = net.branch_lattice_px() * self.resize
+        self.whole_image = (self.image_reference and grid.snap and lattice > 0 and not self.grasp_frame
+                            and features.crop_px % features.input_px == 0)
+        self.lattice_px = lattice if self.whole_image else 1
+        u, v = grid.positions_px(self.height_px, self.width_px, crop_px=self.crop_px, lattice_px=self.lattice_px)
+        self.register_buffer("u_px", u.float().reshape(-1))
+        self.register_buffer("v_px", v.float().reshape(-1))
+        self.register_buffer("yaw_rad", grid.yaws_rad().float())
+        top, left = crop_corners_px(self.u_px, self.v_px, self.crop_px)
+        self.register_buffer("crop_top_px", top)
+        self.register_buffer("crop_left_px", left)
+        # The gripper channel depends on the yaw only (in the grasp frame not even on that): its branch
+        # and conv-3 half are computed here.
+        drawn_yaw = torch.zeros_like(self.yaw_rad) if self.grasp_frame else self.yaw_rad
+        grippers = draw_grippers(drawn_yaw, torch.full_like(self.yaw_rad, self.opening_m), self.input_px,
+                                 self.input_pixel_size_m, self.finger_thickness_m, self.finger_width_m,
+                                 self.line_px)  # [Y, 1, N, N]
+        with torch.no_grad():
+            self.register_buffer("gripper_conv3", net.conv3_gripper(net.gripper_branch(grippers)))
+        # Integrity: every tensor the answer depends on, sharing storage with the module's own
+        # (a saved planner stores each once), and their checksum; checked before the first answer.
+        self.weights: List[torch.Tensor] = [p.detach() for p in self.net.parameters()] + list(self.buffers())
+        self.expected_checksum = int(weights_checksum(self.weights))
+        self.verified = False
+
+    @torch.jit.export
+    def verify(self) -> int:
+        """Recompute the weights' checksum; raise when it differs from the one saved (a corrupted file)."""
+        found = weights_checksum(self.weights)
+        if found != self.expected_checksum:
+            raise ValueError("warpick planner: the weights do not match their checksum (found " + str(found)
+                             + ", saved " + str(self.expected_checksum) + "): the file is corrupted")
+        self.verified = True
+        return found
+
+    def checked_depth(self, depth: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The depth image as the network reads it (invalid pixels NaN, despeckled) and the highest
+        surface above the floor [m]; raises for input the planner was not made for."""
+        if not self.verified:
+            self.verify()
+        if depth.dim() != 2 or depth.shape[0] != self.height_px or depth.shape[1] != self.width_px:
+            raise ValueError("warpick planner: depth must be [" + str(self.height_px) + ", " + str(self.width_px)
+                             + "] (rows, columns), got " + str(list(depth.shape)))
+        if depth.dtype != torch.float32:
+            raise ValueError("warpick planner: depth must be float32 metres")
+        valid = (depth >= self.depth_min_m) & (depth <= self.depth_max_m)
+        invalid_share = 1.0 - float(valid.float().mean())
+        if invalid_share > self.max_invalid_share:
+            raise ValueError("warpick planner: " + str(int(invalid_share * 100.0 + 0.5)) + " % of the depth pixels are "
+                             + "NaN or outside the trained range " + str(int(self.depth_min_m * 1000.0 + 0.5)) + "-"
+                             + str(int(self.depth_max_m * 1000.0 + 0.5)) + " mm (at most "
+                             + str(int(self.max_invalid_share * 100.0 + 0.5)) + " % may be)")
+        depth = torch.where(valid, depth, torch.full_like(depth, float("nan")))
+        if self.despeckle:
+            depth = despeckled_m(depth)
+        top_height = self.floor_depth_m - surface_m(depth).reshape([])
+        if not self.floor_known:
+            top_height = torch.full_like(top_height, float("nan"))
+        return depth, top_height
+
+    @torch.jit.export
+    def score(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, yaw_rad: torch.Tensor) -> torch.Tensor:
+        """p(success) [N] of the grasps centred on pixels (``u_px``, ``v_px``) [N] at ``yaw_rad`` [N]
+        (radians, image angle as in ``grasps``), each through the whole CNN: candidates of the
+        caller's own (another sampler's), not the grid's."""
+        depth, _ = self.checked_depth(depth)
+        if u_px.dim() != 1 or v_px.shape != u_px.shape or yaw_rad.shape != u_px.shape:
+            raise ValueError("warpick planner: score needs u_px, v_px and yaw_rad of one shape [N], got "
+                             + str(list(u_px.shape)) + ", " + str(list(v_px.shape)) + ", " + str(list(yaw_rad.shape)))
+        p = torch.zeros(0)
+        if u_px.shape[0] > 0:
+            with torch.no_grad():
+                crop_yaw: Optional[torch.Tensor] = None
+                drawn_yaw = yaw_rad.float()
+                if self.grasp_frame:
+                    crop_yaw = yaw_rad.float()
+                    drawn_yaw = torch.zeros_like(drawn_yaw)
+                crops = crop_and_normalise(depth, u_px.float(), v_px.float(), self.crop_px, self.input_px,
+                                           self.depth_scale_m, self.depth_clip, self.image_reference, crop_yaw)
+                grippers = draw_grippers(drawn_yaw, torch.full_like(drawn_yaw, self.opening_m),
+                                         self.input_px, self.input_pixel_size_m, self.finger_thickness_m,
+                                         self.finger_width_m, self.line_px)
+                p = torch.softmax(self.net(crops, grippers), dim=1)[:, 1]
+        return p
+
+    def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
+        depth, top_height = self.checked_depth(depth)
+        with torch.no_grad():
+            if self.grasp_frame:
+                za = self.depth_conv3_grasp_frame(depth)  # [Y * P]: one gripper half serves every yaw
+            elif self.whole_image:
+                za = self.depth_conv3_whole_image(depth)
+            else:
+                crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px,
+                                           self.depth_scale_m, self.depth_clip, self.image_reference)
+                za = self.net.conv3_depth(self.net.depth_branch(crops))  # [P, C, S, S], once per position
+            zb = self.gripper_conv3[:1] if self.grasp_frame else self.gripper_conv3
+            p = torch.softmax(self.net.pair_logits(za, zb), dim=1)[:, 1]  # yaw-major, as grasps
+        positions = self.u_px.shape[0]
+        scores = p.reshape(self.yaws, self.rows, self.cols)
+        grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
+                              self.yaw_rad.repeat_interleave(positions), p], dim=1)
+        best = grasps[int(torch.argmax(p))]
+        status = 0
+        if self.floor_known and float(top_height) < self.empty_height_m:
+            status = 1
+        elif float(best[3]) < min_p:
+            status = 2
+        return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
+                "top_height_m": top_height}
+
+    def depth_conv3_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
+        """Conv 3's depth half [Y * P, C, S, S] (yaw-major) of every candidate's grasp-frame crop,
+        one yaw's positions at a time (which bounds the memory of the turned crops)."""
+        halves: List[torch.Tensor] = []
+        for k in range(self.yaws):
+            yaw = self.yaw_rad[k].repeat(self.u_px.shape[0])
+            crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px, self.depth_scale_m,
+                                       self.depth_clip, self.image_reference, yaw)
+            halves.append(self.net.conv3_depth(self.net.depth_branch(crops)))
+        return torch.cat(halves)
+
+    def depth_conv3_whole_image(self, depth: torch.Tensor) -> torch.Tensor:
+        """Conv 3's depth half [P, C, S, S] of every position's crop, from one run of the depth
+        branch over a canvas holding all crops (the normalised image, ``depth_clip`` around it)."""
+        top0, left0 = int(self.crop_top_px.min()), int(self.crop_left_px.min())
+        canvas_h = int(self.crop_top_px.max()) - top0 + self.crop_px
+        canvas_w = int(self.crop_left_px.max()) - left0 + self.crop_px
+        image = heights(depth, self.depth_scale_m, self.depth_clip)
+        canvas = torch.full([canvas_h, canvas_w], self.depth_clip, dtype=image.dtype, device=image.device)
+        r0, c0 = max(0, -top0), max(0, -left0)  # the image's part inside the canvas, in canvas pixels
+        r1, c1 = min(canvas_h, self.height_px - top0), min(canvas_w, self.width_px - left0)
+        if r1 > r0 and c1 > c0:
+            canvas[r0:r1, c0:c1] = image[r0 + top0:r1 + top0, c0 + left0:c1 + left0]
+        x = canvas[None, None]
+        if self.resize > 1:  # area resizing of every crop, as one average pooling of the canvas
+            x = F.avg_pool2d(x, self.resize)
+        za = self.net.conv3_depth(self.net.depth_branch(x))[0]  # [C, Hz, Wz]
+        side = self.gripper_conv3.shape[-1]
+        offsets = torch.arange(side, device=za.device)
+        rows = torch.div(self.crop_top_px - top0, self.lattice_px, rounding_mode="floor")[:, None] + offsets[None]
+        cols = torch.div(self.crop_left_px - left0, self.lattice_px, rounding_mode="floor")[:, None] + offsets[None]
+        return za[:, rows[:, :, None], cols[:, None, :]].permute(1, 0, 2, 3)
+
+
+def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
+                  depth_range_m: tuple[float, float] = (0.3, 0.7),
+                  empty_height_m: float = 0.005) -> tuple[PlannerModule, dict]:
+    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint.
+
+    The gripper image is drawn at the opening the training trials used, with the trained gripper's
+    fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata).
+    """
+    path = Path(checkpoint)
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise WarpickError(f"{path}: file not found") from None
+    except Exception as exc:
+        raise WarpickError(f"{path}: not a checkpoint torch can read ({type(exc).__name__})") from None
+    if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
+        raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
+    gripper = saved.get("warpick_gripper")
+    if not isinstance(gripper, dict) or "opening_m" not in gripper:
+        raise WarpickError(f"{path}: the checkpoint records no gripper (trained before grippers were recorded); "
+                           "train it again")
+    opening_m = float(gripper["opening_m"])
+    net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
+    features = FeatureConfig.from_dict(saved["warpick_features"])
+    net = GraspCNN(net_config)
+    recorded = saved.get("warpick_weights_sha256")
+    if recorded is not None and weights_sha256(checkpoint_weights(saved["state_dict"])) != recorded:
+        raise WarpickError(f"{path}: the checkpoint's weights do not match the hash it recorded when saved: "
+                           "the file is corrupted")
+    state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
+    net.load_state_dict(state)
+    if not empty_height_m > 0:
+        raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
+    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m)
+    metadata = {
+        "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
+        "pixel_size_m": features.pixel_size_m, "camera": planner_camera(image_hw, features.pixel_size_m),
+        "floor_depth_m": features.floor_depth_m, "empty_height_m": empty_height_m, "despeckle": features.despeckle,
+        "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
+        "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
+        "depth_range_m": list(depth_range_m), "descent": descent_rule(), "reprojection": reprojection_rule(),
+        "scoring": "grasp_frame" if planner.grasp_frame else "whole_image" if planner.whole_image else "per_position",
+        "lattice_px": planner.lattice_px,
+        "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
+                    "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
+                    "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},
+        "checkpoint": path.name,
+        "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,
+    }
+    metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
+    return planner, metadata
+
+
+def descent_rule() -> dict:
+    """The simulator's finger-tip target rule (:func:`warpick.pick.plan_descent`), for the metadata:
+    ``z = max(h - grasp_depth_m, min_tip_height_m)``, ``h`` the highest surface within
+    ``centre_radius_m`` of the grasp centre [m]."""
+    from .pick import TrialConfig
+
+    rule = TrialConfig()
+    return {"centre_radius_m": rule.centre_radius_m, "grasp_depth_m": rule.grasp_depth_m,
+            "min_tip_height_m": rule.min_tip_height_m}
+
+
+def reprojection_rule() -> dict:
+    """How a pinhole image becomes the planner's map (:func:`warpick.sensor.reproject`), for ports of
+    it (the C++ example): the depth-step rule of its surface and the hole filling."""
+    from .sensor import MAX_EDGE_PX, MIN_STEP_M
+
+    return {"max_edge_px": MAX_EDGE_PX, "min_step_m": MIN_STEP_M, "holes": "nearest seen cell (Euclidean)"}
+
+
+def planner_camera(image_hw: tuple[int, int], pixel_size_m: float) -> dict:
+    """The camera a planner reads, machine-readably: an orthographic top-down view, its size and
+    pixel size, and the world directions of the image axes (``u`` columns, ``v`` rows) and of the view."""
+    return {"kind": "orthographic", "height_px": int(image_hw[0]), "width_px": int(image_hw[1]),
+            "pixel_size_m": pixel_size_m, "u_axis_world": [1.0, 0.0, 0.0], "v_axis_world": [0.0, -1.0, 0.0],
+            "view_axis_world": [0.0, 0.0, -1.0]}
+
+
+def export_planner(checkpoint: str | Path, out: str | Path, **kwargs) -> dict:
+    """Script the planner of a checkpoint and save it as a TorchScript file with its metadata."""
+    planner, metadata = build_planner(checkpoint, **kwargs)
+    scripted = torch.jit.script(planner)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.jit.save(scripted, str(out), _extra_files={METADATA_FILE: json.dumps(metadata, indent=1, default=str)})
+    return metadata
