@@ -120,8 +120,8 @@ import signal, sys, time, numpy as np
 # As in a terminal: a shell that starts this in the background may have set SIGINT to be ignored.
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from warpick.log import ShardWriter
-from warpick.simulate import _stop_on_signals
-with _stop_on_signals(), ShardWriter(sys.argv[1], metadata={}) as w:
+from warpick._runs import stop_on_signals
+with stop_on_signals(), ShardWriter(sys.argv[1], metadata={}) as w:
     w.write_pile("p", np.zeros((4, 4), np.float32), {"camera": {}, "tray": {}, "parts": []}, time_ns=0)
     try:
         for k in range(10**9):

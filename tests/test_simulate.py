@@ -139,7 +139,7 @@ def test_an_overflowing_bin_stops_before_any_work(tmp_path, capsys):
 
 
 def test_overwrite_removes_every_shard_of_the_old_run_and_a_second_run_is_refused(tmp_path, parts):
-    from warpick.simulate import _run_lock
+    from warpick._runs import run_lock
 
     out = tmp_path / "run.mcap"
     for name in ("run-w0.mcap", "run-w1.mcap", "run-w1.mcap.partial", "run-w1-notes.mcap", "other.mcap"):
@@ -150,7 +150,7 @@ def test_overwrite_removes_every_shard_of_the_old_run_and_a_second_run_is_refuse
         (tmp_path / name).unlink()
     with pytest.raises(warpick.WarpickError, match="run-w1.mcap.partial: left by a run that did not finish"):
         simulate(parts, out, TINY, progress=False)
-    with _run_lock(out):  # another run holds the lock: refused before anything is touched
+    with run_lock(out):  # another run holds the lock: refused before anything is touched
         with pytest.raises(warpick.WarpickError, match="run.mcap.lock: another warpick run is writing these shards"):
             simulate(parts, out, TINY, progress=False, overwrite=True)
     assert (tmp_path / "run-w1.mcap.partial").read_bytes() == b"old"

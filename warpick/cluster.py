@@ -34,7 +34,8 @@ import numpy as np
 
 from .errors import WarpickError
 from .mesh import Part
-from .simulate import SimulateConfig, SimulateReport, _progress_bar
+from ._runs import progress_bar
+from .simulate import SimulateConfig, SimulateReport
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "warpick.manifest"
@@ -157,7 +158,7 @@ def simulate_on_ray(
     pending = {task.remote(parts_ref, str(path), first, end, config, queue, k in fail_once): k
                for k, first, end, path in todo}
     total = sum(end - first for _, first, end, _ in todo) * config.trials_per_pile
-    bar = _progress_bar(total, progress, desc="simulate (ray)")
+    bar = progress_bar(total, progress, desc="simulate (ray)")
     start = time.perf_counter()
     try:
         while pending:
@@ -218,9 +219,9 @@ def _warm_up(parts, config: SimulateConfig) -> bool:
 
 
 def _drain(queue, bar) -> None:
-    from .simulate import _tick
+    from ._runs import tick
 
     while not queue.empty():
         success = queue.get()
         if bar is not None:
-            _tick(bar, success)
+            tick(bar, success)

@@ -118,7 +118,7 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
     more trays (``config.piles``) add to the ones already run.
     """
     from .camera import OrthoCamera
-    from .simulate import _progress_bar
+    from ._runs import progress_bar
 
     if config.piles < 1 or config.part_count < 1 or config.budget < 1 or config.trays_per_run < 1:
         raise WarpickError("piles, part count, attempts and trays per run must all be >= 1")
@@ -145,7 +145,7 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
             found = task_store.load(policies[k], trays)
             if found is not None:
                 done[i] = found
-    bar = _progress_bar(len(policies) * config.piles * config.budget, progress, desc="closed loop", unit="pick")
+    bar = progress_bar(len(policies) * config.piles * config.budget, progress, desc="closed loop", unit="pick")
     if bar is not None and done:
         bar.update(sum(len(tasks[i][1]) * config.budget for i in done))
     todo = [i for i in range(len(tasks)) if i not in done]

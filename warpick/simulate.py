@@ -5,9 +5,9 @@ Each worker owns one shard and one :class:`~warpick.scene.Scene` of ``worlds`` w
 pile (one per world, in lockstep); when a pile's last trial ends, its depth, info and trials are
 logged together (one chunk: :mod:`warpick.log`).
 
-Stopping: the first SIGTERM or SIGINT finishes the shards (the piles in progress keep the trials
-they finished) and passes the signal on to every worker process; later signals are ignored until
-the files are finished.
+Stopping (:mod:`warpick._runs`): the first SIGTERM or SIGINT finishes the shards (the piles in
+progress keep the trials they finished) and passes the signal on to every worker process; later
+signals are ignored until the files are finished.
 
 Pile ``i`` of a run always gets the seed ``SeedSequence([seed, i])`` and its trials their own
 stream, so the same seed and config give the same trial records on the CPU.
@@ -30,6 +30,7 @@ from .errors import WarpickError
 from .log import PARTIAL_SUFFIX, partial_path
 from .mesh import Part
 from .pick import TrialConfig, TrialResult
+from ._runs import Progress, deferred_signals, progress_bar, run_lock, stop_on_signals, tick
 from .gripper import Gripper
 from .piles import PileConfig
 from .scene import SolverConfig
@@ -188,7 +189,7 @@ def simulate(
                max_boxes=config.max_boxes, tray=config.tray, config=config.pile, seed=pile_seed(config.seed, 0))
     paths = shard_paths(out, config.workers)
     piles = np.array_split(np.arange(config.piles), config.workers)
-    with _run_lock(Path(out)):
+    with run_lock(Path(out)):
         old = run_shards(out)
         if old and not overwrite:
             if old[0].name.endswith(PARTIAL_SUFFIX):
@@ -200,8 +201,8 @@ def simulate(
             path.unlink(missing_ok=True)
         start = time.perf_counter()
         report = SimulateReport(paths)
-        bar = _progress_bar(config.piles * config.trials_per_pile, progress)
-        with _stop_on_signals():
+        bar = progress_bar(config.piles * config.trials_per_pile, progress)
+        with stop_on_signals():
             if config.workers == 1:
                 report.merge(_worker(list(parts), paths[0], piles[0].tolist(), config, bar, device))
             else:
@@ -226,31 +227,6 @@ def run_shards(out: str | Path) -> list[Path]:
         return []
     return sorted(p for p in folder.iterdir()
                   if pattern.fullmatch(p.name[: -len(PARTIAL_SUFFIX)] if p.name.endswith(PARTIAL_SUFFIX) else p.name))
-
-
-class _run_lock:
-    """Holds ``OUT.lock`` for a run, so a second run with the same ``--out`` is refused before it
-    touches anything (the lock dies with the process; the file is removed at the end)."""
-
-    def __init__(self, out: Path):
-        self.path = out.with_name(out.name + ".lock")
-
-    def __enter__(self):
-        import os
-
-        from .log import lock_file
-
-        self.fd = lock_file(self.path, busy="another warpick run is writing these shards now (it holds this "
-                            "lock); wait for it to finish or choose another --out")
-        os.write(self.fd, f"{os.getpid()}\n".encode())
-        return self
-
-    def __exit__(self, *exc):
-        import os
-
-        self.path.unlink(missing_ok=True)  # while held: a run that opens it now fails or relocks a new file
-        os.close(self.fd)
-        return False
 
 
 def _warn_ungraspable(parts: Sequence[Part], gripper) -> None:
@@ -287,7 +263,7 @@ def _run_workers(parts, paths, piles, config, bar, device=None) -> SimulateRepor
             for proc in procs:
                 if proc.is_alive():
                     os.kill(proc.pid, signal.SIGTERM)
-            _collect(procs, queue, bar, results)  # further signals are ignored (_stop_on_signals)
+            _collect(procs, queue, bar, results)  # further signals are ignored (stop_on_signals)
     finally:
         for proc in procs:
             proc.join()
@@ -319,7 +295,7 @@ def _collect(procs, queue, bar, results: dict) -> None:
                                                         "before it answered; its shard stays .partial"))
             continue
         if kind == "trial":
-            _tick(bar, value)
+            tick(bar, value)
         else:
             results[k] = (kind, value)
 
@@ -327,7 +303,7 @@ def _collect(procs, queue, bar, results: dict) -> None:
 def _worker_entry(parts, path, pile_indices, config, queue, device=None, k: int = 0) -> None:
     """A worker process: its shard's report (or error) goes back through ``queue`` as ``(kind, k, value)``."""
     try:
-        with _stop_on_signals():
+        with stop_on_signals():
             report = _worker(parts, path, pile_indices, config, _QueueSink(queue), device)
         queue.put(("done", k, report))
     except KeyboardInterrupt:  # stopped before the shard was opened
@@ -351,39 +327,6 @@ class _QueueSink:
         self.queue.put(("trial", -1, success))
 
 
-def _tick(bar, success: bool) -> None:
-    if bar is None:
-        return
-    bar.n_success = getattr(bar, "n_success", 0) + int(success)
-    bar.update(1)
-    rate = bar.format_dict.get("rate") or 0.0
-    bar.set_postfix_str(f"success {bar.n_success / bar.n:.0%}, {rate:.2f} trials/s", refresh=False)
-
-
-def _progress_bar(total: int, enabled: bool, *, desc: str = "simulate", unit: str = "trial"):
-    """A tqdm bar of ``total`` units, or None when progress is off (also used by cluster and evaluate)."""
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit=unit, desc=desc, dynamic_ncols=True)
-
-
-class _Progress:
-    """Sends each finished trial to a progress bar (in this process) or a queue (from a worker)."""
-
-    def __init__(self, sink):
-        self.sink = sink
-
-    def __call__(self, success: bool) -> None:
-        if self.sink is None:
-            return
-        if hasattr(self.sink, "put"):
-            self.sink.put(success)
-        else:
-            _tick(self.sink, success)
-
-
 def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> SimulateReport:
     from . import __version__
     from .log import ShardWriter
@@ -394,7 +337,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
 
     config = config.for_parts(parts)
     report = SimulateReport([Path(path)])
-    progress = _Progress(sink)
+    progress = Progress(sink)
     if not pile_indices:
         return report
     worlds = min(config.worlds, len(pile_indices))
@@ -432,7 +375,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
 
     def write(w: int) -> None:
         tick = time.perf_counter()
-        with _deferred_signals():
+        with deferred_signals():
             rec = unwritten[w]
             writer.write_pile(rec["pile_id"], rec["depth"], rec["info"], trials=rec["trials"], time_ns=t0)
             del unwritten[w]
@@ -460,7 +403,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     if not pile.ok:
                         report.discarded[pile.reason] = report.discarded.get(pile.reason, 0) + 1
                         tick = time.perf_counter()
-                        with _deferred_signals():
+                        with deferred_signals():
                             writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config), time_ns=t0)
                         report.timings_s["write"] += time.perf_counter() - tick
                         points.append(np.zeros((1, 1, 3)))
@@ -600,62 +543,3 @@ def _versions() -> dict:
     return {name: version(name) for name in ("warp-lang", "newton", "coacd", "trimesh", "numpy", "mcap")}
 
 
-class _stop_on_signals:
-    """Within the block the first SIGTERM or SIGINT raises KeyboardInterrupt, so files get finished;
-    later ones are ignored, so that finishing is not cut short. Inside :func:`_deferred_signals`
-    (a write) the signal waits until the write is done. A SIGINT that the process was started
-    ignoring stays ignored."""
-
-    active: _stop_on_signals | None = None
-
-    def __init__(self):
-        self.raised = self.pending = False
-        self.deferring = 0
-
-    def _handler(self, signum, frame):
-        if self.raised:
-            return
-        if self.deferring:
-            self.pending = True
-            return
-        self.raised = True
-        raise KeyboardInterrupt
-
-    def __enter__(self):
-        self._old = {}
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            try:
-                if sig == signal.SIGINT and signal.getsignal(sig) is not signal.default_int_handler:
-                    continue
-                self._old[sig] = signal.signal(sig, self._handler)
-            except ValueError:  # not the main thread
-                pass
-        self._outer, _stop_on_signals.active = _stop_on_signals.active, self
-        return self
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        _stop_on_signals.active = self._outer
-        return False
-
-
-class _deferred_signals:
-    """A block that a stop signal must not cut in half (a pile's records); the signal acts after it."""
-
-    def __enter__(self):
-        self.stop = _stop_on_signals.active
-        if self.stop is not None:
-            self.stop.deferring += 1
-        return self
-
-    def __exit__(self, exc_type, *exc):
-        stop = self.stop
-        if stop is None:
-            return False
-        stop.deferring -= 1
-        if exc_type is None and stop.pending and not stop.deferring and not stop.raised:
-            stop.pending = False
-            stop.raised = True
-            raise KeyboardInterrupt
-        return False
