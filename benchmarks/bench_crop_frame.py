@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -38,23 +37,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
-
-
-def auc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Area under the ROC curve (the Mann-Whitney statistic, ties counted half)."""
-    pos, neg = scores[labels == 1], scores[labels == 0]
-    greater = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
-    return float(greater / (len(pos) * len(neg)))
-
-
-def sign_test_p(wins: int, losses: int) -> float:
-    """Exact two-sided binomial (sign) test of ``wins`` against ``losses`` at p = 1/2."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    k = min(wins, losses)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
-    return min(1.0, 2 * tail)
 
 
 def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str, epochs: int, seed: int,
@@ -68,6 +50,7 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
     from torch.utils.data import DataLoader
 
     from warpick.data import GraspDataset, balance, gripper_record
+    from warpick.evaluate import roc_auc
     from warpick.features import FeatureConfig
     from warpick.train import GraspModule, training_config
 
@@ -106,7 +89,7 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
         p = torch.cat(p).numpy().reshape(len(test), augment)
         scores[test], averaged[test] = p[:, 0], p.mean(axis=1)
         print(f"{frame}: fold {k + 1}/{len(folds)} trained on {len(train)} trials in {time.perf_counter() - tick:.0f} s, "
-              f"AUC {auc(scores[test], table.label[test]):.3f} on its {len(test)}", flush=True)
+              f"AUC {roc_auc(scores[test], table.label[test]):.3f} on its {len(test)}", flush=True)
     return scores, averaged
 
 
@@ -141,7 +124,7 @@ def main() -> None:
 
     from warpick.data import load_trials
     from warpick.errors import WarpickError
-    from warpick.evaluate import wilson_interval
+    from warpick.evaluate import roc_auc, sign_test_p, wilson_interval
     from warpick.log import expand_paths
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))
@@ -179,7 +162,7 @@ def main() -> None:
             picks[name], all_scores[name] = picked, scores
             s, y = scores[in_folds], labels[in_folds]
             balanced = float(np.mean([((s > 0.5) == (y == 1))[y == c].mean() for c in (0, 1)]))
-            figures[name] = {"auc": round(auc(s, y), 3), "balanced_accuracy": round(balanced, 3),
+            figures[name] = {"auc": round(roc_auc(s, y), 3), "balanced_accuracy": round(balanced, 3),
                              "top_pick": {"successes": int(picked.sum()), "ci95": list(wilson_interval(int(picked.sum()), len(picked)))}}
     pairs = [(f"{f}+symmetries", f) for f in args.frames]
     if {"image", "grasp"} <= set(args.frames):

@@ -11,7 +11,9 @@ label. Per pile this compares the grasp each rule would pick among those logged 
 - ``any``: the share of piles where some aimed trial succeeded (what a perfect ranker reaches);
 - ``mean``: the aimed trials' success (a random choice among them).
 
-Each share is over piles, with its 95 % Wilson interval. Usage::
+Each share is over piles, with its 95 % Wilson interval. Also: the planner's AUC over every
+proposal it scored (how well it orders successes above failures), and its pick against the
+index's paired by pile (an exact sign test on the piles where only one succeeds). Usage::
 
     python benchmarks/bench_top_pick.py planner.pt 'test-w*.mcap' [--source graspability] [--top 16]
 
@@ -35,12 +37,13 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=16, help="the first N aimed trials of a pile are its proposals (16)")
     args = parser.parse_args()
 
-    from warpick.evaluate import wilson_interval
+    from warpick.evaluate import roc_auc, sign_test_p, wilson_interval
     from warpick.log import read_shards
     from warpick.planner import Planner
 
     planner = Planner.load(args.planner)
     picks = defaultdict(list)
+    scored, scored_labels = [], []
     for shard in read_shards(args.shards):
         by_pile = defaultdict(list)
         for trial in shard.trials:
@@ -54,6 +57,8 @@ def main() -> None:
             labels = np.array([bool(t["success"]) for t in trials])
             p = planner.score(pile["depth"], [t["u_px"] for t in trials], [t["v_px"] for t in trials],
                               [t["yaw_rad"] for t in trials])
+            scored += list(p)
+            scored_labels += list(labels)
             picks["graspability"].append(labels[0])
             picks["planner"].append(labels[int(np.argmax(p))])
             picks["any"].append(labels.any())
@@ -66,10 +71,17 @@ def main() -> None:
         k = int(np.sum(picks[name]))
         figures[name] = {"successes": k, "piles": piles, "share": k / piles, "ci95": list(wilson_interval(k, piles))}
     figures["mean"] = {"share": float(np.mean(picks["mean"]))}
+    figures["auc"] = {"value": round(roc_auc(scored, scored_labels), 3), "trials": len(scored),
+                      "successes": int(np.sum(scored_labels))}
+    mine, index = np.array(picks["planner"]), np.array(picks["graspability"])
+    wins, losses = int((mine & ~index).sum()), int((~mine & index).sum())
+    figures["paired"] = {"only_planner": wins, "only_graspability": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
     for name in ("graspability", "planner", "any"):
         f = figures[name]
         print(f"{name:13s} {f['successes']:4d} / {piles} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")
     print(f"{'mean':13s} {figures['mean']['share']:.3f} (a random choice among the proposals)")
+    print(f"AUC {figures['auc']['value']:.3f} over {len(scored)} proposals; paired: {wins} piles only the planner's "
+          f"pick succeeds, {losses} only the index's (sign test p = {figures['paired']['sign_test_p']})")
     print(json.dumps(figures))
 
 

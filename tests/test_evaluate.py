@@ -16,7 +16,7 @@ import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera, heights_from_depth
 from warpick.cli import main
-from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
+from warpick.evaluate import ClosedLoopConfig, closed_loop, roc_auc, sign_test_p, wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.gripper import Gripper
 from warpick.pick import TrialConfig
@@ -86,6 +86,32 @@ def test_wilson_interval_matches_its_definition(successes, trials):
     accepted = p[np.abs(successes / trials - p) <= 1.96 * np.sqrt(p * (1 - p) / trials)]
     lo, hi = wilson_interval(successes, trials)
     assert lo == pytest.approx(accepted.min(), abs=2e-5) and hi == pytest.approx(accepted.max(), abs=2e-5)
+
+
+
+def test_roc_auc_is_torchmetrics_auroc_and_counts_ties_half():
+    from torchmetrics.functional.classification import binary_auroc
+
+    rng = np.random.default_rng(3)
+    labels = rng.random(300) < 0.4
+    scores = np.round(rng.random(300) * 0.5 + 0.3 * labels, 2)  # rounded: many ties
+    reference = float(binary_auroc(torch.tensor(scores), torch.tensor(labels.astype(int)), thresholds=None))
+    assert roc_auc(scores, labels) == pytest.approx(reference, abs=1e-6)
+    assert roc_auc([0.5, 0.5], [1, 0]) == 0.5 and roc_auc([0.9, 0.1], [1, 0]) == 1.0
+    assert math.isnan(roc_auc([0.3, 0.4], [1, 1]))
+
+
+@pytest.mark.parametrize("wins, losses", [(0, 0), (3, 0), (7, 5), (28, 12), (2, 9)])
+def test_sign_test_p_is_the_share_of_sign_patterns_at_least_as_lopsided(wins, losses):
+    """Every one of the 2^n patterns of n fair coin flips, counted when its smaller side is <= the observed one."""
+    import itertools
+
+    n = wins + losses
+    if n > 16:  # enumerate the counts instead of the patterns
+        extreme = sum(math.comb(n, k) for k in range(n + 1) if min(k, n - k) <= min(wins, losses)) / 2**n
+    else:
+        extreme = np.mean([min(sum(f), n - sum(f)) <= min(wins, losses) for f in itertools.product((0, 1), repeat=n)]) if n else 1.0
+    assert sign_test_p(wins, losses) == pytest.approx(min(1.0, extreme), abs=1e-12)
 
 
 class _MissEveryTime:

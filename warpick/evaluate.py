@@ -515,6 +515,28 @@ def wilson_interval(successes: int, trials: int, *, z: float = 1.96) -> tuple[fl
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def roc_auc(scores, labels) -> float:
+    """Area under the ROC curve of ``scores`` for binary ``labels``: the share of (success, failure)
+    pairs the scores order correctly, ties counted half (the Mann-Whitney statistic); NaN without
+    both classes."""
+    scores, labels = np.asarray(scores, dtype=float), np.asarray(labels).astype(bool)
+    pos, neg = scores[labels], scores[~labels]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    greater = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided sign test of paired outcomes: ``wins`` pairs where only the first succeeds
+    against ``losses`` where only the second does, at p = 1/2 (1 when there are none)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
 def _share(successes: int, trials: int) -> dict:
     lo, hi = wilson_interval(successes, trials)
     return {"value": round(successes / trials, 3) if trials else 0.0, "ci95": [round(lo, 3), round(hi, 3)],
