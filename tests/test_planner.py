@@ -112,6 +112,42 @@ def test_scoring_the_callers_own_candidates_equals_the_naive_cnn(tmp_path, featu
         planner.score(depth[:50], u, v, yaw)
 
 
+def test_symmetry_averaged_scores_are_the_naive_cnn_averaged_over_the_training_symmetries(tmp_path):
+    """``warpick export --symmetries 4``: grid and ``score`` answers = the mean p of each candidate's
+    crop and gripper image under the 4 grasp-frame symmetries, as the training data set makes them."""
+    from warpick.features import augment_images, rotate_yaw
+
+    features = FeatureConfig(crop_px=112, input_px=56, pixel_size_m=0.001, frame="grasp")
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, features, opening_m=0.03)
+    assert main(["export", str(path), "--out", str(tmp_path / "p.pt"), "--height-px", "96", "--width-px", "96",
+                 "--symmetries", "4"]) == 0
+    planner = Planner.load(tmp_path / "p.pt")
+    assert planner.metadata["symmetries"] == [[0, False], [2, False], [0, True], [2, True]]
+    eager, _ = build_planner(path, image_hw=(96, 96))
+    depth = _depth(5, size=96)
+
+    def naive(u, v, yaw):
+        u, v, yaw = (torch.tensor(np.asarray(x), dtype=torch.float32) for x in (u, v, yaw))
+        crops = depth_crops(depth, u, v, features, yaw_rad=yaw)
+        ps = [torch.softmax(eager.net(augment_images(crops, k, flip),
+                                      gripper_images(rotate_yaw(yaw, k, flip), torch.full_like(yaw, 0.03), features)),
+                            dim=1)[:, 1] for k, flip in features.symmetries]
+        return torch.stack(ps).mean(dim=0).detach().numpy(), ps[0].detach().numpy()
+
+    grid = planner(depth)["grasps"][::7]
+    averaged, plain = naive(grid[:, 0], grid[:, 1], grid[:, 2])
+    np.testing.assert_allclose(grid[:, 3].numpy(), averaged, atol=1e-5)
+    assert np.abs(averaged - plain).max() > 1e-4  # the average is not the identity's score
+    rng = np.random.default_rng(6)
+    u, v, yaw = rng.uniform(0, 96, 5), rng.uniform(0, 96, 5), rng.uniform(0, np.pi, 5)
+    np.testing.assert_allclose(planner.score(depth, u, v, yaw), naive(u, v, yaw)[0], atol=1e-5)
+    with pytest.raises(WarpickError, match="needs a grasp-frame network"):
+        build_planner(_save_checkpoint(tmp_path / "i.ckpt", LATTICE_NET, LATTICE_FEATURES), image_hw=(96, 96),
+                      symmetries=4)
+    with pytest.raises(WarpickError, match="1 to 4 of them"):
+        build_planner(path, image_hw=(96, 96), symmetries=5)
+
+
 def test_a_planner_ranking_the_graspability_proposals_takes_the_best_scored_distinct_one(tmp_path):
     """PlannerPolicy(proposals=N): the graspability index's N best distinct candidates (a plain greedy
     pass), each scored alone; the pick is the best scored, and a failed one is not proposed again."""

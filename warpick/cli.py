@@ -201,7 +201,8 @@ def _export(args: argparse.Namespace) -> int:
     _check_writable(args.out)
     grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)
     meta = export_planner(args.checkpoint, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
-                          depth_range_m=(args.depth_min_m, args.depth_max_m), empty_height_m=args.empty_height_m)
+                          depth_range_m=(args.depth_min_m, args.depth_max_m), empty_height_m=args.empty_height_m,
+                          symmetries=args.symmetries)
     print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
           f"depth, config {meta['config_sha256'][:12]}")
     return 0
@@ -581,6 +582,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--depth-max-m", type=float, default=0.7, help="largest valid depth [m] (0.7)")
     exp.add_argument("--empty-height-m", type=float, default=0.005,
                      help="a tray with no surface this high above the floor is empty [m] (0.005)")
+    exp.add_argument("--symmetries", type=_positive_int, default=1, metavar="N",
+                     help="grasp-frame networks: average each candidate's p over the first N (1-4) of the crop's "
+                     "training symmetries (1: none; N times the scoring cost)")
     exp.set_defaults(run=_export)
 
     pln = sub.add_parser("plan", help="plan a grasp on a depth image with an exported planner",

@@ -35,6 +35,10 @@ branch and conv-3 half are computed once, when the planner is built. The depth h
 
 Only pooling, conv 4 and the FC layers run per candidate. The result equals running every
 candidate through the CNN (tested to 1e-5).
+
+A grasp-frame planner can average each candidate's p over the crop's symmetries that training
+augmented with (``symmetries``, test-time augmentation: the crop as it is, turned by a half turn,
+flipped across and along the closing axis), at that many times the depth branch's cost.
 """
 
 from __future__ import annotations
@@ -51,7 +55,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from .errors import WarpickError
-from .features import FeatureConfig, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers, heights, surface_m
+from .features import (FeatureConfig, augment_images, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers,
+                       heights, surface_m)
 from .model import GraspCNN, NetConfig
 
 METADATA_FILE = "warpick.json"
@@ -145,13 +150,22 @@ class PlannerModule(nn.Module):
             it (or NaN) is refused.
         empty_height_m: a tray whose highest (despeckled) surface is less than this above the
             floor (``features.floor_depth_m``) is empty [m].
+        symmetries: how many of the frame's symmetries (``FeatureConfig.symmetries``, identity
+            first) each candidate's p is averaged over: the crop as it is and turned or flipped as
+            training augmented it (test-time augmentation; grasp frame only, 1 to 4; 1: none).
     """
 
     def __init__(self, net: GraspCNN, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
                  opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05,
-                 empty_height_m: float = 0.005):
+                 empty_height_m: float = 0.005, symmetries: int = 1):
         super().__init__()
         self.net = net.eval()
+        if symmetries != 1 and (features.frame != "grasp" or not 1 <= symmetries <= len(features.symmetries)):
+            raise WarpickError(f"averaging over {symmetries} symmetries needs a grasp-frame network and 1 to "
+                               f"{len(features.symmetries)} of them; this network's crops are in the {features.frame} frame")
+        # In the grasp frame these symmetries keep the closing axis: the gripper channel is the same for each.
+        self.sym_turns: List[int] = [int(k) for k, _ in features.symmetries[:symmetries]]
+        self.sym_flips: List[bool] = [bool(f) for _, f in features.symmetries[:symmetries]]
         self.height_px, self.width_px = int(image_hw[0]), int(image_hw[1])
         self.crop_px, self.input_px = features.crop_px, features.input_px
         self.depth_scale_m, self.depth_clip = features.depth_scale_m, features.depth_clip
@@ -252,22 +266,25 @@ class PlannerModule(nn.Module):
                 grippers = draw_grippers(drawn_yaw, torch.full_like(drawn_yaw, self.opening_m),
                                          self.input_px, self.input_pixel_size_m, self.finger_thickness_m,
                                          self.finger_width_m, self.line_px)
-                p = torch.softmax(self.net(crops, grippers), dim=1)[:, 1]
+                p = torch.zeros(u_px.shape[0])
+                for k, flip in zip(self.sym_turns, self.sym_flips):
+                    p = p + torch.softmax(self.net(augment_images(crops, k, flip), grippers), dim=1)[:, 1]
+                p = p / len(self.sym_turns)
         return p
 
     def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
         depth, top_height = self.checked_depth(depth)
         with torch.no_grad():
             if self.grasp_frame:
-                za = self.depth_conv3_grasp_frame(depth)  # [Y * P]: one gripper half serves every yaw
-            elif self.whole_image:
-                za = self.depth_conv3_whole_image(depth)
+                p = self.p_grasp_frame(depth)
             else:
-                crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px,
-                                           self.depth_scale_m, self.depth_clip, self.image_reference)
-                za = self.net.conv3_depth(self.net.depth_branch(crops))  # [P, C, S, S], once per position
-            zb = self.gripper_conv3[:1] if self.grasp_frame else self.gripper_conv3
-            p = torch.softmax(self.net.pair_logits(za, zb), dim=1)[:, 1]  # yaw-major, as grasps
+                if self.whole_image:
+                    za = self.depth_conv3_whole_image(depth)
+                else:
+                    crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px,
+                                               self.depth_scale_m, self.depth_clip, self.image_reference)
+                    za = self.net.conv3_depth(self.net.depth_branch(crops))  # [P, C, S, S], once per position
+                p = torch.softmax(self.net.pair_logits(za, self.gripper_conv3), dim=1)[:, 1]  # yaw-major, as grasps
         positions = self.u_px.shape[0]
         scores = p.reshape(self.yaws, self.rows, self.cols)
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
@@ -281,16 +298,22 @@ class PlannerModule(nn.Module):
         return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
                 "top_height_m": top_height}
 
-    def depth_conv3_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
-        """Conv 3's depth half [Y * P, C, S, S] (yaw-major) of every candidate's grasp-frame crop,
-        one yaw's positions at a time (which bounds the memory of the turned crops)."""
-        halves: List[torch.Tensor] = []
-        for k in range(self.yaws):
-            yaw = self.yaw_rad[k].repeat(self.u_px.shape[0])
+    def p_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
+        """p(success) [Y * P] (yaw-major) of every candidate from its grasp-frame crop, one yaw's
+        positions at a time (which bounds the memory of the turned crops), averaged over the
+        symmetries; one gripper half (drawn at yaw 0) serves every yaw and symmetry."""
+        zb = self.gripper_conv3[:1]
+        ps: List[torch.Tensor] = []
+        for y in range(self.yaws):
+            yaw = self.yaw_rad[y].repeat(self.u_px.shape[0])
             crops = crop_and_normalise(depth, self.u_px, self.v_px, self.crop_px, self.input_px, self.depth_scale_m,
                                        self.depth_clip, self.image_reference, yaw)
-            halves.append(self.net.conv3_depth(self.net.depth_branch(crops)))
-        return torch.cat(halves)
+            p = torch.zeros(crops.shape[0])
+            for k, flip in zip(self.sym_turns, self.sym_flips):
+                za = self.net.conv3_depth(self.net.depth_branch(augment_images(crops, k, flip)))
+                p = p + torch.softmax(self.net.pair_logits(za, zb), dim=1)[:, 1]
+            ps.append(p / len(self.sym_turns))
+        return torch.cat(ps)
 
     def depth_conv3_whole_image(self, depth: torch.Tensor) -> torch.Tensor:
         """Conv 3's depth half [P, C, S, S] of every position's crop, from one run of the depth
@@ -317,11 +340,12 @@ class PlannerModule(nn.Module):
 
 def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
                   depth_range_m: tuple[float, float] = (0.3, 0.7),
-                  empty_height_m: float = 0.005) -> tuple[PlannerModule, dict]:
+                  empty_height_m: float = 0.005, symmetries: int = 1) -> tuple[PlannerModule, dict]:
     """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint.
 
     The gripper image is drawn at the opening the training trials used, with the trained gripper's
-    fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata).
+    fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata). ``symmetries``:
+    each p averaged over that many of a grasp-frame network's symmetries (:class:`PlannerModule`).
     """
     path = Path(checkpoint)
     try:
@@ -348,7 +372,8 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
     net.load_state_dict(state)
     if not empty_height_m > 0:
         raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
-    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m)
+    planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m,
+                            symmetries=symmetries)
     metadata = {
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
         "pixel_size_m": features.pixel_size_m, "camera": planner_camera(image_hw, features.pixel_size_m),
@@ -358,6 +383,7 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "depth_range_m": list(depth_range_m), "descent": descent_rule(), "reprojection": reprojection_rule(),
         "scoring": "grasp_frame" if planner.grasp_frame else "whole_image" if planner.whole_image else "per_position",
         "lattice_px": planner.lattice_px,
+        "symmetries": [[k, f] for k, f in zip(planner.sym_turns, planner.sym_flips)],
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
                     "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},
