@@ -127,7 +127,7 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sources_line(trials: Counter, successes: Counter) -> str:
+def _sources_line(trials: dict, successes: dict) -> str:
     """Success by what aimed the trials (``grasp_source`` -> trials, successes)."""
     parts = [f"{name} {successes[name]}/{n} ({successes[name] / n:.0%})" for name, n in sorted(trials.items()) if n]
     return "success by grasp source: " + (", ".join(parts) or "none")

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 import lightning as L
+import numpy as np
 import torch
 import torchmetrics
 from torch import nn
