@@ -116,9 +116,9 @@ def main() -> None:
                         help="write the scored trials' out-of-fold scores, piles, order, aims and labels (.npz)")
     args = parser.parse_args()
     if args.folds < 2:
-        raise SystemExit("--folds must be >= 2")
+        parser.error("--folds must be >= 2")
     if not 0.0 < args.train_share <= 1.0:
-        raise SystemExit(f"--train-share must be in (0, 1], got {args.train_share}")
+        parser.error(f"--train-share must be in (0, 1], got {args.train_share}")
 
     import torch
 
@@ -142,7 +142,7 @@ def main() -> None:
         if len(aimed):
             proposals.append(aimed[np.argsort(table.trial_index[aimed], kind="stable")][: args.top])
     if not proposals:
-        raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
+        raise WarpickError(f"no trials aimed by {args.source!r} in {args.shards}")
     in_folds = np.isin(table.pile, piles)
     labels = table.label
     figures = {"shards": args.shards, "trials": int(in_folds.sum()), "successes": int(labels[in_folds].sum()), "piles": int(len(piles)),

@@ -65,8 +65,9 @@ def main() -> None:
                         help="also write every trial's runs: pile id, trial index, logged label, labels run again")
     args = parser.parse_args()
     if args.repeats < 0 or args.repeats % 2:
-        raise SystemExit(f"--repeats must be even and >= 0 (0: the exact runs only), got {args.repeats}")
+        parser.error(f"--repeats must be even and >= 0 (0: the exact runs only), got {args.repeats}")
 
+    from warpick.errors import WarpickError
     from warpick.evaluate import wilson_interval
     from warpick.log import read_shards
     from warpick.mesh import load_part
@@ -80,7 +81,7 @@ def main() -> None:
             if t.get("grasp_source") == args.source and len(keys) < args.piles:
                 keys.add(t["pile_id"])
     if meta is None:
-        raise SystemExit(f"no shards in {args.shards}")
+        raise WarpickError(f"no shards in {args.shards}")
     config = json.loads(meta["config"])  # a shard's metadata values are JSON text
     parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"])
              for p in json.loads(meta["parts"])]
@@ -101,7 +102,7 @@ def main() -> None:
     k = 1 + args.repeats
     trials = [(runs[i][0], np.array([ok for _, ok in runs[i : i + k]])) for i in range(0, len(runs), k)]
     if not trials:
-        raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
+        raise WarpickError(f"no trials aimed by {args.source!r} in {args.shards}")
     n = len(trials)
     logged = np.array([bool(t["success"]) for t, _ in trials])
     again = np.array([bool(r[0]) for _, r in trials])

@@ -37,6 +37,7 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=16, help="the first N aimed trials of a pile are its proposals (16)")
     args = parser.parse_args()
 
+    from warpick.errors import WarpickError
     from warpick.evaluate import roc_auc, sign_test_p, wilson_interval
     from warpick.log import read_shards
     from warpick.planner import Planner
@@ -65,7 +66,7 @@ def main() -> None:
             picks["mean"].append(labels.mean())
     piles = len(picks["any"])
     if piles == 0:
-        raise SystemExit(f"no trials aimed by {args.source!r} in {args.shards}")
+        raise WarpickError(f"no trials aimed by {args.source!r} in {args.shards}")
     figures = {"planner": args.planner, "piles": piles, "proposals_per_pile": args.top, "source": args.source}
     for name in ("graspability", "planner", "any"):
         k = int(np.sum(picks[name]))
