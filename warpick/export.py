@@ -160,9 +160,11 @@ class PlannerModule(nn.Module):
                  empty_height_m: float = 0.005, symmetries: int = 1):
         super().__init__()
         self.net = net.eval()
-        if symmetries != 1 and (features.frame != "grasp" or not 1 <= symmetries <= len(features.symmetries)):
-            raise WarpickError(f"averaging over {symmetries} symmetries needs a grasp-frame network and 1 to "
-                               f"{len(features.symmetries)} of them; this network's crops are in the {features.frame} frame")
+        if symmetries != 1 and features.frame != "grasp":
+            raise WarpickError(f"averaging over {symmetries} symmetries needs a grasp-frame network; this network's "
+                               f"crops are in the {features.frame} frame")
+        if not 1 <= symmetries <= len(features.symmetries):
+            raise WarpickError(f"symmetries must be 1 to {len(features.symmetries)} of them, got {symmetries}")
         # In the grasp frame these symmetries keep the closing axis: the gripper channel is the same for each.
         self.sym_turns: List[int] = [int(k) for k, _ in features.symmetries[:symmetries]]
         self.sym_flips: List[bool] = [bool(f) for _, f in features.symmetries[:symmetries]]
