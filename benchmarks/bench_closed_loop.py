@@ -11,8 +11,11 @@ or after ``--attempts`` picks (``warpick evaluate``). Finished tasks are kept in
 arguments, goes on from what it finished; a planner added later faces the same trays without
 the baselines being run again; more trays add to those already run. A change of warpick's code
 runs everything again. Prints the evaluation's table, then, last, one JSON line: per policy,
-successes per attempt, first-attempt success and clearance with their 95 % Wilson intervals,
-attempts, failures by kind, decision time, and the core-seconds it took.
+successes per attempt, first-attempt success and clearance with their 95 % Wilson intervals
+(and, for the two that pool a tray's attempts or parts, the interval with whole trays
+resampled), attempts, failures by kind, decision time, and the core-seconds it took; and every
+two policies compared paired by tray (``paired``: the difference in successes per attempt with
+its paired bootstrap interval, and sign tests on parts picked and on first attempts).
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ def main() -> None:
                             "settle_retries": m["settle_retries"], "decision_s_per_attempt": m["decision_s_per_attempt"],
                             "core_s": m["wall_s"]}
                      for name, m in metrics["policies"].items()},
+        "paired": metrics["paired"],
     }
     print(json.dumps(figures))
 

@@ -16,7 +16,7 @@ import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera, heights_from_depth
 from warpick.cli import main
-from warpick.evaluate import ClosedLoopConfig, closed_loop, roc_auc, sign_test_p, wilson_interval
+from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.gripper import Gripper
 from warpick.pick import TrialConfig
@@ -50,7 +50,9 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     else:
         assert tray["ended"] in ("budget", "failures") and len(tray["kinds"]) == 3
     assert m["intervals"]["successes_per_attempt"]["n"] == m["attempts"]
-    assert "95 % Wilson" in printed and "trays ended" in printed
+    assert "95 % Wilson" in printed and "trays ended" in printed and "with trays resampled" in printed
+    lo, hi = m["intervals"]["successes_per_attempt"]["ci95_trays"]
+    assert 0.0 <= lo <= m["successes_per_attempt"] <= hi <= 1.0
     first = np.load(depth)
     assert first.shape == (500, 500) and np.isfinite(first).all()
 
@@ -79,41 +81,6 @@ def test_the_stores_code_digest_ignores_docstrings_comments_and_layout_not_code(
     assert code_digest('class A:\n    """Only a docstring."""\n') == code_digest("class A:\n    pass\n")
 
 
-@pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (10, 10), (57, 70), (450, 500)])
-def test_wilson_interval_matches_its_definition(successes, trials):
-    """The interval is every p whose score test accepts the observed share: |p_hat - p| <= z sqrt(p(1-p)/n)."""
-    p = np.linspace(0.0, 1.0, 200_001)
-    accepted = p[np.abs(successes / trials - p) <= 1.96 * np.sqrt(p * (1 - p) / trials)]
-    lo, hi = wilson_interval(successes, trials)
-    assert lo == pytest.approx(accepted.min(), abs=2e-5) and hi == pytest.approx(accepted.max(), abs=2e-5)
-
-
-
-def test_roc_auc_is_torchmetrics_auroc_and_counts_ties_half():
-    from torchmetrics.functional.classification import binary_auroc
-
-    rng = np.random.default_rng(3)
-    labels = rng.random(300) < 0.4
-    scores = np.round(rng.random(300) * 0.5 + 0.3 * labels, 2)  # rounded: many ties
-    reference = float(binary_auroc(torch.tensor(scores), torch.tensor(labels.astype(int)), thresholds=None))
-    assert roc_auc(scores, labels) == pytest.approx(reference, abs=1e-6)
-    assert roc_auc([0.5, 0.5], [1, 0]) == 0.5 and roc_auc([0.9, 0.1], [1, 0]) == 1.0
-    assert math.isnan(roc_auc([0.3, 0.4], [1, 1]))
-
-
-@pytest.mark.parametrize("wins, losses", [(0, 0), (3, 0), (7, 5), (28, 12), (2, 9)])
-def test_sign_test_p_is_the_share_of_sign_patterns_at_least_as_lopsided(wins, losses):
-    """Every one of the 2^n patterns of n fair coin flips, counted when its smaller side is <= the observed one."""
-    import itertools
-
-    n = wins + losses
-    if n > 16:  # enumerate the counts instead of the patterns
-        extreme = sum(math.comb(n, k) for k in range(n + 1) if min(k, n - k) <= min(wins, losses)) / 2**n
-    else:
-        extreme = np.mean([min(sum(f), n - sum(f)) <= min(wins, losses) for f in itertools.product((0, 1), repeat=n)]) if n else 1.0
-    assert sign_test_p(wins, losses) == pytest.approx(min(1.0, extreme), abs=1e-12)
-
-
 class _MissEveryTime:
     """A policy that grasps the empty floor opposite the tray's part."""
 
@@ -137,7 +104,7 @@ def test_a_tray_run_ends_after_three_failures_in_a_row_and_a_non_policy_is_refus
     assert tray["kinds"] == ["miss"] * 3 and tray["ended"] == "failures"
     assert m["ended"] == {"failures": 1} and m["failures"] == {"miss": 3}
     assert m["intervals"]["successes_per_attempt"] == {"value": 0.0, "ci95": [0.0, round(wilson_interval(0, 3)[1], 3)],
-                                                       "n": 3}
+                                                       "n": 3, "ci95_trays": [0.0, 0.0]}
     with pytest.raises(WarpickError, match="is not a policy"):
         closed_loop(parts, [lambda view: None], config, progress=False)
 
@@ -418,9 +385,12 @@ def test_the_policies_of_a_run_start_from_one_settle(monkeypatch):
         return real(scene, seeds, **kwargs)
 
     monkeypatch.setattr(evaluate, "settle", settle)
-    both = closed_loop(parts, [TopMostPolicy(), _MissEveryTime()], config, progress=False).metrics["policies"]
+    report = closed_loop(parts, [TopMostPolicy(), _MissEveryTime()], config, progress=False)
+    both = report.metrics["policies"]
     assert drops.count(True) == 1, "one drop and settle for both policies"
     assert {name: m["trays"] for name, m in both.items()} == alone
+    (pair,) = report.metrics["paired"].items()
+    assert pair[0] == "floor vs top_most" and pair[1]["trays"] == 1
 
 
 def test_the_closed_loops_picks_simulate_every_part_in_the_tray(monkeypatch):

@@ -74,6 +74,7 @@ _EXPORTS = {
     "simulate_on_ray": "cluster",
     "ClosedLoopConfig": "evaluate",
     "closed_loop": "evaluate",
+    "compare_policies": "evaluate",
     "wilson_interval": "evaluate",
     # policies
     "Policy": "policies",

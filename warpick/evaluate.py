@@ -10,7 +10,9 @@ lifted parts out and lets the rest settle again. A tray's run ends when it is em
 Metrics per policy, each share with its 95 % Wilson interval: successes per attempt,
 first-attempt success (share of trays whose first pick succeeds), clearance (share of parts
 picked one at a time); attempts, failures by kind, how the trays' runs ended, the policy's
-decision time per attempt and the wall time.
+decision time per attempt and the wall time. A tray's attempts share its pile, so successes per
+attempt and clearance also get an interval that resamples whole trays (``ci95_trays``), and
+every two policies are compared paired by tray (:func:`compare_policies`).
 """
 
 from __future__ import annotations
@@ -182,7 +184,16 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
         report["policies"][policy.name] = {
             **_metrics(trays), "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
             "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
+    report["paired"] = paired_comparisons(report)
     return ClosedLoopReport(report, first_depths, camera)
+
+
+def paired_comparisons(metrics: dict) -> dict[str, dict]:
+    """Every later policy against every earlier one of :func:`closed_loop`'s ``metrics`` (keys
+    ``"LATER vs EARLIER"``), by :func:`compare_policies` on their trays."""
+    names = list(metrics["policies"])
+    return {f"{b} vs {a}": compare_policies(metrics["policies"][a]["trays"], metrics["policies"][b]["trays"])
+            for i, a in enumerate(names) for b in names[i + 1:]}
 
 
 @dataclass
@@ -537,10 +548,73 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2 * tail)
 
 
+def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed: int = 0,
+                            level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``sum(successes) / sum(trials)`` with the trays resampled
+    (``successes[i]`` of ``trials[i]`` on tray i): a tray's attempts share its pile and are not
+    independent draws, so this interval is the one to trust when they are clustered (the Wilson
+    interval treats every attempt as independent). (0, 1) with no trials."""
+    successes, trials = np.asarray(successes, dtype=float), np.asarray(trials, dtype=float)
+    if successes.shape != trials.shape or successes.ndim != 1:
+        raise WarpickError(f"successes and trials must be two lists of one length, got {successes.shape} and {trials.shape}")
+    if trials.sum() <= 0:
+        return 0.0, 1.0
+    draw = np.random.default_rng(seed).integers(0, len(trials), size=(resamples, len(trials)))
+    n = trials[draw].sum(axis=1)
+    ratio = np.divide(successes[draw].sum(axis=1), n, out=np.zeros(resamples), where=n > 0)
+    tail = (1 - level) / 2
+    lo, hi = np.quantile(ratio, [tail, 1 - tail])
+    return float(lo), float(hi)
+
+
+def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun | dict], *, resamples: int = 10_000,
+                     seed: int = 0, level: float = 0.95) -> dict:
+    """``second`` against ``first`` on the same trays (each policy's :class:`TrayRun` list, or their
+    dicts as in :func:`closed_loop`'s metrics), paired by tray.
+
+    - ``difference``: second's successes per attempt less first's, with a paired percentile
+      bootstrap interval (the same trays resampled for both, so the trays' common difficulty
+      cancels and their clustering is counted);
+    - ``trays``: on how many trays second picked more parts than first (``second_more``), fewer
+      (``first_more``), and the exact sign test of those;
+    - ``first_attempt``: trays where only second's first attempt succeeded against only first's,
+      with the sign test.
+    """
+    a = [r if isinstance(r, dict) else asdict(r) for r in first]
+    b = [r if isinstance(r, dict) else asdict(r) for r in second]
+    if len(a) != len(b) or any(x["pile_seed"] != y["pile_seed"] for x, y in zip(a, b)):
+        raise WarpickError("the two policies did not run on the same trays (their tray counts or pile seeds differ)")
+    if not a:
+        raise WarpickError("no trays to compare")
+    picked = np.array([[x["picked"], y["picked"]] for x, y in zip(a, b)], dtype=float)
+    tries = np.array([[len(x["kinds"]), len(y["kinds"])] for x, y in zip(a, b)], dtype=float)
+    rate = lambda p, t: np.divide(p, t, out=np.zeros_like(p), where=t > 0)  # noqa: E731
+    difference = float(rate(picked[:, 1].sum(), tries[:, 1].sum()) - rate(picked[:, 0].sum(), tries[:, 0].sum()))
+    draw = np.random.default_rng(seed).integers(0, len(a), size=(resamples, len(a)))
+    sums_p, sums_t = picked[draw].sum(axis=1), tries[draw].sum(axis=1)
+    diffs = rate(sums_p[:, 1], sums_t[:, 1]) - rate(sums_p[:, 0], sums_t[:, 0])
+    tail = (1 - level) / 2
+    lo, hi = np.quantile(diffs, [tail, 1 - tail])
+    more, fewer = int((picked[:, 1] > picked[:, 0]).sum()), int((picked[:, 1] < picked[:, 0]).sum())
+    first_ok = np.array([bool(x["kinds"]) and x["kinds"][0] == "success" for x in a])
+    second_ok = np.array([bool(y["kinds"]) and y["kinds"][0] == "success" for y in b])
+    only_b, only_a = int((second_ok & ~first_ok).sum()), int((first_ok & ~second_ok).sum())
+    return {"trays": len(a),
+            "difference": {"value": round(difference, 3), "ci95": [round(float(lo), 3), round(float(hi), 3)],
+                           "method": "paired bootstrap over trays", "resamples": int(resamples)},
+            "picked": {"second_more": more, "first_more": fewer, "sign_test_p": round(sign_test_p(more, fewer), 4)},
+            "first_attempt": {"only_second": only_b, "only_first": only_a,
+                              "sign_test_p": round(sign_test_p(only_b, only_a), 4)}}
+
+
 def _share(successes: int, trials: int) -> dict:
     lo, hi = wilson_interval(successes, trials)
     return {"value": round(successes / trials, 3) if trials else 0.0, "ci95": [round(lo, 3), round(hi, 3)],
             "n": int(trials)}
+
+
+def _rounded(interval: tuple[float, float]) -> list[float]:
+    return [round(interval[0], 3), round(interval[1], 3)]
 
 
 def _metrics(runs: Sequence[TrayRun]) -> dict:
@@ -563,9 +637,11 @@ def _metrics(runs: Sequence[TrayRun]) -> dict:
         "first_attempt_success": round(float(np.mean(first)), 3) if first else 0.0,
         "successes_per_attempt": round(successes / attempts, 3) if attempts else 0.0,
         "clearance": round(successes / parts, 3) if parts else 0.0,
-        "intervals": {"successes_per_attempt": _share(successes, attempts),
+        "intervals": {"successes_per_attempt": {**_share(successes, attempts), "ci95_trays": _rounded(
+                          tray_bootstrap_interval([r.picked for r in runs], [len(r.kinds) for r in runs]))},
                       "first_attempt_success": _share(int(sum(first)), len(first)),
-                      "clearance": _share(successes, parts)},
+                      "clearance": {**_share(successes, parts), "ci95_trays": _rounded(
+                          tray_bootstrap_interval([r.picked for r in runs], [r.parts for r in runs]))}},
         "emptied_trays": sum(r.ended == "empty" for r in runs),
         "settle_retries": sum(r.settle_retries for r in runs),
         "ended": dict(sorted(ended.items())),

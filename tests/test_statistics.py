@@ -1,0 +1,115 @@
+"""The statistics the evaluations report, against their definitions and brute-force references."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from warpick import WarpickError
+from warpick.evaluate import compare_policies, roc_auc, sign_test_p, tray_bootstrap_interval, wilson_interval
+
+
+@pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (10, 10), (57, 70), (450, 500)])
+def test_wilson_interval_matches_its_definition(successes, trials):
+    """The interval is every p whose score test accepts the observed share: |p_hat - p| <= z sqrt(p(1-p)/n)."""
+    p = np.linspace(0.0, 1.0, 200_001)
+    accepted = p[np.abs(successes / trials - p) <= 1.96 * np.sqrt(p * (1 - p) / trials)]
+    lo, hi = wilson_interval(successes, trials)
+    assert lo == pytest.approx(accepted.min(), abs=2e-5) and hi == pytest.approx(accepted.max(), abs=2e-5)
+
+
+
+def test_roc_auc_is_torchmetrics_auroc_and_counts_ties_half():
+    from torchmetrics.functional.classification import binary_auroc
+
+    rng = np.random.default_rng(3)
+    labels = rng.random(300) < 0.4
+    scores = np.round(rng.random(300) * 0.5 + 0.3 * labels, 2)  # rounded: many ties
+    reference = float(binary_auroc(torch.tensor(scores), torch.tensor(labels.astype(int)), thresholds=None))
+    assert roc_auc(scores, labels) == pytest.approx(reference, abs=1e-6)
+    assert roc_auc([0.5, 0.5], [1, 0]) == 0.5 and roc_auc([0.9, 0.1], [1, 0]) == 1.0
+    assert math.isnan(roc_auc([0.3, 0.4], [1, 1]))
+
+
+@pytest.mark.parametrize("wins, losses", [(0, 0), (3, 0), (7, 5), (28, 12), (2, 9)])
+def test_sign_test_p_is_the_share_of_sign_patterns_at_least_as_lopsided(wins, losses):
+    """Every one of the 2^n patterns of n fair coin flips, counted when its smaller side is <= the observed one."""
+    import itertools
+
+    n = wins + losses
+    if n > 16:  # enumerate the counts instead of the patterns
+        extreme = sum(math.comb(n, k) for k in range(n + 1) if min(k, n - k) <= min(wins, losses)) / 2**n
+    else:
+        extreme = np.mean([min(sum(f), n - sum(f)) <= min(wins, losses) for f in itertools.product((0, 1), repeat=n)]) if n else 1.0
+    assert sign_test_p(wins, losses) == pytest.approx(min(1.0, extreme), abs=1e-12)
+
+
+def test_tray_bootstrap_with_one_attempt_per_tray_is_the_binomial_interval():
+    """Independent attempts (one per tray): the bootstrap's interval is the normal one, p +- 1.96 sqrt(p(1-p)/n)."""
+    successes = (np.arange(400) % 20 < 9).astype(int)  # 180 of 400
+    lo, hi = tray_bootstrap_interval(successes, np.ones(400, int), resamples=20_000)
+    half = 1.96 * math.sqrt(0.45 * 0.55 / 400)
+    assert lo == pytest.approx(0.45 - half, abs=0.006) and hi == pytest.approx(0.45 + half, abs=0.006)
+
+
+def test_tray_bootstrap_counts_trays_whose_attempts_all_go_one_way_once():
+    """100 trays of 4 attempts that all succeed or all fail carry the information of 100 attempts, not 400:
+    the interval is the one-attempt-per-tray interval over 100, twice the width of Wilson's over 400."""
+    tray_ok = np.arange(100) % 20 < 9
+    lo, hi = tray_bootstrap_interval(4 * tray_ok, np.full(100, 4), resamples=20_000)
+    one = tray_bootstrap_interval(tray_ok.astype(int), np.ones(100, int), resamples=20_000)
+    assert (lo, hi) == pytest.approx(one, abs=1e-9)
+    w_lo, w_hi = wilson_interval(180, 400)
+    assert (hi - lo) / (w_hi - w_lo) == pytest.approx(2.0, rel=0.12)
+    assert tray_bootstrap_interval([], []) == (0.0, 1.0)
+    with pytest.raises(WarpickError, match="one length"):
+        tray_bootstrap_interval([1, 2], [3])
+
+
+def _trays(picked, attempts, seeds=None, first=None):
+    seeds = range(len(picked)) if seeds is None else seeds
+    first = [p > 0 for p in picked] if first is None else first
+    return [{"pile_seed": s, "picked": int(p), "parts": 10,
+             "kinds": (["success"] if f else ["miss"]) + ["miss"] * (int(a) - 1)} for s, p, a, f in
+            zip(seeds, picked, attempts, first)]
+
+
+def test_comparing_a_policy_with_itself_finds_no_difference_and_a_uniform_gain_is_signed():
+    rng = np.random.default_rng(1)
+    attempts = rng.integers(3, 10, size=30)
+    picked = rng.integers(0, 3, size=30)
+    same = compare_policies(_trays(picked, attempts), _trays(picked, attempts))
+    assert same["difference"]["value"] == 0 and same["difference"]["ci95"] == [0, 0]
+    assert same["picked"]["sign_test_p"] == 1.0 and same["first_attempt"]["sign_test_p"] == 1.0
+    better = compare_policies(_trays(picked, attempts), _trays(picked + 1, attempts))
+    assert better["difference"]["value"] == pytest.approx(30 / attempts.sum(), abs=1e-3)
+    assert better["picked"] == {"second_more": 30, "first_more": 0, "sign_test_p": round(2 * 0.5**30, 4)}
+    assert better["difference"]["ci95"][0] > 0
+    assert compare_policies(_trays(picked + 1, attempts), _trays(picked, attempts))["difference"]["ci95"][1] < 0
+
+
+def test_pairing_by_tray_removes_the_trays_common_difficulty():
+    """Trays whose difficulty both policies share: the paired interval of the difference is narrower
+    than one from the two policies' own tray-bootstrap intervals taken as independent."""
+    rng = np.random.default_rng(2)
+    easy = rng.random(50) < 0.5
+    attempts = np.full(50, 8)
+    a = np.where(easy, 6, 1)
+    b = a + rng.integers(0, 2, size=50)
+    paired = compare_policies(_trays(a, attempts), _trays(b, attempts))["difference"]
+    (a_lo, a_hi), (b_lo, b_hi) = (tray_bootstrap_interval(x, attempts) for x in (a, b))
+    independent_half = 1.0 * math.hypot((a_hi - a_lo) / 2, (b_hi - b_lo) / 2)
+    assert (paired["ci95"][1] - paired["ci95"][0]) / 2 < 0.5 * independent_half
+
+
+def test_first_attempts_are_compared_tray_by_tray_and_other_trays_are_refused():
+    first_a, first_b = [True, True, False, False, False], [True, False, True, True, True]
+    c = compare_policies(_trays([1] * 5, [3] * 5, first=first_a), _trays([1] * 5, [3] * 5, first=first_b))
+    assert c["first_attempt"] == {"only_second": 3, "only_first": 1, "sign_test_p": round(sign_test_p(3, 1), 4)}
+    with pytest.raises(WarpickError, match="same trays"):
+        compare_policies(_trays([1, 1], [2, 2]), _trays([1, 1], [2, 2], seeds=[0, 7]))
+    with pytest.raises(WarpickError, match="same trays"):
+        compare_policies(_trays([1, 1], [2, 2]), _trays([1], [2]))
