@@ -8,8 +8,12 @@ parts parked, woken parts that come to rest sleep again, a trial that holds noth
 is decided) and with a reference. ``--reference every_part`` (the default) only simulates every
 part (``near_margin_m=None``); ``--reference plain`` takes every shortcut away: every part, woken
 parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the shortcuts and finds
-contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``). Prints, last, one JSON line: the share of trials whose
-success label and kind agree, and the speed of each. The issue's bar: labels agree on >= 98 %.
+contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
+``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
+``--dt-ms`` and ``--iterations`` step the first run (not the reference, nor the settle) with
+another ``SolverConfig`` (default 2 ms, 10 XPBD iterations). Prints, last, one JSON line: the share
+of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree
+on >= 98 %.
 """
 
 from __future__ import annotations
@@ -44,9 +48,15 @@ def main() -> None:
     parser.add_argument("--piles", type=int, default=16)
     parser.add_argument("--trials-per-pile", type=int, default=32)
     parser.add_argument("--fill", type=float, default=None, help="fill level (default: warpick's default)")
-    parser.add_argument("--reference", choices=("every_part", "plain", "settle_gap"), default="every_part",
+    parser.add_argument("--reference", choices=("every_part", "plain", "settle_gap", "default"), default="every_part",
                         help="what the default trials are compared with (see the module docstring)")
+    parser.add_argument("--dt-ms", type=float, default=None, help="physics step of the first run [ms] (2)")
+    parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (10)")
     args = parser.parse_args()
+    if args.dt_ms is not None and not 0.1 <= args.dt_ms <= 20:
+        parser.error(f"--dt-ms must be within 0.1-20 ms, got {args.dt_ms}")
+    if args.iterations is not None and args.iterations < 1:
+        parser.error(f"--iterations must be >= 1, got {args.iterations}")
 
     import numpy as np
 
@@ -56,7 +66,7 @@ def main() -> None:
     from warpick.camera import heights_from_depth
     from warpick.pick import TrialConfig, TrialRunner, sample_grasps
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize
-    from warpick.scene import Scene
+    from warpick.scene import Scene, SolverConfig
     from warpick.simulate import DEFAULT_FILL
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
@@ -75,20 +85,25 @@ def main() -> None:
     points = [p if p is not None else np.zeros((1, 1, 3)) for p in points]
     runs, seconds = {}, {}
     kept = []
-    reference = {"settle_gap": {"contact_gap_m": None}}.get(args.reference, {"near_margin_m": None})
+    reference = {"settle_gap": {"contact_gap_m": None}, "default": {}}.get(args.reference, {"near_margin_m": None})
     if args.reference == "plain":
         reference.update(rest_speed_m_s=None, end_when_decided=False, contact_gap_m=None)
+    solver = SolverConfig()
+    if args.dt_ms is not None or args.iterations is not None:
+        solver = SolverConfig(dt_s=solver.dt_s if args.dt_ms is None else args.dt_ms / 1000,
+                              iterations=solver.iterations if args.iterations is None else args.iterations)
+    first_scene = scene if solver == scene.solver_config else Scene(parts, part_count=count, worlds=args.piles,
+                                                                    solver=solver)
     for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
-        margin = config.near_margin_m
-        runner = TrialRunner(scene, config)
-        if margin is not None:
+        runner = TrialRunner(first_scene if name == "near_only" else scene, config)
+        if name == "near_only" or args.reference == "default":
             runner.run(piles, [g[0] for g in grasps], points)  # warm-up: kernels compiled outside the timings
         tick = time.perf_counter()
         runs[name] = [r for k in range(args.trials_per_pile) for r in runner.run(piles, [g[k] for g in grasps], points)
                       if r is not None]
         seconds[name] = time.perf_counter() - tick
         print(f"{name}: {len(runs[name])} trials in {seconds[name]:.0f} s", flush=True)
-        if margin is not None:
+        if name == "near_only":
             kept_sets = [runner._prepare(p, g[k], pts)[3] for k in range(args.trials_per_pile)
                          for p, g, pts in zip(piles, grasps, points) if p.ok]
             kept = [int(k.sum()) for k in kept_sets]
@@ -116,6 +131,7 @@ def main() -> None:
         "agreeing_trials_with_left_out_movers": sum(bool(_left_out_movers(b, k, ok_piles[b.world])["left_out_moved"])
                                                     for a, b, k in zip(near, full, kept_sets) if a.kind == b.kind),
         "reference": args.reference,
+        "first_run_solver": {"dt_s": solver.dt_s, "iterations": solver.iterations},
         "sim_s_mean_full": round(float(np.mean([r.sim_s for r in full])), 3),
         "sim_s_mean_near_only": round(float(np.mean([r.sim_s for r in near])), 3),
         "bar": 0.98,

@@ -31,9 +31,9 @@ LATTICE_NET = NetConfig(input_px=56, kernels=(2, 3, 3, 3), strides=(2, 1, 1, 1),
 LATTICE_FEATURES = FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002)
 
 
-def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=(), opening_m=0.05):
+def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=(), opening_m=0.05, seed=0):
     """A checkpoint as warpick-train writes it (random weights, the default gripper opened to ``opening_m``)."""
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     net = GraspCNN(net_config)
     saved_features = {k: v for k, v in features.to_dict().items() if k not in drop}
     gripper = {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": opening_m}
@@ -146,6 +146,45 @@ def test_symmetry_averaged_scores_are_the_naive_cnn_averaged_over_the_training_s
                       symmetries=4)
     with pytest.raises(WarpickError, match="1 to 4 of them"):
         build_planner(path, image_hw=(96, 96), symmetries=5)
+
+
+@pytest.mark.parametrize("features", [
+    LATTICE_FEATURES,  # the whole-image path
+    FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, depth_reference="crop"),  # per position
+    FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002, frame="grasp"),
+])
+def test_an_ensemble_planner_scores_the_mean_p_of_its_networks(tmp_path, features, capsys):
+    """``warpick export A.ckpt B.ckpt C.ckpt``: grid and ``score`` answers = the mean of the three
+    networks' own planners, on every scoring path, scripted."""
+    paths = [_save_checkpoint(tmp_path / f"m{k}.ckpt", LATTICE_NET, features, opening_m=0.03, seed=k) for k in range(3)]
+    assert main(["export", *map(str, paths), "--out", str(tmp_path / "p.pt"), "--height-px", "96",
+                 "--width-px", "96"]) == 0
+    assert "an ensemble of 3 networks" in capsys.readouterr().out
+    planner = Planner.load(tmp_path / "p.pt")
+    assert planner.metadata["ensemble"] == 3 and planner.metadata["checkpoint"] == ["m0.ckpt", "m1.ckpt", "m2.ckpt"]
+    singles = [build_planner(p, image_hw=(96, 96))[0] for p in paths]
+    depth = _depth(4, size=96)
+    each = np.stack([s(depth)["grasps"][:, 3].numpy() for s in singles])
+    assert np.ptp(each, axis=0).max() > 1e-3  # the networks differ
+    np.testing.assert_allclose(planner(depth)["grasps"][:, 3].numpy(), each.mean(axis=0), atol=1e-5)
+    rng = np.random.default_rng(8)
+    u, v, yaw = (torch.tensor(x, dtype=torch.float32) for x in (rng.uniform(0, 96, 6), rng.uniform(0, 96, 6),
+                                                                  rng.uniform(0, np.pi, 6)))
+    mean = np.mean([s.score(depth, u, v, yaw).numpy() for s in singles], axis=0)
+    np.testing.assert_allclose(planner.score(depth, u.numpy(), v.numpy(), yaw.numpy()), mean, atol=1e-5)
+
+
+def test_networks_trained_otherwise_are_refused_as_an_ensemble(tmp_path):
+    image = _save_checkpoint(tmp_path / "a.ckpt", LATTICE_NET, LATTICE_FEATURES)
+    grasp = _save_checkpoint(tmp_path / "b.ckpt", LATTICE_NET, FeatureConfig(crop_px=56, input_px=56,
+                                                                              pixel_size_m=0.002, frame="grasp"))
+    with pytest.raises(WarpickError, match=r"b.ckpt: its input settings \(features\) differ from a.ckpt's \(frame\)"):
+        build_planner([image, grasp], image_hw=(96, 96))
+    wider = _save_checkpoint(tmp_path / "c.ckpt", NetConfig(**{**LATTICE_NET.to_dict(), "fc": 32}), LATTICE_FEATURES)
+    with pytest.raises(WarpickError, match=r"its network config differ.*\(fc\)"):
+        build_planner([image, wider], image_hw=(96, 96))
+    with pytest.raises(WarpickError, match="file not found"):
+        build_planner([image, tmp_path / "missing.ckpt"], image_hw=(96, 96))
 
 
 def test_a_planner_ranking_the_graspability_proposals_takes_the_best_scored_distinct_one(tmp_path):

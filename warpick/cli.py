@@ -200,11 +200,13 @@ def _export(args: argparse.Namespace) -> int:
 
     _check_writable(args.out)
     grid = CandidateGrid(yaws=args.yaws, rows=args.rows, cols=args.cols)
-    meta = export_planner(args.checkpoint, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
+    checkpoints = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
+    meta = export_planner(checkpoints, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
                           depth_range_m=(args.depth_min_m, args.depth_max_m), empty_height_m=args.empty_height_m,
                           symmetries=args.symmetries)
+    networks = f", an ensemble of {meta['ensemble']} networks" if meta["ensemble"] > 1 else ""
     print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
-          f"depth, config {meta['config_sha256'][:12]}")
+          f"depth{networks}, config {meta['config_sha256'][:12]}")
     return 0
 
 
@@ -579,7 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp = sub.add_parser("export", help="export a trained checkpoint as a TorchScript grasp planner",
                          description="Write a self-contained TorchScript planner (with its metadata) from a "
                          "warpick-train checkpoint.")
-    exp.add_argument("checkpoint", type=Path, help="warpick-train checkpoint (.ckpt)")
+    exp.add_argument("checkpoint", type=Path, nargs="+",
+                     help="warpick-train checkpoint (.ckpt); several trained alike make an ensemble (p: their mean)")
     exp.add_argument("--out", type=Path, required=True, metavar="planner.pt")
     exp.add_argument("--yaws", type=_positive_int, default=8)
     exp.add_argument("--rows", type=_positive_int, default=6)

@@ -38,7 +38,9 @@ candidate through the CNN (tested to 1e-5).
 
 A grasp-frame planner can average each candidate's p over the crop's symmetries that training
 augmented with (``symmetries``, test-time augmentation: the crop as it is, turned by a half turn,
-flipped across and along the closing axis), at that many times the depth branch's cost.
+flipped across and along the closing axis), at that many times the depth branch's cost. A planner
+built from several checkpoints trained alike averages their p (an ensemble), at that many times
+the cost of the whole network.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -57,7 +59,7 @@ from torch import nn
 from .errors import WarpickError
 from .features import (FeatureConfig, augment_images, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers,
                        heights, surface_m)
-from .model import GraspCNN, NetConfig
+from .model import GraspCNN, GraspEnsemble, NetConfig
 
 METADATA_FILE = "warpick.json"
 
@@ -144,7 +146,8 @@ class PlannerModule(nn.Module):
     """Scores every candidate of a depth image; scriptable (see the module docstring).
 
     Args:
-        net: the trained CNN. features: its input settings. grid: the candidates.
+        net: the trained CNN, or a :class:`~warpick.model.GraspEnsemble` of several. features: their
+            input settings. grid: the candidates.
         image_hw: the depth image size it accepts [px]. opening_m: the gripper opening drawn.
         depth_range_m: valid depth values [m]; more than ``max_invalid_share`` of pixels outside
             it (or NaN) is refused.
@@ -155,7 +158,7 @@ class PlannerModule(nn.Module):
             training augmented it (test-time augmentation; grasp frame only, 1 to 4; 1: none).
     """
 
-    def __init__(self, net: GraspCNN, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
+    def __init__(self, net: GraspCNN | GraspEnsemble, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
                  opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05,
                  empty_height_m: float = 0.005, symmetries: int = 1):
         super().__init__()
@@ -340,38 +343,33 @@ class PlannerModule(nn.Module):
         return za[:, rows[:, :, None], cols[:, None, :]].permute(1, 0, 2, 3)
 
 
-def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid(), image_hw: tuple[int, int] = (500, 500),
-                  depth_range_m: tuple[float, float] = (0.3, 0.7),
+def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: CandidateGrid = CandidateGrid(),
+                  image_hw: tuple[int, int] = (500, 500), depth_range_m: tuple[float, float] = (0.3, 0.7),
                   empty_height_m: float = 0.005, symmetries: int = 1) -> tuple[PlannerModule, dict]:
-    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint.
+    """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint, or from several
+    trained with one input and network config: an ensemble whose p is the mean of theirs
+    (:class:`~warpick.model.GraspEnsemble`, at that many times the cost).
 
     The gripper image is drawn at the opening the training trials used, with the trained gripper's
     fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata). ``symmetries``:
     each p averaged over that many of a grasp-frame network's symmetries (:class:`PlannerModule`).
     """
-    path = Path(checkpoint)
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
-    except FileNotFoundError:
-        raise WarpickError(f"{path}: file not found") from None
-    except Exception as exc:
-        raise WarpickError(f"{path}: not a checkpoint torch can read ({type(exc).__name__})") from None
-    if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
-        raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
-    gripper = saved.get("warpick_gripper")
-    if not isinstance(gripper, dict) or "opening_m" not in gripper:
-        raise WarpickError(f"{path}: the checkpoint records no gripper (trained before grippers were recorded); "
-                           "train it again")
+    paths = [Path(checkpoint)] if isinstance(checkpoint, (str, Path)) else [Path(c) for c in checkpoint]
+    if not paths:
+        raise WarpickError("no checkpoint given")
+    loaded = [_load_checkpoint(p) for p in paths]
+    net, features, net_config, gripper = loaded[0]
+    for path, (_, other_features, other_net, other_gripper) in zip(paths[1:], loaded[1:]):
+        for what, mine, theirs in (("input settings (features)", features.to_dict(), other_features.to_dict()),
+                                   ("network config", net_config.to_dict(), other_net.to_dict()),
+                                   ("gripper", gripper, other_gripper)):
+            if mine != theirs:
+                differing = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+                raise WarpickError(f"{path}: its {what} differ from {paths[0].name}'s ({', '.join(differing)}); "
+                                   "an ensemble's networks must be trained alike")
+    if len(loaded) > 1:
+        net = GraspEnsemble([n for n, _, _, _ in loaded])
     opening_m = float(gripper["opening_m"])
-    net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
-    features = FeatureConfig.from_dict(saved["warpick_features"])
-    net = GraspCNN(net_config)
-    recorded = saved.get("warpick_weights_sha256")
-    if recorded is not None and weights_sha256(checkpoint_weights(saved["state_dict"])) != recorded:
-        raise WarpickError(f"{path}: the checkpoint's weights do not match the hash it recorded when saved: "
-                           "the file is corrupted")
-    state = {k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")}
-    net.load_state_dict(state)
     if not empty_height_m > 0:
         raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
     planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m,
@@ -389,11 +387,38 @@ def build_planner(checkpoint: str | Path, *, grid: CandidateGrid = CandidateGrid
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
                     "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},
-        "checkpoint": path.name,
+        "checkpoint": paths[0].name if len(paths) == 1 else [p.name for p in paths],
+        "ensemble": len(paths),
         "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,
     }
     metadata["config_sha256"] = hashlib.sha256(json.dumps(metadata, sort_keys=True, default=str).encode()).hexdigest()
     return planner, metadata
+
+
+def _load_checkpoint(path: Path) -> tuple[GraspCNN, FeatureConfig, NetConfig, dict]:
+    """A ``warpick-train`` checkpoint's network (weights loaded), input settings, network config and
+    gripper record; refuses files that are not one, or whose weights fail their recorded hash."""
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise WarpickError(f"{path}: file not found") from None
+    except Exception as exc:
+        raise WarpickError(f"{path}: not a checkpoint torch can read ({type(exc).__name__})") from None
+    if not isinstance(saved, dict) or "warpick_features" not in saved or "warpick_net" not in saved:
+        raise WarpickError(f"{path}: not a warpick-train checkpoint (no warpick_features / warpick_net)")
+    gripper = saved.get("warpick_gripper")
+    if not isinstance(gripper, dict) or "opening_m" not in gripper:
+        raise WarpickError(f"{path}: the checkpoint records no gripper (trained before grippers were recorded); "
+                           "train it again")
+    net_config = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["warpick_net"].items()})
+    features = FeatureConfig.from_dict(saved["warpick_features"])
+    net = GraspCNN(net_config)
+    recorded = saved.get("warpick_weights_sha256")
+    if recorded is not None and weights_sha256(checkpoint_weights(saved["state_dict"])) != recorded:
+        raise WarpickError(f"{path}: the checkpoint's weights do not match the hash it recorded when saved: "
+                           "the file is corrupted")
+    net.load_state_dict({k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")})
+    return net, features, net_config, gripper
 
 
 def descent_rule() -> dict:
@@ -423,8 +448,9 @@ def planner_camera(image_hw: tuple[int, int], pixel_size_m: float) -> dict:
             "view_axis_world": [0.0, 0.0, -1.0]}
 
 
-def export_planner(checkpoint: str | Path, out: str | Path, **kwargs) -> dict:
-    """Script the planner of a checkpoint and save it as a TorchScript file with its metadata."""
+def export_planner(checkpoint: str | Path | Sequence[str | Path], out: str | Path, **kwargs) -> dict:
+    """Script the planner of a checkpoint (or of an ensemble of several, :func:`build_planner`) and
+    save it as a TorchScript file with its metadata."""
     planner, metadata = build_planner(checkpoint, **kwargs)
     scripted = torch.jit.script(planner)
     out = Path(out)

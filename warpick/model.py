@@ -151,3 +151,62 @@ class GraspCNN(nn.Module):
     def success_probability(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
         """p(success) [B] (the softmax's second entry)."""
         return torch.softmax(self.forward(depth, gripper), dim=1)[:, 1]
+
+
+class GraspEnsemble(nn.Module):
+    """Several trained :class:`GraspCNN` of one :class:`NetConfig` read as one network: its p(success)
+    is the mean of theirs (a mixture; averaging trained networks lowers the variance of a score).
+
+    It answers every call a planner makes of a :class:`GraspCNN` (``depth_branch``,
+    ``gripper_branch``, ``conv3_depth``, ``conv3_gripper``, ``pair_logits``, ``forward``): the
+    branch and conv-3 maps are the members' maps side by side along the channels, and the
+    "logits" it returns are the mixture's log-probabilities, whose softmax is the mean of the
+    members' softmaxes.
+    """
+
+    def __init__(self, nets: list[GraspCNN]):
+        super().__init__()
+        if len(nets) < 2:
+            raise ValueError(f"an ensemble needs at least two networks, got {len(nets)}")
+        if any(n.config != nets[0].config for n in nets[1:]):
+            raise ValueError("the ensemble's networks must share one NetConfig")
+        self.members = nn.ModuleList(nets)
+        self.config = nets[0].config
+        self.branch_channels = int(self.config.channels[1])
+        self.conv3_channels = int(self.config.channels[2])
+
+    def branch_lattice_px(self) -> int:
+        return self.members[0].branch_lattice_px()
+
+    @torch.jit.export
+    def depth_branch(self, depth: torch.Tensor) -> torch.Tensor:
+        return torch.cat([m.depth_branch(depth) for m in self.members], dim=1)
+
+    @torch.jit.export
+    def gripper_branch(self, gripper: torch.Tensor) -> torch.Tensor:
+        return torch.cat([m.gripper_branch(gripper) for m in self.members], dim=1)
+
+    @torch.jit.export
+    def conv3_depth(self, a: torch.Tensor) -> torch.Tensor:
+        c = self.branch_channels
+        return torch.cat([m.conv3_depth(a[:, i * c:(i + 1) * c]) for i, m in enumerate(self.members)], dim=1)
+
+    @torch.jit.export
+    def conv3_gripper(self, b: torch.Tensor) -> torch.Tensor:
+        c = self.branch_channels
+        return torch.cat([m.conv3_gripper(b[:, i * c:(i + 1) * c]) for i, m in enumerate(self.members)], dim=1)
+
+    @torch.jit.export
+    def pair_logits(self, za: torch.Tensor, zb: torch.Tensor) -> torch.Tensor:
+        c = self.conv3_channels
+        p = torch.stack([torch.softmax(m.pair_logits(za[:, i * c:(i + 1) * c], zb[:, i * c:(i + 1) * c]), dim=1)
+                         for i, m in enumerate(self.members)]).mean(dim=0)
+        return torch.log(p.clamp_min(1e-30))
+
+    def forward(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        p = torch.stack([torch.softmax(m(depth, gripper), dim=1) for m in self.members]).mean(dim=0)
+        return torch.log(p.clamp_min(1e-30))
+
+    def success_probability(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
+        """p(success) [B]: the mean of the members'."""
+        return torch.softmax(self.forward(depth, gripper), dim=1)[:, 1]
