@@ -86,7 +86,8 @@ def test_comparing_a_policy_with_itself_finds_no_difference_and_a_uniform_gain_i
     assert same["picked"]["sign_test_p"] == 1.0 and same["first_attempt"]["sign_test_p"] == 1.0
     better = compare_policies(_trays(picked, attempts), _trays(picked + 1, attempts))
     assert better["difference"]["value"] == pytest.approx(30 / attempts.sum(), abs=1e-3)
-    assert better["picked"] == {"second_more": 30, "first_more": 0, "sign_test_p": round(2 * 0.5**30, 4)}
+    assert better["picked"] == {"second_more": 30, "first_more": 0, "sign_test_p": float(f"{2 * 0.5**30:.3g}")}
+    assert better["picked"]["sign_test_p"] > 0  # a small p is not rounded to zero
     assert better["difference"]["ci95"][0] > 0
     assert compare_policies(_trays(picked + 1, attempts), _trays(picked, attempts))["difference"]["ci95"][1] < 0
 
@@ -108,7 +109,7 @@ def test_pairing_by_tray_removes_the_trays_common_difficulty():
 def test_first_attempts_are_compared_tray_by_tray_and_other_trays_are_refused():
     first_a, first_b = [True, True, False, False, False], [True, False, True, True, True]
     c = compare_policies(_trays([1] * 5, [3] * 5, first=first_a), _trays([1] * 5, [3] * 5, first=first_b))
-    assert c["first_attempt"] == {"only_second": 3, "only_first": 1, "sign_test_p": round(sign_test_p(3, 1), 4)}
+    assert c["first_attempt"] == {"only_second": 3, "only_first": 1, "sign_test_p": float(f"{sign_test_p(3, 1):.3g}")}
     with pytest.raises(WarpickError, match="same trays"):
         compare_policies(_trays([1, 1], [2, 2]), _trays([1, 1], [2, 2], seeds=[0, 7]))
     with pytest.raises(WarpickError, match="same trays"):

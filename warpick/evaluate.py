@@ -556,7 +556,8 @@ def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed:
     interval treats every attempt as independent). (0, 1) with no trials."""
     successes, trials = np.asarray(successes, dtype=float), np.asarray(trials, dtype=float)
     if successes.shape != trials.shape or successes.ndim != 1:
-        raise WarpickError(f"successes and trials must be two lists of one length, got {successes.shape} and {trials.shape}")
+        raise WarpickError(f"successes and trials must be two lists of one length, got {successes.shape} and "
+                           f"{trials.shape}")
     if trials.sum() <= 0:
         return 0.0, 1.0
     draw = np.random.default_rng(seed).integers(0, len(trials), size=(resamples, len(trials)))
@@ -602,9 +603,10 @@ def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun |
     return {"trays": len(a),
             "difference": {"value": round(difference, 3), "ci95": [round(float(lo), 3), round(float(hi), 3)],
                            "method": "paired bootstrap over trays", "resamples": int(resamples)},
-            "picked": {"second_more": more, "first_more": fewer, "sign_test_p": round(sign_test_p(more, fewer), 4)},
+            "picked": {"second_more": more, "first_more": fewer,
+                       "sign_test_p": float(f"{sign_test_p(more, fewer):.3g}")},
             "first_attempt": {"only_second": only_b, "only_first": only_a,
-                              "sign_test_p": round(sign_test_p(only_b, only_a), 4)}}
+                              "sign_test_p": float(f"{sign_test_p(only_b, only_a):.3g}")}}
 
 
 def _share(successes: int, trials: int) -> dict:
