@@ -391,6 +391,13 @@ def test_the_policies_of_a_run_start_from_one_settle(monkeypatch):
     assert {name: m["trays"] for name, m in both.items()} == alone
     (pair,) = report.metrics["paired"].items()
     assert pair[0] == "floor vs top_most" and pair[1]["trays"] == 1
+    from warpick.report import _closed_loop_section
+
+    section = "\n".join(_closed_loop_section(report.metrics))
+    d = pair[1]["difference"]
+    assert f"- floor vs top_most: successes / attempt {d['value']:+.3f} (95 % {d['ci95'][0]:+.3f} to" in section
+    lo, hi = both["floor"]["intervals"]["successes_per_attempt"]["ci95_trays"]
+    assert f"; {lo:.2f}–{hi:.2f})" in section
 
 
 def test_the_closed_loops_picks_simulate_every_part_in_the_tray(monkeypatch):
@@ -615,3 +622,15 @@ def test_jittered_grasps_move_position_and_yaw_by_the_given_spreads():
     np.testing.assert_allclose(offsets.std(axis=0), [0.002, 0.002, 0.05], rtol=0.05)
     assert np.all(np.abs(offsets.mean(axis=0)) < 3 * np.array([0.002, 0.002, 0.05]) / np.sqrt(4000))  # 3 standard errors
     assert all(g["opening_m"] == 0.04 and g["trial_index"] == 7 for g in moved) and record["x_m"] == 0.1
+
+
+def test_the_closed_loop_section_reads_results_written_before_the_paired_statistics():
+    from warpick.report import _closed_loop_section
+
+    policy = {"first_attempt_success": 0.5, "successes_per_attempt": 0.4, "clearance": 0.1, "attempts": 5,
+              "decision_s_per_attempt": 0.1, "outcomes": {"success": 2, "miss": 3}}
+    doc = {"config": {"piles": 2, "part_count": 3, "max_attempts": 4}, "policies": {"a": policy}}
+    section = "\n".join(_closed_loop_section(doc))
+    assert "| a | 0.500 | 0.400 | 0.100 | 5 | 0.100 |" in section and "Paired by tray" not in section
+    policy["intervals"] = {"successes_per_attempt": {"ci95": [0.1, 0.7]}}
+    assert "| a | 0.500 | 0.400 (0.10–0.70) | 0.100 |" in "\n".join(_closed_loop_section(doc))

@@ -103,11 +103,27 @@ def _closed_loop_section(doc: dict) -> list[str]:
     lines = ["## 4. Closed-loop picking in the reference-geometry simulation (beyond the paper)", "",
              f"{c['piles']} trays of {c['part_count']} parts simulated with the fine convex decomposition (not the",
              f"boxes); each policy picks until the tray is empty or {c['max_attempts']} attempts are spent.", "",
-             "| policy | first-attempt success | successes / attempt | clearance | attempts | s / decision |",
+             "| policy | first-attempt success | successes / attempt (95 %: Wilson; trays resampled) | clearance | "
+             "attempts | s / decision |",
              "|---|---|---|---|---|---|"]
     for name, m in doc["policies"].items():
-        lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f} | "
+        share = m.get("intervals", {}).get("successes_per_attempt", {})
+        spread = ""
+        if "ci95" in share:
+            trays = share.get("ci95_trays")
+            spread = f" ({share['ci95'][0]:.2f}–{share['ci95'][1]:.2f}"
+            spread += f"; {trays[0]:.2f}–{trays[1]:.2f})" if trays else ")"
+        lines.append(f"| {name} | {m['first_attempt_success']:.3f} | {m['successes_per_attempt']:.3f}{spread} | "
                      f"{m['clearance']:.3f} | {m['attempts']} | {m['decision_s_per_attempt']:.3f} |")
+    if doc.get("paired"):
+        lines += ["", "Paired by tray (the same trays resampled for both; exact sign tests):"]
+        for pair, c in doc["paired"].items():
+            d, k, f = c["difference"], c["picked"], c["first_attempt"]
+            lines.append(f"- {pair}: successes / attempt {d['value']:+.3f} (95 % {d['ci95'][0]:+.3f} to "
+                         f"{d['ci95'][1]:+.3f}); more parts picked on {k['second_more']} trays, fewer on "
+                         f"{k['first_more']} (p = {k['sign_test_p']:.3g}); first attempt: only the first named "
+                         f"succeeded on {f['only_second']} trays, only the other on {f['only_first']} "
+                         f"(p = {f['sign_test_p']:.3g}).")
     lines += ["", "Outcomes per policy: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
               "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
