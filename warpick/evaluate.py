@@ -576,8 +576,8 @@ def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun |
     - ``difference``: second's successes per attempt less first's, with a paired percentile
       bootstrap interval (the same trays resampled for both, so the trays' common difficulty
       cancels and their clustering is counted);
-    - ``trays``: on how many trays second picked more parts than first (``second_more``), fewer
-      (``first_more``), and the exact sign test of those;
+    - ``picked``: on how many trays second picked more parts than first (``second_more``), fewer
+      (``first_more``), and the exact sign test of those (``trays``: how many were compared);
     - ``first_attempt``: trays where only second's first attempt succeeded against only first's,
       with the sign test.
     """
