@@ -269,7 +269,7 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import ClosedLoopConfig, closed_loop, headline, headline_intervals
+    from .evaluate import ClosedLoopConfig, closed_loop, describe_comparison, headline, headline_intervals
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
@@ -316,12 +316,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         trays = m["intervals"]["successes_per_attempt"]["ci95_trays"]
         print(f"{name}: failures {failures}; trays ended: {ended}; succ/attempt with trays resampled "
               f"{trays[0]:.2f}-{trays[1]:.2f}")
-    for pair, c in metrics["paired"].items():
-        d, k, f = c["difference"], c["picked"], c["first_attempt"]
-        print(f"{pair}: succ/attempt {d['value']:+.3f} ({d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f}, paired over "
-              f"{c['trays']} trays); picked more on {k['second_more']} trays, fewer on {k['first_more']} "
-              f"(sign test p = {k['sign_test_p']:.3g}); first attempt only it {f['only_second']}, only the other "
-              f"{f['only_first']} (p = {f['sign_test_p']:.3g})")
+    for pair, comparison in metrics["paired"].items():
+        print(describe_comparison(pair, comparison))
     if args.out is not None:
         _write_text_atomic(args.out, json.dumps(metrics, indent=1) + "\n")
         print(f"wrote {args.out}")

@@ -609,6 +609,15 @@ def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun |
                               "sign_test_p": float(f"{sign_test_p(only_b, only_a):.3g}")}}
 
 
+def describe_comparison(pair: str, comparison: dict) -> str:
+    """One sentence of a :func:`compare_policies` result named ``pair`` (``"LATER vs EARLIER"``)."""
+    d, k, f = comparison["difference"], comparison["picked"], comparison["first_attempt"]
+    return (f"{pair}: successes / attempt {d['value']:+.3f} (95 % {d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f}, "
+            f"paired over {comparison['trays']} trays); more parts picked on {k['second_more']} trays, fewer on "
+            f"{k['first_more']} (sign test p = {k['sign_test_p']:.3g}); first attempt: only the first named "
+            f"succeeded on {f['only_second']} trays, only the other on {f['only_first']} (p = {f['sign_test_p']:.3g})")
+
+
 def _share(successes: int, trials: int) -> dict:
     lo, hi = wilson_interval(successes, trials)
     return {"value": round(successes / trials, 3) if trials else 0.0, "ci95": [round(lo, 3), round(hi, 3)],

@@ -117,13 +117,9 @@ def _closed_loop_section(doc: dict) -> list[str]:
                      f"{m['clearance']:.3f} | {m['attempts']} | {m['decision_s_per_attempt']:.3f} |")
     if doc.get("paired"):
         lines += ["", "Paired by tray (the same trays resampled for both; exact sign tests):"]
-        for pair, c in doc["paired"].items():
-            d, k, f = c["difference"], c["picked"], c["first_attempt"]
-            lines.append(f"- {pair}: successes / attempt {d['value']:+.3f} (95 % {d['ci95'][0]:+.3f} to "
-                         f"{d['ci95'][1]:+.3f}); more parts picked on {k['second_more']} trays, fewer on "
-                         f"{k['first_more']} (p = {k['sign_test_p']:.3g}); first attempt: only the first named "
-                         f"succeeded on {f['only_second']} trays, only the other on {f['only_first']} "
-                         f"(p = {f['sign_test_p']:.3g}).")
+        from .evaluate import describe_comparison
+
+        lines += [f"- {describe_comparison(pair, comparison)}." for pair, comparison in doc["paired"].items()]
     lines += ["", "Outcomes per policy: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
               "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
