@@ -1,10 +1,13 @@
 """The closed-loop benchmark: policies picking default stacked bins until empty, with intervals.
 
 Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--trays 50] [--attempts 10] [--workers 2]
-          [--planner NAME=planner.pt ...] [--baselines random top_most graspability]
+          [--planner NAME=planner.pt ...] [--baselines random top_most graspability] [--part-set heldout]
 
 Every policy faces the same ``--trays`` seeded default bins of the four demo parts (77 parts:
-about 47 % of them resting on others, 70 % of the floor covered), simulated with the
+about 47 % of them resting on others, 70 % of the floor covered), or with ``--part-set heldout``
+of the four held-out parts (``data/heldout``: spur gear, hex bolt, U-channel, flanged spacer;
+made for this project and never tuned on, so a planner trained on the demo parts meets them
+for the first time), simulated with the
 high-fidelity reference geometry, and picks until a tray is empty, after 3 failures in a row,
 or after ``--attempts`` picks (``warpick evaluate``). Finished tasks are kept in ``--store``
 (default ``out/bench/closed-loop-store``): a stopped or killed run, rerun with the same
@@ -30,7 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 
-PARTS = ["hex_prism", "hex_nut", "l_bracket", "pipe_tee"]
+PART_SETS = {"demo": ("parts", ["hex_prism", "hex_nut", "l_bracket", "pipe_tee"]),
+             "heldout": ("heldout", ["spur_gear", "hex_bolt", "u_channel", "flanged_spacer"])}
 
 
 def main() -> None:
@@ -45,11 +49,14 @@ def main() -> None:
                         help="planners score the graspability index's N best distinct candidates (0: their grid)")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--part-set", choices=sorted(PART_SETS), default="demo",
+                        help="the demo parts (data/parts) or the held-out ones (data/heldout)")
     args = parser.parse_args()
 
     from warpick.cli import main as warpick
 
-    parts = [str(ROOT / "data" / "parts" / f"{name}.obj") for name in PARTS]
+    folder, names = PART_SETS[args.part_set]
+    parts = [str(ROOT / "data" / folder / f"{name}.obj") for name in names]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "loop.json"
         argv = ["evaluate", "--parts", *parts, "--trays", str(args.trays), "--trays-per-run", str(args.trays_per_run),
@@ -64,7 +71,7 @@ def main() -> None:
             sys.exit(code)
         metrics = json.loads(out.read_text())
     figures = {
-        "parts": PARTS, "trays": args.trays, "attempts_per_tray": args.attempts, "seed": args.seed,
+        "part_set": args.part_set, "parts": names, "trays": args.trays, "attempts_per_tray": args.attempts, "seed": args.seed,
         "proxy": metrics["config"]["proxy"], "part_count": metrics["config"]["part_count"],
         "policies": {name: {**{k: m["intervals"][k] for k in ("successes_per_attempt", "first_attempt_success",
                                                                "clearance")},
