@@ -170,7 +170,7 @@ def main() -> None:
     figures["paired"] = {}
     for a, b in pairs:
         wins, losses = int(((picks[a] == 1) & (picks[b] == 0)).sum()), int(((picks[a] == 0) & (picks[b] == 1)).sum())
-        figures["paired"][f"{a} vs {b}"] = {"only_first": wins, "only_second": losses, "sign_test_p": float(f"{sign_test_p(wins, losses):.3g}")}
+        figures["paired"][f"{a} vs {b}"] = {"only_first": wins, "only_second": losses, "sign_test_p": sign_test_p(wins, losses, significant=3)}
     if args.scores_out is not None:
         args.scores_out.parent.mkdir(parents=True, exist_ok=True)
         rows = np.flatnonzero(in_folds)

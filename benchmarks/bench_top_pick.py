@@ -76,7 +76,7 @@ def main() -> None:
                       "successes": int(np.sum(scored_labels))}
     mine, index = np.array(picks["planner"]), np.array(picks["graspability"])
     wins, losses = int((mine & ~index).sum()), int((~mine & index).sum())
-    figures["paired"] = {"only_planner": wins, "only_graspability": losses, "sign_test_p": float(f"{sign_test_p(wins, losses):.3g}")}
+    figures["paired"] = {"only_planner": wins, "only_graspability": losses, "sign_test_p": sign_test_p(wins, losses, significant=3)}
     for name in ("graspability", "planner", "any"):
         f = figures[name]
         print(f"{name:13s} {f['successes']:4d} / {piles} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")

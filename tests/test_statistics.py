@@ -45,6 +45,8 @@ def test_sign_test_p_is_the_share_of_sign_patterns_at_least_as_lopsided(wins, lo
     else:
         extreme = np.mean([min(sum(f), n - sum(f)) <= min(wins, losses) for f in itertools.product((0, 1), repeat=n)]) if n else 1.0
     assert sign_test_p(wins, losses) == pytest.approx(min(1.0, extreme), abs=1e-12)
+    reported = sign_test_p(wins, losses, significant=3)
+    assert reported == pytest.approx(min(1.0, extreme), rel=5e-3) and reported == float(f"{reported:.3g}")
 
 
 def test_tray_bootstrap_with_one_attempt_per_tray_is_the_binomial_interval():
@@ -109,7 +111,7 @@ def test_pairing_by_tray_removes_the_trays_common_difficulty():
 def test_first_attempts_are_compared_tray_by_tray_and_other_trays_are_refused():
     first_a, first_b = [True, True, False, False, False], [True, False, True, True, True]
     c = compare_policies(_trays([1] * 5, [3] * 5, first=first_a), _trays([1] * 5, [3] * 5, first=first_b))
-    assert c["first_attempt"] == {"only_second": 3, "only_first": 1, "sign_test_p": float(f"{sign_test_p(3, 1):.3g}")}
+    assert c["first_attempt"] == {"only_second": 3, "only_first": 1, "sign_test_p": sign_test_p(3, 1, significant=3)}
     with pytest.raises(WarpickError, match="same trays"):
         compare_policies(_trays([1, 1], [2, 2]), _trays([1, 1], [2, 2], seeds=[0, 7]))
     with pytest.raises(WarpickError, match="same trays"):

@@ -538,14 +538,16 @@ def roc_auc(scores, labels) -> float:
     return float(greater / (len(pos) * len(neg)))
 
 
-def sign_test_p(wins: int, losses: int) -> float:
+def sign_test_p(wins: int, losses: int, *, significant: int | None = None) -> float:
     """Exact two-sided sign test of paired outcomes: ``wins`` pairs where only the first succeeds
-    against ``losses`` where only the second does, at p = 1/2 (1 when there are none)."""
+    against ``losses`` where only the second does, at p = 1/2 (1 when there are none); rounded to
+    ``significant`` figures for a report (``None``: exact), so a small p never reads 0."""
     n = wins + losses
     if n == 0:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
+    p = min(1.0, 2 * tail)
+    return p if significant is None else float(f"{p:.{significant}g}")
 
 
 def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed: int = 0,
@@ -604,9 +606,9 @@ def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun |
             "difference": {"value": round(difference, 3), "ci95": [round(float(lo), 3), round(float(hi), 3)],
                            "method": "paired bootstrap over trays", "resamples": int(resamples)},
             "picked": {"second_more": more, "first_more": fewer,
-                       "sign_test_p": float(f"{sign_test_p(more, fewer):.3g}")},
+                       "sign_test_p": sign_test_p(more, fewer, significant=3)},
             "first_attempt": {"only_second": only_b, "only_first": only_a,
-                              "sign_test_p": float(f"{sign_test_p(only_b, only_a):.3g}")}}
+                              "sign_test_p": sign_test_p(only_b, only_a, significant=3)}}
 
 
 def describe_comparison(pair: str, comparison: dict) -> str:

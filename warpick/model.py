@@ -153,6 +153,12 @@ class GraspCNN(nn.Module):
         return torch.softmax(self.forward(depth, gripper), dim=1)[:, 1]
 
 
+def _mixture_logits(logits: list[torch.Tensor]) -> torch.Tensor:
+    """The log-probabilities of the equal mixture of the members' softmaxes (each [B, 2])."""
+    p = torch.stack([torch.softmax(z, dim=1) for z in logits]).mean(dim=0)
+    return torch.log(p.clamp_min(1e-30))
+
+
 class GraspEnsemble(nn.Module):
     """Several trained :class:`GraspCNN` of one :class:`NetConfig` read as one network: its p(success)
     is the mean of theirs (a mixture; averaging trained networks lowers the variance of a score).
@@ -199,13 +205,11 @@ class GraspEnsemble(nn.Module):
     @torch.jit.export
     def pair_logits(self, za: torch.Tensor, zb: torch.Tensor) -> torch.Tensor:
         c = self.conv3_channels
-        p = torch.stack([torch.softmax(m.pair_logits(za[:, i * c:(i + 1) * c], zb[:, i * c:(i + 1) * c]), dim=1)
-                         for i, m in enumerate(self.members)]).mean(dim=0)
-        return torch.log(p.clamp_min(1e-30))
+        return _mixture_logits([m.pair_logits(za[:, i * c:(i + 1) * c], zb[:, i * c:(i + 1) * c])
+                                for i, m in enumerate(self.members)])
 
     def forward(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
-        p = torch.stack([torch.softmax(m(depth, gripper), dim=1) for m in self.members]).mean(dim=0)
-        return torch.log(p.clamp_min(1e-30))
+        return _mixture_logits([m(depth, gripper) for m in self.members])
 
     def success_probability(self, depth: torch.Tensor, gripper: torch.Tensor) -> torch.Tensor:
         """p(success) [B]: the mean of the members'."""
