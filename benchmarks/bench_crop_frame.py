@@ -50,7 +50,7 @@ def out_of_fold_scores(table, folds: list[np.ndarray], frame: str, network: str,
     from torch.utils.data import DataLoader
 
     from warpick.data import GraspDataset, balance, gripper_record
-    from warpick.evaluate import roc_auc
+    from warpick.stats import roc_auc
     from warpick.features import FeatureConfig
     from warpick.train import GraspModule, training_config
 
@@ -124,7 +124,7 @@ def main() -> None:
 
     from warpick.data import load_trials
     from warpick.errors import WarpickError
-    from warpick.evaluate import roc_auc, sign_test_p, wilson_interval
+    from warpick.stats import roc_auc, sign_test_p, wilson_interval
     from warpick.log import expand_paths
 
     torch.set_num_threads(max(1, os.cpu_count() or 1))

@@ -68,7 +68,7 @@ def main() -> None:
         parser.error(f"--repeats must be even and >= 0 (0: the exact runs only), got {args.repeats}")
 
     from warpick.errors import WarpickError
-    from warpick.evaluate import wilson_interval
+    from warpick.stats import wilson_interval
     from warpick.log import read_shards
     from warpick.mesh import load_part
     from warpick.pick import TrialConfig

@@ -62,7 +62,7 @@ def main() -> None:
 
     import warpick
     from warpick.camera import OrthoCamera
-    from warpick.evaluate import wilson_interval
+    from warpick.stats import wilson_interval
     from warpick.camera import heights_from_depth
     from warpick.pick import TrialConfig, TrialRunner, sample_grasps
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize

@@ -38,7 +38,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from warpick.errors import WarpickError
-    from warpick.evaluate import roc_auc, sign_test_p, wilson_interval
+    from warpick.stats import roc_auc, sign_test_p, wilson_interval
     from warpick.log import read_shards
     from warpick.planner import Planner
 

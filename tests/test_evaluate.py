@@ -16,7 +16,8 @@ import warpick
 from warpick import WarpickError
 from warpick.camera import OrthoCamera, heights_from_depth
 from warpick.cli import main
-from warpick.evaluate import ClosedLoopConfig, closed_loop, wilson_interval
+from warpick.evaluate import ClosedLoopConfig, closed_loop
+from warpick.stats import wilson_interval
 from warpick.policies import GraspabilityPolicy, TopMostPolicy, View
 from warpick.gripper import Gripper
 from warpick.pick import TrialConfig
@@ -457,7 +458,6 @@ def test_a_killed_worker_is_named_and_its_finished_tasks_are_kept(tmp_path, monk
 
 
 def test_a_model_that_answers_one_class_is_not_learned():
-    from warpick.evaluate import wilson_interval
     from warpick.experiments import learned
 
     constant = {"TP": 96, "FP": 96, "FN": 0, "TN": 0}  # calls everything a success: F 0.667, accuracy 0.5

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from warpick import WarpickError
-from warpick.evaluate import compare_policies, roc_auc, sign_test_p, tray_bootstrap_interval, wilson_interval
+from warpick.evaluate import compare_policies
+from warpick.stats import roc_auc, sign_test_p, tray_bootstrap_interval, wilson_interval
 
 
 @pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (10, 10), (57, 70), (450, 500)])

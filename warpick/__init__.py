@@ -75,7 +75,11 @@ _EXPORTS = {
     "ClosedLoopConfig": "evaluate",
     "closed_loop": "evaluate",
     "compare_policies": "evaluate",
-    "wilson_interval": "evaluate",
+    # statistics of every report
+    "wilson_interval": "stats",
+    "tray_bootstrap_interval": "stats",
+    "sign_test_p": "stats",
+    "roc_auc": "stats",
     # policies
     "Policy": "policies",
     "View": "policies",

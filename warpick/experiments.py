@@ -456,7 +456,7 @@ def _training_rounds(ctx: Context, part: list, single: dict) -> tuple[list, list
 
 def _ci95(successes: int, trials: int) -> list[float] | None:
     """The 95 % Wilson interval of ``successes`` of ``trials``, rounded for the JSON; None without trials."""
-    from .evaluate import wilson_interval
+    from .stats import wilson_interval
 
     return [round(x, 3) for x in wilson_interval(successes, trials)] if trials else None
 
@@ -494,7 +494,7 @@ def _jittered_exact_successes(ctx: Context, part, probes: list) -> list[int]:
 def learned(table: dict) -> dict:
     """Did a model learn? Its accuracy on a balanced test (``TP``, ``FP``, ``FN``, ``TN``) with a
     95 % Wilson interval; ``learned`` when the interval lies above 0.5, where a constant answer sits."""
-    from .evaluate import wilson_interval
+    from .stats import wilson_interval
 
     n = table["TP"] + table["FP"] + table["FN"] + table["TN"]
     right = table["TP"] + table["TN"]

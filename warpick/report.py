@@ -136,7 +136,7 @@ def _closed_loop_section(doc: dict) -> list[str]:
 
 def _tn_share(table: dict) -> str:
     """The test's failures a model scores below 0.5: TN / (TN + FP), with its 95 % Wilson interval."""
-    from .evaluate import wilson_interval
+    from .stats import wilson_interval
 
     n = table["TN"] + table["FP"]
     if not n:
