@@ -34,6 +34,10 @@ def test_decompose_table_json_and_preview(tmp_path, cache_dir, capsys):
     # The second run is served from the cache and says so.
     assert main(["decompose", str(PARTS / "l_bracket.obj"), "--max-boxes", "4"]) == 0
     assert "(cached)" in capsys.readouterr().out
+    # --method paper is the paper's boxes by name: the same entry, the same row.
+    assert main(["decompose", str(PARTS / "l_bracket.obj"), "--max-boxes", "4", "--method", "paper"]) == 0
+    again = capsys.readouterr().out.splitlines()[1]
+    assert "(cached)" in again and again.split()[:4] == rows["l_bracket"][:4]
 
 
 def test_hulls_table_header(cache_dir, capsys):

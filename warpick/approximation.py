@@ -47,6 +47,11 @@ class Method(str, Enum):
     HULLS = "hulls"
     """The CoACD convex parts themselves."""
 
+    @classmethod
+    def _missing_(cls, value):
+        # "paper" names the paper's approximation, one box per convex part: BOXES by another name.
+        return cls.BOXES if value == "paper" else None
+
     @property
     def collides_boxes(self) -> bool:
         return self is not Method.HULLS
