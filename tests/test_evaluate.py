@@ -46,6 +46,14 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     assert tray["picked"] == tray["kinds"].count("success") == m["successes"]
     assert m["clearance"] == pytest.approx(tray["picked"] / 2, abs=1e-3)
     assert tray["removed"] >= tray["picked"]
+    # One part of each type; every part picked is counted with its type.
+    assert tray["type_counts"] == [1, 1] and len(tray["picked_types"]) == tray["picked"]
+    assert set(tray["picked_types"]) <= {0, 1} and len(set(tray["picked_types"])) == len(tray["picked_types"])
+    by_type = m["picked_by_type"]
+    assert list(by_type) == ["hex_prism", "l_bracket"] and [c["parts"] for c in by_type.values()] == [1, 1]
+    assert sum(c["picked"] for c in by_type.values()) == tray["picked"]
+    assert all(c["picked"] <= c["parts"] for c in by_type.values())
+    assert "picked by part type: hex_prism" in printed
     if tray["ended"] == "empty":
         assert tray["removed"] == 2
     else:

@@ -117,3 +117,17 @@ def test_first_attempts_are_compared_tray_by_tray_and_other_trays_are_refused():
         compare_policies(_trays([1, 1], [2, 2]), _trays([1, 1], [2, 2], seeds=[0, 7]))
     with pytest.raises(WarpickError, match="same trays"):
         compare_policies(_trays([1, 1], [2, 2]), _trays([1], [2]))
+
+
+def test_parts_picked_by_type_are_counted_against_the_parts_of_that_type():
+    from warpick.evaluate import TrayRun, picked_by_type
+
+    runs = [TrayRun(0, 5, kinds=["success"] * 3, picked=3, type_counts=[3, 2], picked_types=[0, 0, 1]),
+            TrayRun(1, 5, kinds=["success", "miss"], picked=1, type_counts=[4, 1], picked_types=[0])]
+    by = picked_by_type(runs, ["gear", "bolt"])
+    assert {k: (v["picked"], v["parts"]) for k, v in by.items()} == {"gear": (3, 7), "bolt": (1, 3)}
+    assert by["gear"]["clearance"] == round(3 / 7, 3)
+    lo, hi = by["bolt"]["ci95_trays"]
+    assert lo <= 1 / 3 <= hi
+    # Results stored before the counts were kept: no breakdown, rather than a wrong one.
+    assert picked_by_type(runs + [TrayRun(2, 5, kinds=["miss"])], ["gear", "bolt"]) is None

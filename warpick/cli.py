@@ -316,6 +316,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         trays = m["intervals"]["successes_per_attempt"]["ci95_trays"]
         print(f"{name}: failures {failures}; trays ended: {ended}; succ/attempt with trays resampled "
               f"{trays[0]:.2f}-{trays[1]:.2f}")
+        if m["picked_by_type"] and len(m["picked_by_type"]) > 1:
+            print(f"{name}: picked by part type: " + ", ".join(
+                f"{t} {c['picked']}/{c['parts']}" for t, c in m["picked_by_type"].items()))
     for pair, comparison in metrics["paired"].items():
         print(describe_comparison(pair, comparison))
     if args.out is not None:

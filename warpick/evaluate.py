@@ -94,6 +94,11 @@ class TrayRun:
     or the pile's failure."""
     settle_retries: int = 0
     """Settles after a pick that failed with the resting parts asleep and were run again awake."""
+    type_counts: list[int] = field(default_factory=list)
+    """Parts of each part type in the tray at the start (in the order of the run's parts; empty in
+    results stored before it was kept)."""
+    picked_types: list[int] = field(default_factory=list)
+    """The part type of each part picked, in order."""
 
 
 @dataclass
@@ -182,7 +187,7 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
                 if first_depths[t] is None:
                     first_depths[t] = depth
         report["policies"][policy.name] = {
-            **_metrics(trays), "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
+            **_metrics(trays, [p.name for p in parts]), "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
             "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
     report["paired"] = paired_comparisons(report)
     return ClosedLoopReport(report, first_depths, camera)
@@ -251,7 +256,9 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
     n = scene.world_count
     seeds = [p.seed for p in piles]
     first_depths: list[np.ndarray | None] = [None] * n
-    runs = [TrayRun(int(s), int(p.present.sum())) for s, p in zip(seeds, piles)]
+    types = np.asarray(scene.part_types)
+    runs = [TrayRun(int(s), int(p.present.sum()), type_counts=np.bincount(types[p.present], minlength=len(scene.parts))
+                    .tolist()) for s, p in zip(seeds, piles)]
     present = np.stack([p.present for p in piles])  # parts that fell out while settling are not in the tray
     rngs = [np.random.default_rng([config.seed, 99, t]) for t in trays]  # a tray's own: the same in any run
     failed: list[list[Grasp]] = [[] for _ in range(n)]
@@ -280,6 +287,8 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
             run.picked += int(r.success)
+            if r.success:
+                run.picked_types.append(int(types[np.flatnonzero(r.lifted)[0]]))
             failed[w] = [] if r.success else failed[w] + [r.grasp]
             poses[w] = r.final_poses
             resting[w] = r.asleep
@@ -576,7 +585,24 @@ def _rounded(interval: tuple[float, float]) -> list[float]:
     return [round(interval[0], 3), round(interval[1], 3)]
 
 
-def _metrics(runs: Sequence[TrayRun]) -> dict:
+def picked_by_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, dict] | None:
+    """Part type -> parts of it picked one at a time and parts of it in the trays, with the share
+    (the clearance of that type) and its interval resampling whole trays; None when a run lacks
+    the counts (results stored before they were kept)."""
+    if not runs or any(len(r.type_counts) != len(names) for r in runs):
+        return None
+    picked = np.array([np.bincount(r.picked_types, minlength=len(names)) for r in runs])
+    counts = np.array([r.type_counts for r in runs])
+    by_type = {}
+    for k, name in enumerate(names):
+        total = int(counts[:, k].sum())
+        by_type[name] = {"picked": int(picked[:, k].sum()), "parts": total,
+                         "clearance": round(float(picked[:, k].sum()) / total, 3) if total else 0.0,
+                         "ci95_trays": _rounded(tray_bootstrap_interval(picked[:, k], counts[:, k]))}
+    return by_type
+
+
+def _metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
     attempts = sum(len(r.kinds) for r in runs)
     successes = sum(r.picked for r in runs)
     first = [r.kinds[0] == "success" for r in runs if r.kinds]
@@ -606,4 +632,5 @@ def _metrics(runs: Sequence[TrayRun]) -> dict:
         "ended": dict(sorted(ended.items())),
         "outcomes": dict(sorted(kinds.items())),
         "failures": {k: v for k, v in sorted(kinds.items()) if k != "success"},
+        "picked_by_type": picked_by_type(runs, names),
     }
