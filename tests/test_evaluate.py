@@ -632,7 +632,7 @@ def test_jittered_grasps_move_position_and_yaw_by_the_given_spreads():
     assert all(g["opening_m"] == 0.04 and g["trial_index"] == 7 for g in moved) and record["x_m"] == 0.1
 
 
-def test_the_closed_loop_section_reads_results_written_before_the_paired_statistics():
+def test_the_closed_loop_section_reads_results_written_before_the_paired_statistics_and_parts_by_type():
     from warpick.report import _closed_loop_section
 
     policy = {"first_attempt_success": 0.5, "successes_per_attempt": 0.4, "clearance": 0.1, "attempts": 5,
@@ -642,3 +642,6 @@ def test_the_closed_loop_section_reads_results_written_before_the_paired_statist
     assert "| a | 0.500 | 0.400 | 0.100 | 5 | 0.100 |" in section and "Paired by tray" not in section
     policy["intervals"] = {"successes_per_attempt": {"ci95": [0.1, 0.7]}}
     assert "| a | 0.500 | 0.400 (0.10–0.70) | 0.100 |" in "\n".join(_closed_loop_section(doc))
+    assert "picked one at a time by type" not in section
+    policy["picked_by_type"] = {"gear": {"picked": 1, "parts": 3}, "bolt": {"picked": 0, "parts": 3}}
+    assert "a: gear 1 / 3, bolt 0 / 3." in "\n".join(_closed_loop_section(doc))

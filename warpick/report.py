@@ -120,6 +120,12 @@ def _closed_loop_section(doc: dict) -> list[str]:
         from .evaluate import describe_comparison
 
         lines += [f"- {describe_comparison(pair, comparison)}." for pair, comparison in doc["paired"].items()]
+    by_type = {name: m["picked_by_type"] for name, m in doc["policies"].items()
+               if m.get("picked_by_type") and len(m["picked_by_type"]) > 1}
+    if by_type:
+        lines += ["", "Parts picked one at a time by type (picked / parts of that type in the trays): " + "; ".join(
+            f"{name}: " + ", ".join(f"{t} {c['picked']} / {c['parts']}" for t, c in counts.items())
+            for name, counts in by_type.items()) + "."]
     lines += ["", "Outcomes per policy: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
               "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
