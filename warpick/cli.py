@@ -508,8 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     dec.add_argument("meshes", nargs="+", type=Path, metavar="MESH", help="mesh files (any format trimesh reads)")
     dec.add_argument("--max-boxes", type=_positive_int, default=10, metavar="N", help="most boxes per part (10)")
     dec.add_argument("--method", choices=["boxes", "paper", "refined", "hulls"], default="boxes",
-                     help="boxes (or paper): one box per CoACD convex part, the paper's approximation; refined: boxes of a greedy plane split "
-                     "of the mesh, the budget spent where the phantom volume is; hulls: the convex parts (boxes)")
+                     help="boxes (or paper): one box per CoACD convex part, the paper's approximation; refined: "
+                     "boxes of a greedy plane split of the mesh, the budget spent where the phantom volume is; hulls: "
+                     "the convex parts (boxes)")
     dec.add_argument("--target-excess", type=float, metavar="E",
                      help="with --method refined: stop splitting at this excess (0-1; fewer boxes)")
     dec.add_argument("--seed", type=int, default=0, help="CoACD and sampling seed (0)")

@@ -187,7 +187,8 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
                 if first_depths[t] is None:
                     first_depths[t] = depth
         report["policies"][policy.name] = {
-            **_metrics(trays, [p.name for p in parts]), "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
+            **_metrics(trays, [p.name for p in parts]),
+            "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
             "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
     report["paired"] = paired_comparisons(report)
     return ClosedLoopReport(report, first_depths, camera)
