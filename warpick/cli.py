@@ -269,7 +269,8 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import ClosedLoopConfig, closed_loop, describe_comparison, headline, headline_intervals
+    from .evaluate import (ClosedLoopConfig, closed_loop, describe_comparison, describe_picked_by_type, headline,
+                           headline_intervals)
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
@@ -317,8 +318,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(f"{name}: failures {failures}; trays ended: {ended}; succ/attempt with trays resampled "
               f"{trays[0]:.2f}-{trays[1]:.2f}")
         if m["picked_by_type"] and len(m["picked_by_type"]) > 1:
-            print(f"{name}: picked by part type: " + ", ".join(
-                f"{t} {c['picked']}/{c['parts']}" for t, c in m["picked_by_type"].items()))
+            print(f"{name}: picked by part type: {describe_picked_by_type(m['picked_by_type'])}")
     for pair, comparison in metrics["paired"].items():
         print(describe_comparison(pair, comparison))
     if args.out is not None:

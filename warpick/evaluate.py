@@ -603,6 +603,12 @@ def picked_by_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, d
     return by_type
 
 
+def describe_picked_by_type(by_type: dict[str, dict]) -> str:
+    """The parts of each type picked against the parts of that type, as in ``gear 3 / 7, bolt 1 / 3``
+    (a :func:`picked_by_type` result; printed by ``warpick evaluate`` and written in the report)."""
+    return ", ".join(f"{name} {c['picked']} / {c['parts']}" for name, c in by_type.items())
+
+
 def _metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
     attempts = sum(len(r.kinds) for r in runs)
     successes = sum(r.picked for r in runs)

@@ -99,6 +99,8 @@ def _approximation_section(doc: dict) -> list[str]:
 
 
 def _closed_loop_section(doc: dict) -> list[str]:
+    from .evaluate import describe_comparison, describe_picked_by_type
+
     c = doc["config"]
     lines = ["## 4. Closed-loop picking in the reference-geometry simulation (beyond the paper)", "",
              f"{c['piles']} trays of {c['part_count']} parts simulated with the fine convex decomposition (not the",
@@ -117,15 +119,12 @@ def _closed_loop_section(doc: dict) -> list[str]:
                      f"{m['clearance']:.3f} | {m['attempts']} | {m['decision_s_per_attempt']:.3f} |")
     if doc.get("paired"):
         lines += ["", "Paired by tray (the same trays resampled for both; exact sign tests):"]
-        from .evaluate import describe_comparison
-
         lines += [f"- {describe_comparison(pair, comparison)}." for pair, comparison in doc["paired"].items()]
     by_type = {name: m["picked_by_type"] for name, m in doc["policies"].items()
                if m.get("picked_by_type") and len(m["picked_by_type"]) > 1}
     if by_type:
         lines += ["", "Parts picked one at a time by type (picked / parts of that type in the trays): " + "; ".join(
-            f"{name}: " + ", ".join(f"{t} {c['picked']} / {c['parts']}" for t, c in counts.items())
-            for name, counts in by_type.items()) + "."]
+            f"{name}: {describe_picked_by_type(counts)}" for name, counts in by_type.items()) + "."]
     lines += ["", "Outcomes per policy: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in m["outcomes"].items()) for name, m in doc["policies"].items()) + ".",
               "", "The CNN planners score 8 yaws x 24 x 24 positions; both CNNs are the CPU-small network:"]
