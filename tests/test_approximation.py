@@ -177,6 +177,35 @@ def test_fit_box_is_minimal_for_a_rotated_box():
     assert quat[3] >= 0
 
 
+def test_fit_box_holds_the_points_and_is_no_larger_than_trimesh_oriented_bounds():
+    from warpick.approximation import _quat_xyzw_to_matrix
+
+    rng = np.random.default_rng(3)
+    clouds = [rng.normal(size=(n, 3)) * rng.uniform(0.005, 0.03, size=3) for n in (5, 12, 40, 200)]
+    t = np.linspace(0, np.pi, 72, endpoint=False)  # a half tube: many faces, thinned directions
+    ring = np.column_stack([np.cos(t), np.sin(t)])
+    clouds.append(np.concatenate([np.column_stack([r * ring, np.full(len(t), z)]) for r in (0.008, 0.0055)
+                                  for z in (0.0, 0.02)]))
+    for points in clouds:
+        points = points @ trimesh.transformations.random_rotation_matrix(rng.uniform(size=3))[:3, :3].T
+        centre, quat, half = _fit_box(points)
+        rot = _quat_xyzw_to_matrix(quat[None])[0]
+        assert np.isclose(np.linalg.det(rot), 1.0) and np.all(np.diff(half) >= 0)
+        local = (points - centre) @ rot
+        assert (np.abs(local) <= half + 1e-9).all()  # every point inside
+        _, extents = trimesh.bounds.oriented_bounds(points)
+        assert np.prod(2 * half) <= np.prod(extents) * (1 + 1e-6)
+
+
+def test_fit_box_of_flat_or_tiny_point_sets():
+    square = np.array([[0, 0, 0], [0.01, 0, 0], [0.01, 0.02, 0], [0, 0.02, 0], [0.005, 0.01, 0]])
+    centre, quat, half = _fit_box(square)
+    np.testing.assert_allclose(half, [0.0, 0.005, 0.01], atol=1e-9)
+    np.testing.assert_allclose(centre, [0.005, 0.01, 0.0], atol=1e-9)
+    centre, quat, half = _fit_box(np.array([[0, 0, 0], [0.01, 0.01, 0.01], [0.02, 0.0, 0.0], [0.0, 0.0, 0.03]]))
+    assert np.prod(half) > 0
+
+
 def test_concave_parts_get_several_boxes(cache_dir):
     u = extrude(np.array([[0, 0], [30, 0], [30, 30], [20, 30], [20, 10], [10, 10], [10, 30], [0, 30]]) * 1e-3, 0.01)
     approx = approximate(u)
