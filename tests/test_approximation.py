@@ -237,6 +237,31 @@ def test_refined_boxes_spend_the_budget_where_the_phantom_volume_is(cache_dir):
     assert Approximation.from_dict(json.loads(json.dumps(refined.to_dict()))).method is Method.REFINED
 
 
+def test_refined_boxes_overlap_coacd_and_leave_the_papers_boxes_cached(l_mesh, cache_dir, tmp_path, monkeypatch):
+    import threading
+
+    import warpick.approximation as approximation
+    from warpick.refine import refined_boxes
+
+    threads = []
+    decompose = approximation._decompose
+    monkeypatch.setattr(approximation, "_decompose",
+                        lambda *a, **k: (threads.append(threading.current_thread()), decompose(*a, **k))[1])
+    refined = approximate(l_mesh, max_boxes=10, method="refined")
+    assert threads and threads[0] is not threading.main_thread()  # CoACD ran beside the refined split
+    paper = approximate(l_mesh, max_boxes=10)
+    assert paper.from_cache and len(threads) == 1  # the refined run left the paper's boxes in the cache
+    fresh = approximate(l_mesh, max_boxes=10, cache_dir=tmp_path / "other")
+    for name in ("centers_m", "quats_xyzw", "half_extents_m"):
+        np.testing.assert_allclose(getattr(paper, name), getattr(fresh, name))
+    assert 0 < paper.seconds <= refined.seconds + 1.0
+    # The same boxes as the refined split given the paper's boxes themselves, not a callable.
+    hulls, (centres, quats, halves), figures = refined_boxes(l_mesh, max_boxes=10, target_excess=None, paper=paper,
+                                                             samples=20_000, seed=0)
+    np.testing.assert_allclose(np.sort(halves.ravel()), np.sort(refined.half_extents_m.ravel()))
+    assert figures[1] == pytest.approx(refined.excess)
+
+
 def test_refined_boxes_are_no_looser_than_the_papers_on_a_tight_part(l_mesh, cache_dir):
     paper = approximate(l_mesh, max_boxes=10)
     refined = approximate(l_mesh, max_boxes=10, method="refined")

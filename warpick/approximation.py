@@ -19,6 +19,7 @@ import json
 import os
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import Enum
 from importlib.metadata import version as _pkg_version
@@ -206,12 +207,8 @@ def approximate(
         raise WarpickError(f"samples must be >= 100, got {samples!r}")
     check_target_excess(target_excess, method)
     sha = mesh_sha256(mesh)
-    params = {"max_boxes": int(max_boxes), "method": method.value, "seed": int(seed), "threshold": float(threshold),
-              "samples": int(samples)}
-    if method is Method.REFINED:
-        params["refine_version"] = REFINE_VERSION
-    if target_excess is not None:
-        params["target_excess"] = float(target_excess)
+    params = _params(method, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
+                     target_excess=target_excess)
     path = _cache_path(sha, params, cache_dir) if cache else None
     cached = _read_cache(path) if path is not None and path.exists() else None
     if cached is None:
@@ -219,19 +216,17 @@ def approximate(
         if method is Method.REFINED:
             from .refine import refined_boxes
 
-            paper = approximate(mesh, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
-                                cache=cache, cache_dir=cache_dir, device=device)
-            hulls, (centers, quats, halves), (coverage, excess) = refined_boxes(
-                mesh, max_boxes=int(max_boxes), target_excess=target_excess, paper=paper, samples=samples, seed=seed,
-                device=device)
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                paper = _paper_boxes(pool, mesh, sha, max_boxes=max_boxes, seed=seed, threshold=threshold,
+                                     samples=samples, cache=cache, cache_dir=cache_dir, device=device)
+                hulls, (centers, quats, halves), (coverage, excess) = refined_boxes(
+                    mesh, max_boxes=int(max_boxes), target_excess=target_excess, paper=paper, samples=samples,
+                    seed=seed, device=device)
+            cached = Approximation(method, centers, quats, halves, tuple(hulls), coverage, excess,
+                                   time.perf_counter() - start, sha, params)
         else:
             hulls = _decompose(mesh, max_boxes=int(max_boxes), seed=int(seed), threshold=float(threshold))
-            centers, quats, halves = stack_boxes([_fit_box(v) for v, _ in hulls])
-            draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
-            coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
-        cached = Approximation(
-            method, centers, quats, halves, tuple(hulls), coverage, excess, time.perf_counter() - start, sha, params
-        )
+            cached = _fitted(method, mesh, hulls, sha, params, samples=samples, seed=seed, device=device, start=start)
         if path is not None:
             _write_cache(path, cached)
     if target_excess is not None and cached.excess > target_excess:
@@ -241,6 +236,61 @@ def approximate(
                       f"{cached.box_count} boxes, has excess {cached.excess:.3f} (allow more boxes with --max-boxes)",
                       ApproximationWarning, stacklevel=2)
     return cached
+
+
+def _params(method: Method, *, max_boxes: int, seed: int, threshold: float, samples: int,
+            target_excess: float | None) -> dict:
+    """The parameters an approximation's cache entry is keyed by (and that it records)."""
+    params = {"max_boxes": int(max_boxes), "method": method.value, "seed": int(seed), "threshold": float(threshold),
+              "samples": int(samples)}
+    if method is Method.REFINED:
+        params["refine_version"] = REFINE_VERSION
+    if target_excess is not None:
+        params["target_excess"] = float(target_excess)
+    return params
+
+
+def _fitted(method: Method, mesh: trimesh.Trimesh, hulls: list, sha: str, params: dict, *, samples: int, seed: int,
+            device, start: float) -> Approximation:
+    """The approximation of one box per convex part of ``hulls`` (CoACD's), measured; ``start``:
+    when its computation began (``time.perf_counter()``)."""
+    centers, quats, halves = stack_boxes([_fit_box(v) for v, _ in hulls])
+    draft = Approximation(method, centers, quats, halves, tuple(hulls), 0.0, 0.0, 0.0, sha, params)
+    coverage, excess = quality(mesh, draft, samples=samples, seed=seed, device=device)
+    return Approximation(method, centers, quats, halves, tuple(hulls), coverage, excess, time.perf_counter() - start,
+                         sha, params)
+
+
+def _paper_boxes(pool: ThreadPoolExecutor, mesh: trimesh.Trimesh, sha: str, *, max_boxes: int, seed: int,
+                 threshold: float, samples: int, cache: bool, cache_dir, device):
+    """A callable that gives the paper's boxes of ``mesh`` (``approximate(method="boxes")``, cached
+    as that call caches them). Unless they are cached, CoACD starts now on ``pool``'s thread (its
+    C++ core runs without Python's lock), so the refined split's other starts are grown meanwhile;
+    the boxes are fitted and measured on the caller's thread when the callable is called."""
+    params = _params(Method.BOXES, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
+                     target_excess=None)
+    path = _cache_path(sha, params, cache_dir) if cache else None
+    cached = _read_cache(path) if path is not None and path.exists() else None
+    if cached is not None:
+        return lambda: cached
+
+    def timed_decompose():
+        start = time.perf_counter()
+        hulls = _decompose(mesh, max_boxes=int(max_boxes), seed=int(seed), threshold=float(threshold))
+        return hulls, time.perf_counter() - start
+
+    future = pool.submit(timed_decompose)
+
+    def paper() -> Approximation:
+        hulls, decompose_s = future.result()
+        # Its seconds are CoACD's and the fit's, not those of the refined split's starts it overlapped.
+        approx = _fitted(Method.BOXES, mesh, hulls, sha, params, samples=samples, seed=seed, device=device,
+                         start=time.perf_counter() - decompose_s)
+        if path is not None:
+            _write_cache(path, approx)
+        return approx
+
+    return paper
 
 
 def check_target_excess(target_excess: float | None, method: Method | str, *, name: str = "target_excess",

@@ -12,6 +12,8 @@ plane split's excess against the box count.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import trimesh
 
@@ -28,8 +30,8 @@ SECTOR_STARTS = 1
 """How many of the best sector layouts (by summed box volume) are grown and measured."""
 
 
-def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float | None, paper: Approximation,
-                  samples: int, seed: int, device=None):
+def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float | None,
+                  paper: Approximation | Callable[[], Approximation], samples: int, seed: int, device=None):
     """The refined boxes of ``mesh``: (hulls, (centres, quats, half-extents), (coverage, excess)).
 
     The split stops at ``max_boxes`` pieces, when no split removes :data:`MIN_SPLIT_GAIN` of the
@@ -39,27 +41,38 @@ def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float
     lower measured excess is kept, so the result is never looser than the paper's boxes cut to
     the mesh. A part with a through hole (:func:`hole_axes`) adds its best sector layouts
     (:func:`sector_layouts`) as further starts. ``hulls`` are the kept pieces' convex hulls, one per box.
+
+    ``paper`` may be a callable that gives the paper's boxes: it is called once every other start
+    has been grown, so that CoACD can run meanwhile (:func:`warpick.approximate` does so).
     """
     import manifold3d as mf
 
     whole = _manifold(mesh)
-    inside_paper = []
-    for centre, rot, half in zip(paper.centers_m, paper.box_rotations(), paper.half_extents_m):
-        transform = np.hstack([rot, centre[:, None]])
-        piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
-        if not piece.is_empty():
-            inside_paper.append(piece)
-    starts = [[whole], inside_paper]
+    starts = [[whole], None]  # None: the paper's start, made last
     for hole in hole_axes(mesh):
         starts += sector_layouts(whole, hole, max_boxes=max_boxes)
         starts += layered_sector_layouts(whole, mesh, hole, max_boxes=max_boxes)
-    best = None
-    for start in starts:
+
+    def inside_paper() -> list:
+        boxes = paper() if callable(paper) else paper
+        pieces = []
+        for centre, rot, half in zip(boxes.centers_m, boxes.box_rotations(), boxes.half_extents_m):
+            transform = np.hstack([rot, centre[:, None]])
+            piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
+            if not piece.is_empty():
+                pieces.append(piece)
+        return pieces
+
+    grown = {}
+    for k in [k for k, start in enumerate(starts) if start is not None] + [starts.index(None)]:
+        start = starts[k] if starts[k] is not None else inside_paper()
         pieces = _grow_split(list(start), float(mesh.volume), max_boxes=max_boxes, target_excess=target_excess)
         boxes = stack_boxes([_piece_box(p) for p in pieces])
-        figures = _box_quality(mesh, boxes, samples=samples, seed=seed, device=device)
-        if best is None or figures[1] < best[2][1]:
-            best = (pieces, boxes, figures)
+        grown[k] = (pieces, boxes, _box_quality(mesh, boxes, samples=samples, seed=seed, device=device))
+    best = None
+    for k in sorted(grown):  # in the starts' order: a tie goes to the earlier start
+        if best is None or grown[k][2][1] < best[2][1]:
+            best = grown[k]
     pieces, boxes, figures = best
     hulls = []
     for piece in pieces:
