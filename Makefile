@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo results test parts clean
+.PHONY: demo ranker results test parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -50,6 +50,34 @@ demo: $(VENV)/.installed
 	@echo "  planner.pt, planner_dense.pt     TorchScript planners, 8x6x6 and 8x24x24 candidates (run without warpick)"
 	@echo "  closed_loop.json, closed_loop.png  picking fresh trays: the CNN against the baselines"
 	@echo "  fresh_tray.npy, plan.png         a tray it never saw, and its 288 scored candidates"
+
+# The closed-loop benchmark's ranker, trained on stacked bins of all nine bundled parts (the four held-out
+# parts stay unseen): one training round per seed in RANKER_SEEDS (40 bins x 20 trials, 80 % of them aimed by
+# the graspability index, 20 % uniformly random; 12-17 min each on 2 cores), then the CPU-small network in
+# the grasp frame (configs/ranker.yaml), exported symmetry-averaged. A finished round is kept (its .done file):
+# an interrupted run goes on from the rounds not finished; another RANKER_SEEDS trains again.
+# Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
+RANKER       := out/ranker
+RANKER_SEEDS ?= 43 47 53 59 61
+RANKER_PARTS := $(sort $(wildcard data/parts/*.obj))
+comma        := ,
+empty        :=
+space        := $(empty) $(empty)
+
+ranker: $(RANKER)/planner.pt
+
+$(RANKER)/round%.done: | $(VENV)/.installed
+	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
+		--random-share 0.2 --policy graspability --policy-share 0.8 --seed $* --out $(RANKER)/round$*.mcap --overwrite
+	touch $@
+
+$(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) configs/ranker.yaml
+	rm -rf $(RANKER)/train
+	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml \
+		--data.paths '[$(subst $(space),$(comma),$(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s)-w*.mcap))]'
+
+$(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
+	$(WARPICK) export $< --symmetries 4 --out $@
 
 # The experiments of docs/results.md (about three hours on 2 cores from scratch); reuses data and models in out/experiments.
 results: $(VENV)/.installed

@@ -440,3 +440,23 @@ def test_cnn_scores_of_trial_records_are_the_planners_scores(tmp_path):
     records = [({"u_px": float(u), "v_px": float(v), "yaw_rad": float(yaw), "opening_m": 0.05}, depth.numpy())
                for u, v, yaw, _ in picked]
     np.testing.assert_allclose(cnn_scores(module, records), picked[:, 3], atol=1e-5)
+
+
+def test_make_rankers_training_config_trains_in_the_grasp_frame_and_exports(tmp_path, monkeypatch):
+    """configs/ranker.yaml (`make ranker`): the last checkpoint at its fixed path, grasp-frame crops,
+    and `warpick export --symmetries 4` takes it."""
+    from warpick.cli import main as warpick_main
+    from warpick.planner import Planner
+
+    shard = write_shard(tmp_path / "a.mcap")
+    monkeypatch.chdir(tmp_path)
+    main(["fit", "--config", str(ROOT / "configs" / "ranker.yaml"), f"--data.paths=[{shard}]",
+          "--trainer.max_steps=1", "--trainer.logger=false", "--data.batch_size=4"])
+    ckpt = tmp_path / "out" / "ranker" / "train" / "last.ckpt"
+    saved = torch.load(ckpt, weights_only=False)
+    assert saved["warpick_features"]["frame"] == "grasp" and saved["warpick_features"]["input_px"] == 125
+    assert saved["hyper_parameters"]["lr"] == 0.0005
+    assert warpick_main(["export", str(ckpt), "--symmetries", "4", "--out", str(tmp_path / "p.pt"),
+                         "--height-px", "96", "--width-px", "96"]) == 0
+    metadata = Planner.load(tmp_path / "p.pt").metadata
+    assert metadata["scoring"] == "grasp_frame" and len(metadata["symmetries"]) == 4
