@@ -130,8 +130,15 @@ def test_a_woken_part_at_rest_falls_asleep_again_unless_a_gripper_box_is_near(st
     present = np.stack([p.present for p in piles])
     top = int(np.argmax(np.where(piles[0].present, piles[0].poses[:, 2], -np.inf)))
     q = scene.state.body_q.numpy()
-    finger = scene.finger_bodies[0, 0]
-    q[finger, :3] = piles[0].poses[top, :3] + [0.0, 0.0, 0.05]  # beside world 0's top part, as above
+    # World 0's open gripper with one finger over its top part, the tip 5 mm above the part's
+    # bounding sphere: within the rest margin (the kinematic palm holds it there, open).
+    radius = float(np.linalg.norm(scene.proxy_points[scene.part_types[top]], axis=1).max())
+    x, y, z = piles[0].poses[top, :3]
+    opening = scene.gripper.max_opening_m
+    grip = gripper_poses(scene.gripper, 0.0, 0.0, 0.0, float(z) + radius + 0.005, opening)
+    grip[:, :2] += [x - grip[2, 0], y - grip[2, 1]]  # the second finger right over the part
+    q[scene.palm_bodies[0]] = grip[0]
+    q[scene.finger_bodies[0]] = grip[1:]
     scene.state.body_q.assign(scene.wp.array(q, dtype=scene.wp.transform, device=scene.device))
     scene.sleep_parts(np.zeros_like(present), rest_speed_m_s=0.005, rest_s=0.02, rest_margin_m=0.01)
     try:
