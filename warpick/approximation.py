@@ -209,8 +209,7 @@ def approximate(
     sha = mesh_sha256(mesh)
     params = _params(method, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
                      target_excess=target_excess)
-    path = _cache_path(sha, params, cache_dir) if cache else None
-    cached = _read_cache(path) if path is not None and path.exists() else None
+    path, cached = _cache_entry(sha, params, cache=cache, cache_dir=cache_dir)
     if cached is None:
         start = time.perf_counter()
         if method is Method.REFINED:
@@ -269,8 +268,7 @@ def _paper_boxes(pool: ThreadPoolExecutor, mesh: trimesh.Trimesh, sha: str, *, m
     the boxes are fitted and measured on the caller's thread when the callable is called."""
     params = _params(Method.BOXES, max_boxes=max_boxes, seed=seed, threshold=threshold, samples=samples,
                      target_excess=None)
-    path = _cache_path(sha, params, cache_dir) if cache else None
-    cached = _read_cache(path) if path is not None and path.exists() else None
+    path, cached = _cache_entry(sha, params, cache=cache, cache_dir=cache_dir)
     if cached is not None:
         return lambda: cached
 
@@ -451,11 +449,12 @@ def _hull_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     length = np.linalg.norm(side, axis=1)
     ok = length > 1e-12 * float(np.ptp(points, axis=0).max())
     count = np.bincount(which, minlength=len(directions))
-    slot = np.arange(len(which)) - (np.cumsum(count) - count)[which]
-    sides = np.zeros((len(directions), count.max(), 3))
-    sides[which[ok], slot[ok]] = side[ok] / length[ok, None]
+    offset = np.cumsum(count) - count  # each direction's first pair
     width = count.max()
-    corners = np.repeat(points[start[edge[np.minimum(np.cumsum(count) - count, len(edge) - 1)]]][:, None], 2 * width,
+    slot = np.arange(len(which)) - offset[which]
+    sides = np.zeros((len(directions), width, 3))
+    sides[which[ok], slot[ok]] = side[ok] / length[ok, None]
+    corners = np.repeat(points[start[edge[np.minimum(offset, len(edge) - 1)]]][:, None], 2 * width,
                         axis=1)  # padded with a corner of the same direction (or of none: no sides there)
     corners[which, slot] = points[start[edge]]
     corners[which, width + slot] = points[end[edge]]
@@ -617,6 +616,13 @@ def _cache_path(sha: str, params: dict, cache_dir) -> Path:
     key = {"mesh_sha256": sha, "params": params, "algorithm": ALGORITHM_VERSION, "coacd": _pkg_version("coacd")}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
     return Path(cache_dir or default_cache_dir()) / "approx" / f"{digest}.json"
+
+
+def _cache_entry(sha: str, params: dict, *, cache: bool, cache_dir) -> tuple[Path | None, Approximation | None]:
+    """(where the cache entry of these parameters goes, the entry if it is there and readable);
+    ``(None, None)`` without the cache."""
+    path = _cache_path(sha, params, cache_dir) if cache else None
+    return path, (_read_cache(path) if path is not None and path.exists() else None)
 
 
 def _read_cache(path: Path) -> Approximation | None:

@@ -48,31 +48,27 @@ def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float
     import manifold3d as mf
 
     whole = _manifold(mesh)
-    starts = [[whole], None]  # None: the paper's start, made last
+    starts = [[whole]]
     for hole in hole_axes(mesh):
         starts += sector_layouts(whole, hole, max_boxes=max_boxes)
         starts += layered_sector_layouts(whole, mesh, hole, max_boxes=max_boxes)
 
-    def inside_paper() -> list:
-        boxes = paper() if callable(paper) else paper
-        pieces = []
-        for centre, rot, half in zip(boxes.centers_m, boxes.box_rotations(), boxes.half_extents_m):
-            transform = np.hstack([rot, centre[:, None]])
-            piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
-            if not piece.is_empty():
-                pieces.append(piece)
-        return pieces
-
-    grown = {}
-    for k in [k for k, start in enumerate(starts) if start is not None] + [starts.index(None)]:
-        start = starts[k] if starts[k] is not None else inside_paper()
+    def grow(start: list) -> tuple:
         pieces = _grow_split(list(start), float(mesh.volume), max_boxes=max_boxes, target_excess=target_excess)
         boxes = stack_boxes([_piece_box(p) for p in pieces])
-        grown[k] = (pieces, boxes, _box_quality(mesh, boxes, samples=samples, seed=seed, device=device))
-    best = None
-    for k in sorted(grown):  # in the starts' order: a tie goes to the earlier start
-        if best is None or grown[k][2][1] < best[2][1]:
-            best = grown[k]
+        return pieces, boxes, _box_quality(mesh, boxes, samples=samples, seed=seed, device=device)
+
+    grown = [grow(start) for start in starts]
+    # The paper's start last (CoACD may still be running), but second in the order that breaks ties.
+    papers = paper() if callable(paper) else paper
+    inside_paper = []
+    for centre, rot, half in zip(papers.centers_m, papers.box_rotations(), papers.half_extents_m):
+        transform = np.hstack([rot, centre[:, None]])
+        piece = whole ^ mf.Manifold.cube((2.0 * half).tolist(), True).transform(transform.tolist())
+        if not piece.is_empty():
+            inside_paper.append(piece)
+    grown.insert(1, grow(inside_paper))
+    best = min(grown, key=lambda g: g[2][1])  # the first of equal excesses
     pieces, boxes, figures = best
     hulls = []
     for piece in pieces:
