@@ -64,16 +64,16 @@ def main() -> None:
 
     import trimesh
 
-    from warpick.approximation import stack_boxes
-    from warpick.refine import _box_quality, _manifold, _piece_box, sector_pieces
+    from warpick.boxfit import stack_boxes
+    from warpick.refine import as_manifold, box_quality, piece_box, sector_pieces
 
     outer, inner, length = args.outer_mm / 2000, args.inner_mm / 2000, args.length_mm / 1000
     mesh = trimesh.creation.annulus(r_min=inner, r_max=outer, height=length, sections=96)
-    whole = _manifold(mesh)
+    whole = as_manifold(mesh)
     rows = []
     for k in range(1, args.max_k + 1):
         pieces = sector_pieces(whole, np.zeros(3), np.array([0.0, 0.0, 1.0]), k, 0.0)
-        coverage, excess = _box_quality(mesh, stack_boxes([_piece_box(p) for p in pieces]), samples=40_000, seed=0)
+        coverage, excess = box_quality(mesh, stack_boxes([piece_box(p) for p in pieces]), samples=40_000, seed=0)
         rows.append({"k": k, "layout_excess": round(layout_excess(outer, inner, k), 3),
                      "sectors_excess": round(excess, 3), "sectors_coverage": round(coverage, 4)})
         print(f"k {k:2d}  layout {rows[-1]['layout_excess']:.3f}  sectors {excess:.3f} (coverage {coverage:.3f})",

@@ -9,7 +9,8 @@ import pytest
 import trimesh
 
 from warpick import Approximation, Method, WarpickError, approximate, load_mesh
-from warpick.approximation import _fit_box, quality
+from warpick.approximation import quality
+from warpick.boxfit import fit_box
 
 from conftest import ROOT, extrude
 
@@ -171,14 +172,14 @@ def test_bad_parameters(l_mesh):
 def test_fit_box_is_minimal_for_a_rotated_box():
     rot = trimesh.transformations.euler_matrix(0.1, 0.2, 0.3)[:3, :3]
     corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * [0.01, 0.02, 0.03]
-    centre, quat, half = _fit_box(corners @ rot.T + [0.1, 0.2, 0.3])
+    centre, quat, half = fit_box(corners @ rot.T + [0.1, 0.2, 0.3])
     np.testing.assert_allclose(np.sort(half), [0.01, 0.02, 0.03], atol=1e-9)
     np.testing.assert_allclose(centre, [0.1, 0.2, 0.3], atol=1e-9)
     assert quat[3] >= 0
 
 
 def test_fit_box_holds_the_points_and_is_no_larger_than_trimesh_oriented_bounds():
-    from warpick.approximation import _quat_xyzw_to_matrix
+    from warpick.boxfit import quat_xyzw_to_matrix
 
     rng = np.random.default_rng(3)
     clouds = [rng.normal(size=(n, 3)) * rng.uniform(0.005, 0.03, size=3) for n in (5, 12, 40, 200)]
@@ -188,8 +189,8 @@ def test_fit_box_holds_the_points_and_is_no_larger_than_trimesh_oriented_bounds(
                                   for z in (0.0, 0.02)]))
     for points in clouds:
         points = points @ trimesh.transformations.random_rotation_matrix(rng.uniform(size=3))[:3, :3].T
-        centre, quat, half = _fit_box(points)
-        rot = _quat_xyzw_to_matrix(quat[None])[0]
+        centre, quat, half = fit_box(points)
+        rot = quat_xyzw_to_matrix(quat[None])[0]
         assert np.isclose(np.linalg.det(rot), 1.0) and np.all(np.diff(half) >= 0)
         local = (points - centre) @ rot
         assert (np.abs(local) <= half + 1e-9).all()  # every point inside
@@ -199,10 +200,10 @@ def test_fit_box_holds_the_points_and_is_no_larger_than_trimesh_oriented_bounds(
 
 def test_fit_box_of_flat_or_tiny_point_sets():
     square = np.array([[0, 0, 0], [0.01, 0, 0], [0.01, 0.02, 0], [0, 0.02, 0], [0.005, 0.01, 0]])
-    centre, quat, half = _fit_box(square)
+    centre, quat, half = fit_box(square)
     np.testing.assert_allclose(half, [0.0, 0.005, 0.01], atol=1e-9)
     np.testing.assert_allclose(centre, [0.005, 0.01, 0.0], atol=1e-9)
-    centre, quat, half = _fit_box(np.array([[0, 0, 0], [0.01, 0.01, 0.01], [0.02, 0.0, 0.0], [0.0, 0.0, 0.03]]))
+    centre, quat, half = fit_box(np.array([[0, 0, 0], [0.01, 0.01, 0.01], [0.02, 0.0, 0.0], [0.0, 0.0, 0.03]]))
     assert np.prod(half) > 0
 
 

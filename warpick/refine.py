@@ -17,7 +17,8 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from .approximation import Approximation, Method, _fit_box, _quat_xyzw_to_matrix, quality, stack_boxes
+from .approximation import Approximation, Method, quality
+from .boxfit import fit_box, quat_xyzw_to_matrix, stack_boxes
 from .errors import WarpickError
 
 MIN_SPLIT_GAIN = 0.005
@@ -47,7 +48,7 @@ def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float
     """
     import manifold3d as mf
 
-    whole = _manifold(mesh)
+    whole = as_manifold(mesh)
     starts = [[whole]]
     for hole in hole_axes(mesh):
         starts += sector_layouts(whole, hole, max_boxes=max_boxes)
@@ -55,8 +56,8 @@ def refined_boxes(mesh: trimesh.Trimesh, *, max_boxes: int, target_excess: float
 
     def grow(start: list) -> tuple:
         pieces = _grow_split(list(start), float(mesh.volume), max_boxes=max_boxes, target_excess=target_excess)
-        boxes = stack_boxes([_piece_box(p) for p in pieces])
-        return pieces, boxes, _box_quality(mesh, boxes, samples=samples, seed=seed, device=device)
+        boxes = stack_boxes([piece_box(p) for p in pieces])
+        return pieces, boxes, box_quality(mesh, boxes, samples=samples, seed=seed, device=device)
 
     grown = [grow(start) for start in starts]
     # The paper's start last (CoACD may still be running), but second in the order that breaks ties.
@@ -85,10 +86,10 @@ def refined_curve(mesh: trimesh.Trimesh, *, max_boxes: int = 32, samples: int = 
     curve = []
 
     def measure(pieces):
-        boxes = stack_boxes([_piece_box(p) for p in pieces])
-        curve.append((len(pieces), *_box_quality(mesh, boxes, samples=samples, seed=seed, device=device)))
+        boxes = stack_boxes([piece_box(p) for p in pieces])
+        curve.append((len(pieces), *box_quality(mesh, boxes, samples=samples, seed=seed, device=device)))
 
-    _grow_split([_manifold(mesh)], float(mesh.volume), max_boxes=max_boxes, target_excess=None, min_gain=0.0,
+    _grow_split([as_manifold(mesh)], float(mesh.volume), max_boxes=max_boxes, target_excess=None, min_gain=0.0,
                 snapshot=measure)
     return curve
 
@@ -149,7 +150,7 @@ def sector_layouts(whole, hole: tuple[np.ndarray, np.ndarray], *, max_boxes: int
         for k in range(SECTOR_PHASES):
             pieces = sector_pieces(whole, point, axis, count, 2 * np.pi * k / (count * SECTOR_PHASES))
             if len(pieces) >= 2:
-                scored.append((union_volume([_piece_box(p) for p in pieces]), count, k, pieces))
+                scored.append((union_volume([piece_box(p) for p in pieces]), count, k, pieces))
     scored.sort(key=lambda item: item[:3])
     return [pieces for *_, pieces in scored[:SECTOR_STARTS]]
 
@@ -193,7 +194,7 @@ def _layer_options(layer, point: np.ndarray, axis: np.ndarray, max_boxes: int) -
             pieces = sector_pieces(layer, point, axis, count, 2 * np.pi * k / (count * LAYER_SECTOR_PHASES))
             if not pieces:
                 continue
-            volume = union_volume([_piece_box(p) for p in pieces])
+            volume = union_volume([piece_box(p) for p in pieces])
             if count not in options or volume < options[count][0]:
                 options[count] = (volume, pieces)
     return options
@@ -203,7 +204,7 @@ def union_volume(boxes, *, samples: int = 40_000, seed: int = 0) -> float:
     """Volume [m³] of the union of boxes (each (centre [m], quaternion xyzw, half-extents [m], ...)),
     by counting seeded uniform points of their joint bounding box that fall in any."""
     centres = np.array([b[0] for b in boxes])
-    rots = _quat_xyzw_to_matrix(np.array([b[1] for b in boxes]))
+    rots = quat_xyzw_to_matrix(np.array([b[1] for b in boxes]))
     halves = np.array([b[2] for b in boxes])
     reach = np.abs(rots) @ halves[:, :, None]  # each box's half-size along the world axes
     lo = (centres - reach[:, :, 0]).min(axis=0)
@@ -214,7 +215,7 @@ def union_volume(boxes, *, samples: int = 40_000, seed: int = 0) -> float:
     return float(inside.mean() * np.prod(hi - lo))
 
 
-def _manifold(mesh: trimesh.Trimesh):
+def as_manifold(mesh: trimesh.Trimesh):
     """The exact mesh as a manifold3d solid (what the plane cuts work on)."""
     import manifold3d as mf
 
@@ -225,7 +226,7 @@ def _manifold(mesh: trimesh.Trimesh):
     return whole
 
 
-def _box_quality(mesh: trimesh.Trimesh, boxes, *, samples: int, seed: int, device=None) -> tuple[float, float]:
+def box_quality(mesh: trimesh.Trimesh, boxes, *, samples: int, seed: int, device=None) -> tuple[float, float]:
     """(coverage, excess) of boxes (centres, quats, half-extents) against the exact mesh; the
     boxes' hulls play no part in a box proxy's figures, so none are made."""
     centers, quats, halves = boxes
@@ -240,7 +241,7 @@ def _grow_split(pieces: list, part_volume_m3: float, *, max_boxes: int, target_e
     with the pieces before each split and at the end (for the excess-against-boxes curve).
     ``min_gain``: the least share of the part's volume a split must remove (:data:`MIN_SPLIT_GAIN`)."""
     min_gain = MIN_SPLIT_GAIN if min_gain is None else min_gain
-    boxes = [_piece_box(p) for p in pieces]
+    boxes = [piece_box(p) for p in pieces]
     splits = [_best_split(p, b) for p, b in zip(pieces, boxes)]
     recorded = None  # the piece count last given to snapshot
     while len(pieces) < max_boxes:
@@ -267,16 +268,16 @@ def _piece_vertices(piece) -> np.ndarray:
     return np.asarray(piece.to_mesh().vert_properties, dtype=np.float64)[:, :3]
 
 
-def _piece_box(piece) -> tuple:
+def piece_box(piece) -> tuple:
     """(centre [m], quaternion xyzw, half-extents [m], volume [m³]) of a piece's minimum-volume box."""
-    centre, quat, half = _fit_box(_piece_vertices(piece))
+    centre, quat, half = fit_box(_piece_vertices(piece))
     return centre, quat, half, float(np.prod(2.0 * half))
 
 
 def _best_split(piece, box) -> tuple | None:
     """(box volume removed, half a, half b, box a, box b) of the best plane cut, or None."""
     centre, quat, _, volume = box
-    axes = _quat_xyzw_to_matrix(quat)[0]
+    axes = quat_xyzw_to_matrix(quat)[0]
     vertices = _piece_vertices(piece)
     best = None
     for k in range(3):
@@ -287,7 +288,7 @@ def _best_split(piece, box) -> tuple | None:
             a, b = piece.split_by_plane(normal.tolist(), lo + share * (hi - lo))
             if a.is_empty() or b.is_empty():
                 continue
-            box_a, box_b = _piece_box(a), _piece_box(b)
+            box_a, box_b = piece_box(a), piece_box(b)
             gain = volume - box_a[3] - box_b[3]
             if best is None or gain > best[0]:
                 best = (gain, a, b, box_a, box_b)
