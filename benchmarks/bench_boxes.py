@@ -63,7 +63,8 @@ def _draw(path: Path, rows) -> None:
                                                                              [c[2] for c in r["curve"]]) for r in rows}
     save_curve_picture(path, curves, xlabel="boxes (refined split of the whole mesh)",
                        ylabel="excess (share of the boxes outside the part)", threshold=0.10,
-                       title="excess against boxes; dotted: the solid parts' goal (0.10)")
+                       title="excess against boxes; dotted: the solid parts' goal (0.10)",
+                       dashed=[name for name in curves if name.endswith("(held out)")])
 
 
 if __name__ == "__main__":

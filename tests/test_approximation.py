@@ -360,3 +360,18 @@ def test_a_flanged_tube_is_cut_in_layers_then_sectors():
     excess = (in_boxes & ~inside).sum() / in_boxes.sum()
     planes_only = [e for n, _, e in refined_curve(bushing, max_boxes=10) if n == refined.box_count][0]
     assert excess < 0.75 * planes_only
+
+
+def test_the_curve_picture_gives_every_curve_its_own_colour_and_dashes_the_named_ones(tmp_path, monkeypatch):
+    """bench_boxes draws 13 parts' curves: none may share a colour (tab10 has ten), held-out ones dashed."""
+    import warpick.viz as viz
+
+    drawn = {}
+    monkeypatch.setattr(viz, "_save", lambda fig, path: drawn.setdefault("fig", fig))
+    curves = {f"part{k}": ([1, 2, 3], [0.5, 0.4 - 0.01 * k, 0.3]) for k in range(13)}
+    viz.save_curve_picture(tmp_path / "curve.png", curves, xlabel="boxes", ylabel="excess",
+                           dashed=["part11", "part12"])
+    lines = {line.get_label(): line for line in drawn["fig"].axes[0].get_lines() if line.get_label() in curves}
+    assert set(lines) == set(curves)
+    assert len({tuple(line.get_color()) for line in lines.values()}) == 13
+    assert {name for name, line in lines.items() if line.get_linestyle() == "--"} == {"part11", "part12"}

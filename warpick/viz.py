@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -208,14 +209,16 @@ def save_tradeoff_picture(path: str | Path, groups: dict[str, list[dict]], *, xl
 def save_curve_picture(path: str | Path, curves: dict[str, tuple[list[float], list[float]]], *, xlabel: str,
                        ylabel: str, title: str = "", threshold: float | None = None,
                        intervals: dict[str, list[tuple[float, float]]] | None = None,
-                       hollow: dict[str, list[bool]] | None = None) -> Path:
-    """One line per curve name: (x, y); with ``intervals``, each point's (low, high) as an error
-    bar; with ``hollow``, the points marked True drawn unfilled (say, a model that did not learn)."""
+                       hollow: dict[str, list[bool]] | None = None, dashed: Sequence[str] = ()) -> Path:
+    """One line per curve name: (x, y), each its own colour; with ``intervals``, each point's (low,
+    high) as an error bar; with ``hollow``, the points marked True drawn unfilled (say, a model that
+    did not learn); the curves named in ``dashed`` drawn dashed (say, held-out parts)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for name, (x, y) in curves.items():
-        (line,) = ax.plot(x, y, "-", label=name)
-        colour = line.get_color()
+    palette = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20").colors
+    for k, (name, (x, y)) in enumerate(curves.items()):
+        colour = palette[k % len(palette)]
+        ax.plot(x, y, "--" if name in dashed else "-", color=colour, label=name)
         if intervals and name in intervals:
             low, high = np.array(intervals[name], dtype=float).reshape(-1, 2).T
             ax.errorbar(x, y, yerr=[np.asarray(y) - low, high - np.asarray(y)], fmt="none", ecolor=colour, capsize=3)
