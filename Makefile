@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo ranker results test parts clean
+.PHONY: demo ranker results test parts random-parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -57,9 +57,11 @@ demo: $(VENV)/.installed
 # the grasp frame (configs/ranker.yaml), exported symmetry-averaged. A finished round is kept (its .done file):
 # an interrupted run goes on from the rounds not finished; another RANKER_SEEDS trains again.
 # Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
-RANKER       := out/ranker
+# RANKER (the folder) and RANKER_PARTS (the parts of its bins) may be set to train another ranker, e.g.
+# make random-parts && make ranker RANKER=out/ranker-random RANKER_PARTS="data/parts/*.obj data/random/*.obj"
+RANKER       ?= out/ranker
 RANKER_SEEDS ?= 43 47 53 59 61
-RANKER_PARTS := $(sort $(wildcard data/parts/*.obj))
+RANKER_PARTS ?= $(sort $(wildcard data/parts/*.obj))
 comma        := ,
 empty        :=
 space        := $(empty) $(empty)
@@ -73,7 +75,8 @@ $(RANKER)/round%.done: | $(VENV)/.installed
 
 $(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) configs/ranker.yaml
 	rm -rf $(RANKER)/train
-	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml \
+	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(RANKER)/train \
+		--trainer.logger.init_args.save_dir $(RANKER)/train --trainer.callbacks.init_args.dirpath $(RANKER)/train \
 		--data.paths '[$(subst $(space),$(comma),$(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s)-w*.mcap))]'
 
 $(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
@@ -89,6 +92,12 @@ test: $(VENV)/.installed
 # Regenerate the bundled parts from data/parts/make_parts.py.
 parts: $(VENV)/.installed
 	$(PY) data/parts/make_parts.py
+
+# Random training parts (data/random, not in git): RANDOM_COUNT parts of make_parts.py's random family.
+RANDOM_COUNT ?= 40
+RANDOM_SEED  ?= 0
+random-parts: $(VENV)/.installed
+	$(PY) data/parts/make_parts.py --set random --count $(RANDOM_COUNT) --seed $(RANDOM_SEED)
 
 clean:
 	rm -rf out .cache .pytest_cache

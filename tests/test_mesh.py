@@ -195,3 +195,25 @@ def test_user_catalog(tmp_path, box_mesh):
         load_catalog(tmp_path / "bad.json")
     with pytest.raises(MeshError, match="density must be a positive number"):
         warpick.load_part(tmp_path / "block.stl", units="mm", density_kg_m3=0)
+
+
+def test_random_parts_are_closed_seeded_and_sized_as_stated(tmp_path):
+    """make_parts.py --set random: closed solids of the stated extent range, the same parts for the
+    same seed, other parts for another."""
+    def generate(seed, out):
+        subprocess.run([sys.executable, str(ROOT / "data" / "parts" / "make_parts.py"), "--set", "random", "--count",
+                        "6", "--seed", str(seed), "--out", str(out)], check=True, capture_output=True)
+        return load_catalog(out / "parts.json")
+
+    first, again, other = generate(3, tmp_path / "a"), generate(3, tmp_path / "b"), generate(4, tmp_path / "c")
+    assert [p.name for p in first] == [f"random_3_{k:03d}" for k in range(6)]
+    for part, twin in zip(first, again):
+        assert part.mesh.is_watertight and part.mesh.volume > 0
+        assert 0.015 <= part.mesh.extents.max() <= 0.050
+        np.testing.assert_allclose(part.mesh.center_mass, 0.0, atol=1e-6)
+        np.testing.assert_allclose(part.mesh.vertices, twin.mesh.vertices)
+        assert part.density_kg_m3 == twin.density_kg_m3
+    assert not any(np.isclose(p.mesh.volume, q.mesh.volume) for p, q in zip(first, other))
+    bad = subprocess.run([sys.executable, str(ROOT / "data" / "parts" / "make_parts.py"), "--set", "random",
+                          "--count", "0", "--out", str(tmp_path / "d")], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--count must be >= 1" in bad.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 
 import numpy as np
 import pytest
@@ -460,3 +461,23 @@ def test_make_rankers_training_config_trains_in_the_grasp_frame_and_exports(tmp_
                          "--height-px", "96", "--width-px", "96"]) == 0
     metadata = Planner.load(tmp_path / "p.pt").metadata
     assert metadata["scoring"] == "grasp_frame" and len(metadata["symmetries"]) == 4
+
+
+def test_make_ranker_trains_another_ranker_in_its_own_folder(tmp_path, monkeypatch):
+    """`make ranker RANKER=DIR`: the Makefile's own training command (from `make -n`) puts the last
+    checkpoint and the logs under DIR/train, not at configs/ranker.yaml's out/ranker."""
+    import shlex
+
+    folder = tmp_path / "other"
+    dry = subprocess.run(["make", "-n", "-C", str(ROOT), "ranker", f"RANKER={folder}", "RANKER_SEEDS=5"],
+                         check=True, capture_output=True, text=True).stdout
+    command = next(line for line in dry.replace("\\\n", " ").splitlines() if "warpick-train fit" in line)
+    args = shlex.split(command)
+    args = args[args.index("fit") + 1:args.index("--data.paths")]  # the shards' paths are given below
+    args[args.index("--config") + 1] = str(ROOT / "configs" / "ranker.yaml")
+    shard = write_shard(tmp_path / "a.mcap")
+    monkeypatch.chdir(tmp_path)
+    main(["fit", *args, f"--data.paths=[{shard}]", "--trainer.max_steps=1", "--data.batch_size=4"])
+    assert (folder / "train" / "last.ckpt").is_file()
+    assert list((folder / "train" / "csv").rglob("metrics.csv"))
+    assert not (tmp_path / "out" / "ranker").exists()

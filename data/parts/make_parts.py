@@ -2,11 +2,14 @@
 
 Run:  python data/parts/make_parts.py [--out DIR]
       python data/parts/make_parts.py --set heldout [--out DIR]
+      python data/parts/make_parts.py --set random [--count N] [--seed S] [--out DIR]
 
 Writes one OBJ per part and ``parts.json`` (name, file, material, density, description) into DIR
-(default: the folder of this script, or ``data/heldout`` for the held-out set). The held-out
-parts are never used to choose a default or tune a setting: every goal is reported on them
-beside the bundled parts, as a check on parts the project has not seen. Every size below is in millimetres and converted to metres
+(default: the folder of this script, ``data/heldout`` for the held-out set, ``data/random`` for
+random parts). The held-out parts are never used to choose a default or tune a setting: every
+goal is reported on them beside the bundled parts, as a check on parts the project has not seen.
+The random set (:func:`random_part`) is a seeded family of prismatic parts for training a planner on
+more shapes than the nine bundled ones; the same seed and count give the same parts. Every size below is in millimetres and converted to metres
 on export; each mesh is translated so that its centre of mass is the origin. Change a size here
 and rerun to get a variant; nothing in warpick treats these parts specially.
 
@@ -168,26 +171,111 @@ PARTS = [
 ]
 
 
+RANDOM_PROFILES = ("rectangle", "polygon", "ellipse", "l", "t")
+"""Outlines a random part is extruded from (:func:`random_part`)."""
+RANDOM_EXTENT_MM = (15.0, 50.0)
+"""A random part's largest extent lies in this range [mm] (the bundled parts': 27-50 mm)."""
+
+
+def _random_profile(rng: np.random.Generator, kind: str, size_mm: float) -> tuple[list, float]:
+    """An outline (counter-clockwise, centred near the origin) about ``size_mm`` across, and the
+    radius of the largest circle about the origin inside it (0: no hole fits)."""
+    half = size_mm / 2.0
+    if kind == "rectangle":
+        a, b = half, half * rng.uniform(0.35, 1.0)
+        return [[-a, -b], [a, -b], [a, b], [-a, b]], b
+    if kind == "polygon":
+        sides = int(rng.integers(3, 9))
+        return _polygon(half, sides, phase_rad=rng.uniform(0, math.pi)), half * math.cos(math.pi / sides)
+    if kind == "ellipse":
+        a, b = half, half * rng.uniform(0.4, 1.0)
+        t = 2.0 * math.pi * np.arange(SEGMENTS) / SEGMENTS
+        return [[a * math.cos(x), b * math.sin(x)] for x in t], b
+    wall = float(rng.uniform(3.0, max(3.5, 0.3 * half)))
+    if kind == "l":
+        leg = half * rng.uniform(0.5, 1.0)
+        return [[-half, -leg], [half, -leg], [half, -leg + wall], [-half + wall, -leg + wall], [-half + wall, leg],
+                [-half, leg]], 0.0
+    stem = half * rng.uniform(0.5, 1.0)  # "t"
+    return [[-half, -stem], [half, -stem], [half, -stem + wall], [wall / 2, -stem + wall], [wall / 2, stem],
+            [-wall / 2, stem], [-wall / 2, -stem + wall], [-half, -stem + wall]], 0.0
+
+
+def random_part(rng: np.random.Generator) -> tuple[mf.Manifold, str]:
+    """One random part and its description: an outline (:data:`RANDOM_PROFILES`) extruded to a
+    height, half of the time stacked with a second, coaxial extrusion of another outline and size (a
+    head, a flange, a step), and 40 % of the time bored through along the axis where every layer
+    leaves a wall of at least 2 mm. Sizes in mm."""
+    layers, words = [], []
+    for k in range(2 if rng.random() < 0.5 else 1):
+        kind = str(rng.choice(RANDOM_PROFILES))
+        size = float(rng.uniform(12.0, 48.0))
+        height = float(rng.uniform(3.0, 45.0) if k == 0 else rng.uniform(2.0, 25.0))
+        outline, inner = _random_profile(rng, kind, size)
+        layers.append((outline, inner, height))
+        words.append(f"{kind} {size:.0f} mm x {height:.0f} mm")
+    part, z = None, 0.0
+    for outline, _, height in layers:
+        layer = _prism(outline, height).translate([0, 0, z])
+        part = layer if part is None else part + layer
+        z += height
+    inner = min(i for _, i, _ in layers)
+    if inner - 2.0 >= 2.0 and rng.random() < 0.4:
+        radius = float(rng.uniform(2.0, inner - 2.0))
+        part = part - mf.Manifold.cylinder(z + 2.0, radius, radius, SEGMENTS).translate([0, 0, -1.0])
+        words.append(f"{2 * radius:.0f} mm bore")
+    return part, ", ".join(words)
+
+
+def random_parts(count: int, seed: int) -> list[tuple[str, object, str, str]]:
+    """``count`` random parts (:func:`random_part`) whose largest extent is within
+    :data:`RANDOM_EXTENT_MM`, as (name, builder, material, description) like :data:`PARTS`."""
+    rng = np.random.default_rng(seed)
+    materials = sorted(DENSITY_KG_M3)
+    chosen = []
+    while len(chosen) < count:
+        part, description = random_part(rng)
+        material = str(rng.choice(materials))
+        name = f"random_{seed}_{len(chosen):03d}"
+        try:
+            extent = float(build(lambda: part).extents.max()) / MM
+        except RuntimeError:  # not a closed solid after all: draw another
+            continue
+        if not RANDOM_EXTENT_MM[0] <= extent <= RANDOM_EXTENT_MM[1]:
+            continue
+        chosen.append((name, (lambda p=part: p), material, description))
+    return chosen
+
+
 def build(builder) -> trimesh.Trimesh:
     """Run one builder and return its mesh in metres with the centre of mass at the origin."""
     m = builder().to_mesh()
     mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3] * MM, np.asarray(m.tri_verts), process=True)
     if not mesh.is_watertight or mesh.volume <= 0:
-        raise RuntimeError(f"{builder.__name__}: generated mesh is not a closed solid")
+        raise RuntimeError(f"{getattr(builder, '__name__', 'part')}: generated mesh is not a closed solid")
     mesh.apply_translation(-mesh.center_mass)
     return mesh
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--set", choices=["bundled", "heldout"], default="bundled", help="which parts (bundled)")
-    parser.add_argument("--out", type=Path, help="output folder (default: data/parts or data/heldout)")
+    parser.add_argument("--set", choices=["bundled", "heldout", "random"], default="bundled",
+                        help="which parts (bundled)")
+    parser.add_argument("--count", type=int, default=40, help="with --set random: how many parts (40)")
+    parser.add_argument("--seed", type=int, default=0, help="with --set random: the generator's seed (0)")
+    parser.add_argument("--out", type=Path, help="output folder (default: data/parts, data/heldout or data/random)")
     args = parser.parse_args(argv)
+    if args.count < 1:
+        parser.error(f"--count must be >= 1, got {args.count}")
     here = Path(__file__).resolve().parent
-    out = args.out or (here if args.set == "bundled" else here.parent / "heldout")
+    sets = {"bundled": (here, PARTS), "heldout": (here.parent / "heldout", HELDOUT)}
+    if args.set == "random":
+        sets["random"] = (here.parent / "random", random_parts(args.count, args.seed))
+    default_out, chosen = sets[args.set]
+    out = args.out or default_out
     out.mkdir(parents=True, exist_ok=True)
     catalog = []
-    for name, builder, material, description in PARTS if args.set == "bundled" else HELDOUT:
+    for name, builder, material, description in chosen:
         mesh = build(builder)
         file = f"{name}.obj"
         mesh.export(out / file, file_type="obj", digits=9, include_normals=False, include_texture=False)
