@@ -16,7 +16,8 @@ the baselines being run again; more trays add to those already run. A change of 
 runs everything again. Prints the evaluation's table, then, last, one JSON line: per policy,
 successes per attempt, first-attempt success and clearance with their 95 % Wilson intervals
 (and, for the two that pool a tray's attempts or parts, the interval with whole trays
-resampled), attempts, failures by kind, decision time, and the core-seconds it took; and every
+resampled), attempts, failures by kind, decision time, the parts picked by type and the success
+per attempt by the type aimed at, and the core-seconds it took; and every
 two policies compared paired by tray (``paired``: the difference in successes per attempt with
 its paired bootstrap interval, and sign tests on parts picked and on first attempts).
 """
@@ -77,6 +78,7 @@ def main() -> None:
                                                                "clearance")},
                             "attempts": m["attempts"], "failures": m["failures"], "ended": m["ended"],
                             "settle_retries": m["settle_retries"], "decision_s_per_attempt": m["decision_s_per_attempt"],
+                            "picked_by_type": m["picked_by_type"], "success_by_aimed_type": m["success_by_aimed_type"],
                             "core_s": m["wall_s"]}
                      for name, m in metrics["policies"].items()},
         "paired": metrics["paired"],

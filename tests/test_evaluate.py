@@ -54,6 +54,13 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     assert sum(c["picked"] for c in by_type.values()) == tray["picked"]
     assert all(c["picked"] <= c["parts"] for c in by_type.values())
     assert "picked by part type: hex_prism" in printed
+    # Every attempt aimed at the part seen under its grasp point (the top-most part's centre).
+    assert len(tray["aimed_types"]) == len(tray["kinds"]) and set(tray["aimed_types"]) <= {-1, 0, 1}
+    assert tray["aimed_types"][0] >= 0
+    aimed = m["success_by_aimed_type"]
+    assert sum(c["attempts"] for c in aimed.values()) == m["attempts"]
+    assert sum(c["successes"] for c in aimed.values()) == m["successes"]
+    assert "by the part type aimed at: hex_prism" in printed
     if tray["ended"] == "empty":
         assert tray["removed"] == 2
     else:

@@ -131,3 +131,47 @@ def test_parts_picked_by_type_are_counted_against_the_parts_of_that_type():
     assert lo <= 1 / 3 <= hi
     # Results stored before the counts were kept: no breakdown, rather than a wrong one.
     assert picked_by_type(runs + [TrayRun(2, 5, kinds=["miss"])], ["gear", "bolt"]) is None
+
+
+def test_success_by_aimed_type_counts_each_attempt_under_the_type_it_aimed_at():
+    from warpick.evaluate import TrayRun, describe_success_by_aimed_type, success_by_aimed_type
+
+    runs = [TrayRun(0, 5, kinds=["success", "miss", "success"], picked=2, aimed_types=[0, 1, -1]),
+            TrayRun(1, 5, kinds=["blocked", "success"], picked=1, aimed_types=[0, 0])]
+    by = success_by_aimed_type(runs, ["gear", "bolt"])
+    assert {k: (v["successes"], v["attempts"]) for k, v in by.items()} == {"gear": (2, 3), "bolt": (0, 1),
+                                                                          "none": (1, 1)}
+    assert by["gear"]["ci95"] == [round(x, 3) for x in wilson_interval(2, 3)]
+    assert sum(v["attempts"] for v in by.values()) == 5
+    assert describe_success_by_aimed_type(by).startswith("gear 2 / 3 = 0.67 (")
+    # No attempt over the floor: no "none" entry; a type never aimed at is listed with 0 attempts.
+    plain = success_by_aimed_type([TrayRun(0, 5, kinds=["miss"], aimed_types=[1])], ["gear", "bolt"])
+    assert list(plain) == ["gear", "bolt"] and plain["gear"]["attempts"] == 0
+    assert "gear 0 / 0," in describe_success_by_aimed_type(plain)
+    # Results stored before the aimed types were kept: no breakdown, rather than a wrong one.
+    assert success_by_aimed_type(runs + [TrayRun(2, 5, kinds=["miss"])], ["gear", "bolt"]) is None
+
+
+def test_tray_bootstrap_leaves_out_resamples_without_a_trial():
+    """A type tried on 2 of 60 trays and always with success: the interval is 1-1, not pulled to 0
+    by the resamples that drew neither tray."""
+    trials = np.zeros(60, int)
+    trials[[3, 40]] = 1
+    assert tray_bootstrap_interval(trials, trials) == (1.0, 1.0)
+
+
+def test_part_at_reads_the_instance_image_under_the_grasp():
+    from warpick.camera import OrthoCamera
+    from warpick.evaluate import part_at
+    from warpick.pick import Grasp
+
+    camera = OrthoCamera(10, 10, 0.01, position_m=(0.0, 0.0, 0.5))
+    ids = np.full((10, 10), -1, dtype=np.int32)
+    u, v = np.rint(camera.world_to_pixel(np.array([0.02, -0.03, 0.0]))).astype(int)
+    ids[v, u] = 2
+    ids[0, 0] = 7  # a tray instance (past the parts)
+    assert part_at(ids, camera, Grasp(0.02, -0.03, 0.0), 3) == 2
+    assert part_at(ids, camera, Grasp(0.0, 0.0, 0.0), 3) == -1
+    corner = camera.pixel_to_world(np.array([0.0]), np.array([0.0]), 0.5)[0]
+    assert part_at(ids, camera, Grasp(float(corner[0]), float(corner[1]), 0.0), 3) == -1
+    assert part_at(ids, camera, Grasp(1.0, 1.0, 0.0), 3) == -1  # outside the image

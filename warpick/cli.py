@@ -269,8 +269,8 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import (ClosedLoopConfig, closed_loop, describe_comparison, describe_picked_by_type, headline,
-                           headline_intervals)
+    from .evaluate import (ClosedLoopConfig, closed_loop, describe_comparison, describe_picked_by_type,
+                           describe_success_by_aimed_type, headline, headline_intervals)
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
@@ -319,6 +319,9 @@ def _evaluate(args: argparse.Namespace) -> int:
               f"{trays[0]:.2f}-{trays[1]:.2f}")
         if m["picked_by_type"] and len(m["picked_by_type"]) > 1:
             print(f"{name}: picked by part type: {describe_picked_by_type(m['picked_by_type'])}")
+        if m.get("success_by_aimed_type"):
+            print(f"{name}: successes / attempts by the part type aimed at: "
+                  f"{describe_success_by_aimed_type(m['success_by_aimed_type'])}")
     for pair, comparison in metrics["paired"].items():
         print(describe_comparison(pair, comparison))
     if args.out is not None:

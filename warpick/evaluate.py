@@ -99,6 +99,9 @@ class TrayRun:
     results stored before it was kept)."""
     picked_types: list[int] = field(default_factory=list)
     """The part type of each part picked, in order."""
+    aimed_types: list[int] = field(default_factory=list)
+    """Per attempt, in order: the type of the part seen at the grasp point in the depth image the
+    policy was given (-1: none, the floor or the tray; empty in results stored before it was kept)."""
 
 
 @dataclass
@@ -271,9 +274,9 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
         active = [w for w in range(n) if not runs[w].ended]
         if not active:
             break
-        grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
+        grasps, points, aimed = [None] * n, [np.zeros((1, 1, 3))] * n, [-1] * n
         for w in active:
-            depth = renderer.render(piles[w].poses)
+            depth, ids = renderer.render(piles[w].poses, ids=True)
             if first_depths[w] is None:
                 first_depths[w] = depth
             points[w] = heights_from_depth(depth, camera)
@@ -281,12 +284,15 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rngs[w], failed[w]))
             thinking_s += time.perf_counter() - tick_s
             asked += 1
+            k = part_at(ids, camera, grasps[w], len(types))
+            aimed[w] = int(types[k]) if k >= 0 else -1
         results = runner.run(piles, grasps, points)
         poses = np.stack([p.poses for p in piles])
         resting = np.ones(present.shape, dtype=bool)  # trays whose runs ended only wait
         for w in active:
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
+            run.aimed_types.append(aimed[w])
             run.picked += int(r.success)
             if r.success:
                 run.picked_types.append(int(types[np.flatnonzero(r.lifted)[0]]))
@@ -603,6 +609,46 @@ def picked_by_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, d
     return by_type
 
 
+def part_at(ids: np.ndarray, camera, grasp: Grasp, part_count: int) -> int:
+    """The part seen at the grasp point (x, y) in an instance image (``DepthRenderer.render(...,
+    ids=True)``, instance ``k`` = part ``k``), or -1 where the pixel shows the floor or the tray."""
+    u, v = np.rint(camera.world_to_pixel(np.array([grasp.x_m, grasp.y_m, 0.0]))).astype(int)
+    if not (0 <= v < ids.shape[0] and 0 <= u < ids.shape[1]):
+        return -1
+    k = int(ids[v, u])
+    return k if 0 <= k < part_count else -1
+
+
+def success_by_aimed_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, dict] | None:
+    """Part type aimed at (:attr:`TrayRun.aimed_types`; ``none``: the floor or the tray) ->
+    attempts, successes and the success per attempt with its Wilson interval and one resampling
+    whole trays; None when a run lacks the types (results stored before they were kept)."""
+    if not runs or any(len(r.aimed_types) != len(r.kinds) for r in runs):
+        return None
+    labels = [*names, "none"]
+    tried = np.zeros((len(runs), len(labels)), dtype=int)
+    won = np.zeros_like(tried)
+    for i, r in enumerate(runs):
+        for aimed, kind in zip(r.aimed_types, r.kinds):
+            tried[i, aimed] += 1  # -1, none, is the last column
+            won[i, aimed] += kind == "success"
+    by_type = {}
+    for k, label in enumerate(labels):
+        attempts, successes = int(tried[:, k].sum()), int(won[:, k].sum())
+        if attempts or label != "none":
+            by_type[label] = {"attempts": attempts, "successes": successes, **_share(successes, attempts),
+                              "ci95_trays": _rounded(tray_bootstrap_interval(won[:, k], tried[:, k]))}
+    return by_type
+
+
+def describe_success_by_aimed_type(by_type: dict[str, dict]) -> str:
+    """Successes per attempt of each type aimed at, as in ``gear 3 / 20 = 0.15 (0.05-0.36)`` (a
+    :func:`success_by_aimed_type` result; printed by ``warpick evaluate``)."""
+    return ", ".join(f"{name} {c['successes']} / {c['attempts']}"
+                     + (f" = {c['value']:.2f} ({c['ci95'][0]:.2f}-{c['ci95'][1]:.2f})" if c["attempts"] else "")
+                     for name, c in by_type.items())
+
+
 def describe_picked_by_type(by_type: dict[str, dict]) -> str:
     """The parts of each type picked against the parts of that type, as in ``gear 3 / 7, bolt 1 / 3``
     (a :func:`picked_by_type` result; printed by ``warpick evaluate`` and written in the report)."""
@@ -640,4 +686,5 @@ def _metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
         "outcomes": dict(sorted(kinds.items())),
         "failures": {k: v for k, v in sorted(kinds.items()) if k != "success"},
         "picked_by_type": picked_by_type(runs, names),
+        "success_by_aimed_type": success_by_aimed_type(runs, names),
     }

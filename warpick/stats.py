@@ -53,7 +53,8 @@ def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed:
     """Percentile bootstrap interval of ``sum(successes) / sum(trials)`` with the trays resampled
     (``successes[i]`` of ``trials[i]`` on tray i): a tray's attempts share its pile and are not
     independent draws, so this interval is the one to trust when they are clustered (the Wilson
-    interval treats every attempt as independent). (0, 1) with no trials."""
+    interval treats every attempt as independent). Resamples without a trial (possible where few
+    trays have any: a rarely chosen part type) are left out. (0, 1) with no trials."""
     successes, trials = np.asarray(successes, dtype=float), np.asarray(trials, dtype=float)
     if successes.shape != trials.shape or successes.ndim != 1:
         raise WarpickError(f"successes and trials must be two lists of one length, got {successes.shape} and "
@@ -62,7 +63,9 @@ def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed:
         return 0.0, 1.0
     draw = np.random.default_rng(seed).integers(0, len(trials), size=(resamples, len(trials)))
     n = trials[draw].sum(axis=1)
-    ratio = np.divide(successes[draw].sum(axis=1), n, out=np.zeros(resamples), where=n > 0)
+    ratio = successes[draw].sum(axis=1)[n > 0] / n[n > 0]
+    if ratio.size == 0:
+        return 0.0, 1.0
     tail = (1 - level) / 2
     lo, hi = np.quantile(ratio, [tail, 1 - tail])
     return float(lo), float(hi)
