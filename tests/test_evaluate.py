@@ -121,8 +121,16 @@ def test_a_tray_run_ends_after_three_failures_in_a_row_and_a_non_policy_is_refus
     assert m["ended"] == {"failures": 1} and m["failures"] == {"miss": 3}
     assert m["intervals"]["successes_per_attempt"] == {"value": 0.0, "ci95": [0.0, round(wilson_interval(0, 3)[1], 3)],
                                                        "n": 3, "ci95_trays": [0.0, 0.0]}
+    assert m["unstable_reasons"] == {} and "aimed_types" in tray and tray["aimed_types"] == [-1] * 3  # the floor
     with pytest.raises(WarpickError, match="is not a policy"):
         closed_loop(parts, [lambda view: None], config, progress=False)
+    # Every overlap counted as too deep: each attempt unstable, the reason counted per tray and policy.
+    strict = replace(config, trial=replace(config.trial, penetration_m=-0.05))
+    m = closed_loop(parts, [TopMostPolicy()], strict, progress=False).metrics["policies"]["top_most"]
+    (tray,) = m["trays"]
+    n = len(tray["kinds"])
+    assert n >= 1 and tray["kinds"] == ["unstable"] * n and tray["unstable_reasons"] == ["penetration"] * n
+    assert m["unstable_reasons"] == {"penetration": n} and m["failures"] == {"unstable": n}
 
 
 def _brute_force_level(policy: GraspabilityPolicy, gripper: Gripper, opening_m: float, hz: np.ndarray, level: float,

@@ -202,3 +202,21 @@ def test_recorded_steps_replay_the_same_physics():
         np.testing.assert_array_equal(a.final_poses, b.final_poses)
     assert replayed[2].kind == replayed[1][0].kind
     np.testing.assert_array_equal(replayed[4], launched[4])
+
+
+def test_an_unstable_trial_says_why_and_its_record_keeps_it(lone):
+    """A penetration bound below any contact's (every overlap counts) makes the trial unstable for
+    that reason alone; a stable trial gives none; the logged record carries the reason."""
+    from warpick.pick import UNSTABLE_REASONS
+    from warpick.simulate import SimulateConfig, _trial_record
+
+    scene, piles, points, runner = lone
+    strict = TrialRunner(scene, dataclasses.replace(TrialConfig(), penetration_m=-0.05))
+    grasps = [_across(piles[0]), None]
+    (bad, _), (good, _) = strict.run(piles, grasps, points), runner.run(piles, grasps, points)
+    assert bad.kind == "unstable" and not bad.success and bad.unstable_reason == "penetration"
+    assert good.kind == "success" and good.unstable_reason == ""
+    assert UNSTABLE_REASONS[-1] == "penetration"
+    camera = OrthoCamera(125, 125, 0.002)
+    assert _trial_record("p", 0, bad, camera, SimulateConfig(), "sampled")["unstable_reason"] == "penetration"
+    assert "unstable_reason" not in _trial_record("p", 0, good, camera, SimulateConfig(), "sampled")

@@ -113,6 +113,8 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
           f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
     print("kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(report.kinds.items())))
+    if report.unstable:
+        print("unstable: " + ", ".join(f"{k} {n}" for k, n in report.unstable.most_common()))
     print(_sources_line(report.source_trials, report.source_successes))
     print(_stats_line(summarize(report.pile_stats), config.part_count))
     for reason, count in report.discarded.items():
@@ -313,6 +315,8 @@ def _evaluate(args: argparse.Namespace) -> int:
               f"{ci(m, 'clearance'):>18s} {m['attempts']:8d} {m['decision_s_per_attempt']:10.3f}")
     for name, m in metrics["policies"].items():
         failures = ", ".join(f"{k} {v}" for k, v in m["failures"].items()) or "none"
+        if m.get("unstable_reasons"):
+            failures += " (unstable: " + ", ".join(f"{k} {v}" for k, v in m["unstable_reasons"].items()) + ")"
         ended = ", ".join(f"{k} {v}" for k, v in m["ended"].items())
         trays = m["intervals"]["successes_per_attempt"]["ci95_trays"]
         print(f"{name}: failures {failures}; trays ended: {ended}; succ/attempt with trays resampled "

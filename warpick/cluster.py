@@ -168,6 +168,7 @@ def simulate_on_ray(
                 k = pending.pop(ref)
                 result = ray.get(ref)  # raises once the retries are spent
                 report.kinds.update(result.pop("kinds"))
+                report.unstable.update(result.pop("unstable", {}))
                 manifest.shards[str(k)] = result
                 manifest.save()
     finally:
@@ -193,7 +194,8 @@ def _shard_task(parts, path: str, first: int, end: int, config: SimulateConfig, 
     if report.interrupted:
         raise RuntimeError(f"{final.name}: interrupted")
     return {"path": final.name, "piles": [first, end], "trials": report.trials, "successes": report.successes,
-            "sha256": file_sha256(final), "wall_s": round(time.perf_counter() - tick, 2), "kinds": dict(report.kinds)}
+            "sha256": file_sha256(final), "wall_s": round(time.perf_counter() - tick, 2), "kinds": dict(report.kinds),
+            "unstable": dict(report.unstable)}
 
 
 def _warm_up_nodes(ray, parts, config: SimulateConfig, cpus: float) -> None:

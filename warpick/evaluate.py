@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -99,6 +100,8 @@ class TrayRun:
     results stored before it was kept)."""
     picked_types: list[int] = field(default_factory=list)
     """The part type of each part picked, in order."""
+    unstable_reasons: list[str] = field(default_factory=list)
+    """Why each ``unstable`` attempt was (:data:`~warpick.pick.UNSTABLE_REASONS`), in order."""
     aimed_types: list[int] = field(default_factory=list)
     """Per attempt, in order: the type of the part seen at the grasp point in the depth image the
     policy was given (-1: none, the floor or the tray; empty in results stored before it was kept)."""
@@ -293,6 +296,8 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
             run.aimed_types.append(aimed[w])
+            if r.unstable_reason:
+                run.unstable_reasons.append(r.unstable_reason)
             run.picked += int(r.success)
             if r.success:
                 run.picked_types.append(int(types[np.flatnonzero(r.lifted)[0]]))
@@ -685,6 +690,7 @@ def _metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
         "ended": dict(sorted(ended.items())),
         "outcomes": dict(sorted(kinds.items())),
         "failures": {k: v for k, v in sorted(kinds.items()) if k != "success"},
+        "unstable_reasons": dict(Counter(u for r in runs for u in r.unstable_reasons).most_common()),
         "picked_by_type": picked_by_type(runs, names),
         "success_by_aimed_type": success_by_aimed_type(runs, names),
     }

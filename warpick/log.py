@@ -105,6 +105,8 @@ TRIAL_SCHEMA = {
         "success": {"type": "boolean"},
         "lifted_count": {"type": "integer"},
         "kind": {"enum": ["success", "miss", "slip", "multi", "blocked", "palm", "unstable"]},
+        "unstable_reason": {"enum": ["nan", "exploded", "thrown", "penetration"],
+                            "description": "with kind unstable: why (the first that applies)"},
         "proxy": {"type": "string"},
         "grasp_source": {"type": "string", "description": "what aimed the grasp: sampled, or the run's policy"},
         "timings": {"type": "object", "description": "sim_s (simulated), wall_s [s]"},

@@ -18,7 +18,8 @@ settled height. ``success`` = exactly one part lifted and held. Kinds: ``success
 (nothing lifted), ``slip`` (a part was up at the end of the lift but fell during the hold),
 ``multi`` (two or more lifted), ``blocked`` (a finger landed on something and nothing was
 lifted), ``palm`` (the palm landed on something and nothing was lifted), ``unstable`` (NaN, an
-explosion, a part thrown out of the tray, deep penetration).
+explosion, a part thrown out of the tray, deep penetration: :data:`UNSTABLE_REASONS`, the first
+that applies recorded as :attr:`TrialResult.unstable_reason`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ from .piles import Pile, posed_bounds
 from .scene import FINGER_STOP_M, GRIPPER_CLEAR_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "palm", "unstable")
+UNSTABLE_REASONS = ("nan", "exploded", "thrown", "penetration")
+"""Why a trial is ``unstable``: a pose not finite, a part faster than ``explode_speed_m_s``, a part
+(not lifted) out of the tray, collision shapes overlapping deeper than ``penetration_m``."""
 
 
 @dataclass(frozen=True)
@@ -154,6 +158,8 @@ class TrialResult:
     """Gap between the fingers when both touched (or when closing ended) [m]."""
     sim_s: float
     wall_s: float
+    unstable_reason: str = ""
+    """With ``kind == "unstable"``: the first of :data:`UNSTABLE_REASONS` that applies; else ``""``."""
     final_poses: np.ndarray | None = field(default=None, repr=False)
     """Every part's pose when the trial ended [N, 7] ([m], xyzw; parts the trial left out at their pile
     pose, which the parts a near-only trial moved may overlap: a pile to settle from wants every part
@@ -613,8 +619,9 @@ class TrialRunner:
         lifted_at_lift = rise_at_lift > cfg.lifted_fraction * cfg.lift_m
         count = int(lifted.sum())
         stray = ~scene.tray.inside_xy(q[bodies, :3], margin_m=0.01) & ~lifted
-        unstable = bool(t["exploded"] or not np.isfinite(q[bodies]).all() or stray.any()
-                        or state["sep"][w] < -cfg.penetration_m)
+        reasons = (not np.isfinite(q[bodies]).all(), bool(t["exploded"]), bool(stray.any()),
+                   bool(state["sep"][w] < -cfg.penetration_m))
+        unstable = any(reasons)
         blocked = bool(state["blocked"][w])
         palm = int(state["blocked"][w]) == int(BLOCKED_PALM)
         if unstable:
@@ -643,6 +650,7 @@ class TrialRunner:
             world=w, grasp=t["grasp"], opening_m=float(t["opening"]), z_start_m=float(z_start),
             z_target_m=float(z_target), z_stop_m=z_stop, descent_depth_m=float(h_centre - z_stop),
             success=kind == "success", lifted_count=count, kind=kind, blocked=blocked,
+            unstable_reason=next((r for r, why in zip(UNSTABLE_REASONS, reasons) if why), ""),
             grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
             lifted=lifted_all, asleep=asleep,
         )

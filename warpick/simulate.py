@@ -115,6 +115,8 @@ class SimulateReport:
     trials: int = 0
     successes: int = 0
     kinds: Counter = field(default_factory=Counter)
+    unstable: Counter = field(default_factory=Counter)
+    """Unstable trials by reason (:data:`~warpick.pick.UNSTABLE_REASONS`)."""
     source_trials: Counter = field(default_factory=Counter)
     """Trials by what aimed them (``grasp_source``: ``sampled`` or the policy's name)."""
     source_successes: Counter = field(default_factory=Counter)
@@ -133,6 +135,7 @@ class SimulateReport:
         self.trials += other.trials
         self.successes += other.successes
         self.kinds.update(other.kinds)
+        self.unstable.update(other.unstable)
         self.source_trials.update(other.source_trials)
         self.source_successes.update(other.source_successes)
         self.piles += other.piles
@@ -436,6 +439,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                     report.trials += 1
                     report.successes += int(result.success)
                     report.kinds[result.kind] += 1
+                    if result.unstable_reason:
+                        report.unstable[result.unstable_reason] += 1
                     report.source_trials[sources[w][k]] += 1
                     report.source_successes[sources[w][k]] += int(result.success)
                     progress(result.success)
@@ -530,6 +535,7 @@ def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: Simu
         "success": r.success,
         "lifted_count": r.lifted_count,
         "kind": r.kind,
+        **({"unstable_reason": r.unstable_reason} if r.unstable_reason else {}),
         "blocked": r.blocked,
         "proxy": config.proxy,
         "grasp_source": source,
