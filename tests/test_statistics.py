@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from warpick import WarpickError
-from warpick.evaluate import compare_policies
+from warpick.metrics import compare_policies
 from warpick.stats import roc_auc, sign_test_p, tray_bootstrap_interval, wilson_interval
 
 
@@ -120,7 +120,8 @@ def test_first_attempts_are_compared_tray_by_tray_and_other_trays_are_refused():
 
 
 def test_parts_picked_by_type_are_counted_against_the_parts_of_that_type():
-    from warpick.evaluate import TrayRun, picked_by_type
+    from warpick.evaluate import TrayRun
+    from warpick.metrics import picked_by_type
 
     runs = [TrayRun(0, 5, kinds=["success"] * 3, picked=3, type_counts=[3, 2], picked_types=[0, 0, 1]),
             TrayRun(1, 5, kinds=["success", "miss"], picked=1, type_counts=[4, 1], picked_types=[0])]
@@ -134,7 +135,8 @@ def test_parts_picked_by_type_are_counted_against_the_parts_of_that_type():
 
 
 def test_success_by_aimed_type_counts_each_attempt_under_the_type_it_aimed_at():
-    from warpick.evaluate import TrayRun, describe_success_by_aimed_type, success_by_aimed_type
+    from warpick.evaluate import TrayRun
+    from warpick.metrics import describe_success_by_aimed_type, success_by_aimed_type
 
     runs = [TrayRun(0, 5, kinds=["success", "miss", "success"], picked=2, aimed_types=[0, 1, -1]),
             TrayRun(1, 5, kinds=["blocked", "success"], picked=1, aimed_types=[0, 0])]

@@ -74,7 +74,7 @@ _EXPORTS = {
     "simulate_on_ray": "cluster",
     "ClosedLoopConfig": "evaluate",
     "closed_loop": "evaluate",
-    "compare_policies": "evaluate",
+    "compare_policies": "metrics",
     # statistics of every report
     "wilson_interval": "stats",
     "tray_bootstrap_interval": "stats",

@@ -271,8 +271,9 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import (ClosedLoopConfig, closed_loop, describe_comparison, describe_picked_by_type,
-                           describe_success_by_aimed_type, headline, headline_intervals)
+    from .evaluate import ClosedLoopConfig, closed_loop
+    from .metrics import (describe_comparison, describe_picked_by_type, describe_success_by_aimed_type, headline,
+                          headline_intervals)
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)

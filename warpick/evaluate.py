@@ -7,7 +7,7 @@ asks the policy for a grasp, runs the pick trial (:class:`~warpick.pick.TrialRun
 lifted parts out and lets the rest settle again. A tray's run ends when it is empty, after
 ``max_failures_in_row`` failed attempts in a row, or when its attempt budget is spent.
 
-Metrics per policy, each share with its 95 % Wilson interval: successes per attempt,
+Metrics per policy (:mod:`warpick.metrics`), each share with its 95 % Wilson interval: successes per attempt,
 first-attempt success (share of trays whose first pick succeeds), clearance (share of parts
 picked one at a time); attempts, failures by kind, how the trays' runs ended, the policy's
 decision time per attempt and the wall time. A tray's attempts share its pile, so successes per
@@ -21,7 +21,6 @@ import hashlib
 import json
 import os
 import time
-from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -32,10 +31,10 @@ from .camera import heights_from_depth
 from .errors import WarpickError
 from .gripper import Gripper
 from .mesh import Part
+from .metrics import paired_comparisons, tray_metrics
 from .pick import Grasp, TrialConfig
 from .piles import PileConfig, settle
 from .policies import Policy, View, policy_identity
-from .stats import sign_test_p, tray_bootstrap_interval, wilson_interval
 
 
 @dataclass(frozen=True)
@@ -193,19 +192,12 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
                 if first_depths[t] is None:
                     first_depths[t] = depth
         report["policies"][policy.name] = {
-            **_metrics(trays, [p.name for p in parts]),
+            **tray_metrics(trays, [p.name for p in parts]),
             "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
             "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
     report["paired"] = paired_comparisons(report)
     return ClosedLoopReport(report, first_depths, camera)
 
-
-def paired_comparisons(metrics: dict) -> dict[str, dict]:
-    """Every later policy against every earlier one of :func:`closed_loop`'s ``metrics`` (keys
-    ``"LATER vs EARLIER"``), by :func:`compare_policies` on their trays."""
-    names = list(metrics["policies"])
-    return {f"{b} vs {a}": compare_policies(metrics["policies"][a]["trays"], metrics["policies"][b]["trays"])
-            for i, a in enumerate(names) for b in names[i + 1:]}
 
 
 @dataclass
@@ -522,98 +514,6 @@ class TaskStore:
         except OSError as exc:
             raise WarpickError(f"{doc_path}: cannot write a finished task ({exc.strerror or exc})") from None
 
-
-HEADLINE = ("first_attempt_success", "successes_per_attempt", "clearance")
-"""The metrics the bar charts show."""
-
-
-def headline(metrics: dict) -> dict[str, dict[str, float]]:
-    """Policy -> its :data:`HEADLINE` metrics, from :func:`closed_loop`'s ``metrics``."""
-    return {name: {k: m[k] for k in HEADLINE} for name, m in metrics["policies"].items()}
-
-
-def headline_intervals(metrics: dict) -> dict[str, dict[str, tuple[float, float]]]:
-    """Policy -> the 95 % Wilson interval of each :data:`HEADLINE` metric."""
-    return {name: {k: tuple(m["intervals"][k]["ci95"]) for k in HEADLINE} for name, m in metrics["policies"].items()}
-
-
-def compare_policies(first: Sequence[TrayRun | dict], second: Sequence[TrayRun | dict], *, resamples: int = 10_000,
-                     seed: int = 0, level: float = 0.95) -> dict:
-    """``second`` against ``first`` on the same trays (each policy's :class:`TrayRun` list, or their
-    dicts as in :func:`closed_loop`'s metrics), paired by tray.
-
-    - ``difference``: second's successes per attempt less first's, with a paired percentile
-      bootstrap interval (the same trays resampled for both, so the trays' common difficulty
-      cancels and their clustering is counted);
-    - ``picked``: on how many trays second picked more parts than first (``second_more``), fewer
-      (``first_more``), and the exact sign test of those (``trays``: how many were compared);
-    - ``first_attempt``: trays where only second's first attempt succeeded against only first's,
-      with the sign test.
-    """
-    a = [r if isinstance(r, dict) else asdict(r) for r in first]
-    b = [r if isinstance(r, dict) else asdict(r) for r in second]
-    if len(a) != len(b) or any(x["pile_seed"] != y["pile_seed"] for x, y in zip(a, b)):
-        raise WarpickError("the two policies did not run on the same trays (their tray counts or pile seeds differ)")
-    if not a:
-        raise WarpickError("no trays to compare")
-    picked = np.array([[x["picked"], y["picked"]] for x, y in zip(a, b)], dtype=float)
-    tries = np.array([[len(x["kinds"]), len(y["kinds"])] for x, y in zip(a, b)], dtype=float)
-    rate = lambda p, t: np.divide(p, t, out=np.zeros_like(p), where=t > 0)  # noqa: E731
-    difference = float(rate(picked[:, 1].sum(), tries[:, 1].sum()) - rate(picked[:, 0].sum(), tries[:, 0].sum()))
-    draw = np.random.default_rng(seed).integers(0, len(a), size=(resamples, len(a)))
-    sums_p, sums_t = picked[draw].sum(axis=1), tries[draw].sum(axis=1)
-    diffs = rate(sums_p[:, 1], sums_t[:, 1]) - rate(sums_p[:, 0], sums_t[:, 0])
-    tail = (1 - level) / 2
-    lo, hi = np.quantile(diffs, [tail, 1 - tail])
-    more, fewer = int((picked[:, 1] > picked[:, 0]).sum()), int((picked[:, 1] < picked[:, 0]).sum())
-    first_ok = np.array([bool(x["kinds"]) and x["kinds"][0] == "success" for x in a])
-    second_ok = np.array([bool(y["kinds"]) and y["kinds"][0] == "success" for y in b])
-    only_b, only_a = int((second_ok & ~first_ok).sum()), int((first_ok & ~second_ok).sum())
-    return {"trays": len(a),
-            "difference": {"value": round(difference, 3), "ci95": [round(float(lo), 3), round(float(hi), 3)],
-                           "method": "paired bootstrap over trays", "resamples": int(resamples)},
-            "picked": {"second_more": more, "first_more": fewer,
-                       "sign_test_p": sign_test_p(more, fewer, significant=3)},
-            "first_attempt": {"only_second": only_b, "only_first": only_a,
-                              "sign_test_p": sign_test_p(only_b, only_a, significant=3)}}
-
-
-def describe_comparison(pair: str, comparison: dict) -> str:
-    """One sentence of a :func:`compare_policies` result named ``pair`` (``"LATER vs EARLIER"``)."""
-    d, k, f = comparison["difference"], comparison["picked"], comparison["first_attempt"]
-    return (f"{pair}: successes / attempt {d['value']:+.3f} (95 % {d['ci95'][0]:+.3f} to {d['ci95'][1]:+.3f}, "
-            f"paired over {comparison['trays']} trays); more parts picked on {k['second_more']} trays, fewer on "
-            f"{k['first_more']} (sign test p = {k['sign_test_p']:.3g}); first attempt: only the first named "
-            f"succeeded on {f['only_second']} trays, only the other on {f['only_first']} (p = {f['sign_test_p']:.3g})")
-
-
-def _share(successes: int, trials: int) -> dict:
-    lo, hi = wilson_interval(successes, trials)
-    return {"value": round(successes / trials, 3) if trials else 0.0, "ci95": [round(lo, 3), round(hi, 3)],
-            "n": int(trials)}
-
-
-def _rounded(interval: tuple[float, float]) -> list[float]:
-    return [round(interval[0], 3), round(interval[1], 3)]
-
-
-def picked_by_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, dict] | None:
-    """Part type -> parts of it picked one at a time and parts of it in the trays, with the share
-    (the clearance of that type) and its interval resampling whole trays; None when a run lacks
-    the counts (results stored before they were kept)."""
-    if not runs or any(len(r.type_counts) != len(names) for r in runs):
-        return None
-    picked = np.array([np.bincount(r.picked_types, minlength=len(names)) for r in runs])
-    counts = np.array([r.type_counts for r in runs])
-    by_type = {}
-    for k, name in enumerate(names):
-        total = int(counts[:, k].sum())
-        by_type[name] = {"picked": int(picked[:, k].sum()), "parts": total,
-                         "clearance": round(float(picked[:, k].sum()) / total, 3) if total else 0.0,
-                         "ci95_trays": _rounded(tray_bootstrap_interval(picked[:, k], counts[:, k]))}
-    return by_type
-
-
 def part_at(ids: np.ndarray, camera, grasp: Grasp, part_count: int) -> int:
     """The part seen at the grasp point (x, y) in an instance image (``DepthRenderer.render(...,
     ids=True)``, instance ``k`` = part ``k``), or -1 where the pixel shows the floor or the tray."""
@@ -622,75 +522,3 @@ def part_at(ids: np.ndarray, camera, grasp: Grasp, part_count: int) -> int:
         return -1
     k = int(ids[v, u])
     return k if 0 <= k < part_count else -1
-
-
-def success_by_aimed_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, dict] | None:
-    """Part type aimed at (:attr:`TrayRun.aimed_types`; ``none``: the floor or the tray) ->
-    attempts, successes and the success per attempt with its Wilson interval and one resampling
-    whole trays; None when a run lacks the types (results stored before they were kept)."""
-    if not runs or any(len(r.aimed_types) != len(r.kinds) for r in runs):
-        return None
-    labels = [*names, "none"]
-    tried = np.zeros((len(runs), len(labels)), dtype=int)
-    won = np.zeros_like(tried)
-    for i, r in enumerate(runs):
-        for aimed, kind in zip(r.aimed_types, r.kinds):
-            tried[i, aimed] += 1  # -1, none, is the last column
-            won[i, aimed] += kind == "success"
-    by_type = {}
-    for k, label in enumerate(labels):
-        attempts, successes = int(tried[:, k].sum()), int(won[:, k].sum())
-        if attempts or label != "none":
-            by_type[label] = {"attempts": attempts, "successes": successes, **_share(successes, attempts),
-                              "ci95_trays": _rounded(tray_bootstrap_interval(won[:, k], tried[:, k]))}
-    return by_type
-
-
-def describe_success_by_aimed_type(by_type: dict[str, dict]) -> str:
-    """Successes per attempt of each type aimed at, as in ``gear 3 / 20 = 0.15 (0.05-0.36)`` (a
-    :func:`success_by_aimed_type` result; printed by ``warpick evaluate``)."""
-    return ", ".join(f"{name} {c['successes']} / {c['attempts']}"
-                     + (f" = {c['value']:.2f} ({c['ci95'][0]:.2f}-{c['ci95'][1]:.2f})" if c["attempts"] else "")
-                     for name, c in by_type.items())
-
-
-def describe_picked_by_type(by_type: dict[str, dict]) -> str:
-    """The parts of each type picked against the parts of that type, as in ``gear 3 / 7, bolt 1 / 3``
-    (a :func:`picked_by_type` result; printed by ``warpick evaluate`` and written in the report)."""
-    return ", ".join(f"{name} {c['picked']} / {c['parts']}" for name, c in by_type.items())
-
-
-def _metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
-    attempts = sum(len(r.kinds) for r in runs)
-    successes = sum(r.picked for r in runs)
-    first = [r.kinds[0] == "success" for r in runs if r.kinds]
-    parts = sum(r.parts for r in runs)
-    kinds: dict[str, int] = {}
-    for r in runs:
-        for k in r.kinds:
-            kinds[k] = kinds.get(k, 0) + 1
-    ended: dict[str, int] = {}
-    for r in runs:
-        key = r.ended if r.ended in ("empty", "failures", "budget") else "pile failed"
-        ended[key] = ended.get(key, 0) + 1
-    return {
-        "trays": len(runs),
-        "attempts": attempts,
-        "successes": successes,
-        "first_attempt_success": round(float(np.mean(first)), 3) if first else 0.0,
-        "successes_per_attempt": round(successes / attempts, 3) if attempts else 0.0,
-        "clearance": round(successes / parts, 3) if parts else 0.0,
-        "intervals": {"successes_per_attempt": {**_share(successes, attempts), "ci95_trays": _rounded(
-                          tray_bootstrap_interval([r.picked for r in runs], [len(r.kinds) for r in runs]))},
-                      "first_attempt_success": _share(int(sum(first)), len(first)),
-                      "clearance": {**_share(successes, parts), "ci95_trays": _rounded(
-                          tray_bootstrap_interval([r.picked for r in runs], [r.parts for r in runs]))}},
-        "emptied_trays": sum(r.ended == "empty" for r in runs),
-        "settle_retries": sum(r.settle_retries for r in runs),
-        "ended": dict(sorted(ended.items())),
-        "outcomes": dict(sorted(kinds.items())),
-        "failures": {k: v for k, v in sorted(kinds.items()) if k != "success"},
-        "unstable_reasons": dict(Counter(u for r in runs for u in r.unstable_reasons).most_common()),
-        "picked_by_type": picked_by_type(runs, names),
-        "success_by_aimed_type": success_by_aimed_type(runs, names),
-    }

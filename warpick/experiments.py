@@ -545,7 +545,8 @@ def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:
 
 
 def closed_loop_experiment(ctx: Context) -> dict:
-    from .evaluate import ClosedLoopConfig, closed_loop, headline, headline_intervals
+    from .evaluate import ClosedLoopConfig, closed_loop
+    from .metrics import headline, headline_intervals
     from .export import CandidateGrid
     from .policies import GraspabilityPolicy, PlannerPolicy, RandomPolicy, TopMostPolicy
     from .viz import save_bars_picture

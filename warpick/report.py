@@ -99,7 +99,7 @@ def _approximation_section(doc: dict) -> list[str]:
 
 
 def _closed_loop_section(doc: dict) -> list[str]:
-    from .evaluate import describe_comparison, describe_picked_by_type
+    from .metrics import describe_comparison, describe_picked_by_type
 
     c = doc["config"]
     lines = ["## 4. Closed-loop picking in the reference-geometry simulation (beyond the paper)", "",
