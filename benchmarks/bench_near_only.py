@@ -11,7 +11,9 @@ parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the 
 contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
 ``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
 ``--dt-ms`` and ``--iterations`` step the first run (not the reference, nor the settle) with
-another ``SolverConfig`` (default 2 ms, 10 XPBD iterations). Prints, last, one JSON line: the share
+another ``SolverConfig`` (default 2 ms, 10 XPBD iterations); ``--reference-iterations`` steps the
+reference with that many XPBD iterations (``--reference default --reference-iterations 120``: how
+far the default trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
 of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree
 on >= 98 %.
 """
@@ -52,11 +54,15 @@ def main() -> None:
                         help="what the default trials are compared with (see the module docstring)")
     parser.add_argument("--dt-ms", type=float, default=None, help="physics step of the first run [ms] (2)")
     parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (10)")
+    parser.add_argument("--reference-iterations", type=int, default=None,
+                        help="XPBD iterations of the reference run (the default SolverConfig's)")
     args = parser.parse_args()
     if args.dt_ms is not None and not 0.1 <= args.dt_ms <= 20:
         parser.error(f"--dt-ms must be within 0.1-20 ms, got {args.dt_ms}")
-    if args.iterations is not None and args.iterations < 1:
-        parser.error(f"--iterations must be >= 1, got {args.iterations}")
+    for name in ("iterations", "reference_iterations"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
 
     import numpy as np
 
@@ -94,8 +100,12 @@ def main() -> None:
                               iterations=solver.iterations if args.iterations is None else args.iterations)
     first_scene = scene if solver == scene.solver_config else Scene(parts, part_count=count, worlds=args.piles,
                                                                     solver=solver)
+    reference_scene = scene
+    if args.reference_iterations is not None and args.reference_iterations != scene.solver_config.iterations:
+        reference_scene = Scene(parts, part_count=count, worlds=args.piles,
+                                solver=SolverConfig(iterations=args.reference_iterations))
     for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
-        runner = TrialRunner(first_scene if name == "near_only" else scene, config)
+        runner = TrialRunner(first_scene if name == "near_only" else reference_scene, config)
         if name == "near_only" or args.reference == "default":
             runner.run(piles, [g[0] for g in grasps], points)  # warm-up: kernels compiled outside the timings
         tick = time.perf_counter()
@@ -132,6 +142,8 @@ def main() -> None:
                                                     for a, b, k in zip(near, full, kept_sets) if a.kind == b.kind),
         "reference": args.reference,
         "first_run_solver": {"dt_s": solver.dt_s, "iterations": solver.iterations},
+        "reference_solver": {"dt_s": reference_scene.solver_config.dt_s,
+                             "iterations": reference_scene.solver_config.iterations},
         "sim_s_mean_full": round(float(np.mean([r.sim_s for r in full])), 3),
         "sim_s_mean_near_only": round(float(np.mean([r.sim_s for r in near])), 3),
         "bar": 0.98,

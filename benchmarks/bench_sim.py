@@ -38,7 +38,11 @@ def main() -> None:
     parser.add_argument("--device", default=None, help="Warp device (cuda:0 on a GPU; default: Warp's default)")
     parser.add_argument("--no-capture", action="store_true",
                         help="launch every kernel from Python each step (SolverConfig.capture_steps off), to compare")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help="XPBD iterations per trial step (default: SolverConfig's), to compare")
     args = parser.parse_args()
+    if args.iterations is not None and args.iterations < 1:
+        parser.error(f"--iterations must be >= 1, got {args.iterations}")
 
     import numpy as np
 
@@ -53,7 +57,9 @@ def main() -> None:
     parts = [by_name[n] for n in PARTS]
     config = SimulateConfig(piles=args.piles, trials_per_pile=args.trials_per_pile, worlds=args.worlds,
                             part_count=args.parts_per_pile, seed=1,
-                            solver=SolverConfig(capture_steps=not args.no_capture)).for_parts(parts)
+                            solver=SolverConfig(capture_steps=not args.no_capture,
+                                                **({} if args.iterations is None else {"iterations": args.iterations}))
+                            ).for_parts(parts)
     # Warm-up: compile every kernel once, outside the timings.
     with tempfile.TemporaryDirectory() as tmp:
         simulate(parts, Path(tmp) / "warm.mcap", SimulateConfig(piles=1, trials_per_pile=1, worlds=1,
@@ -99,6 +105,7 @@ def main() -> None:
         "depth_500x500_ms": round(render_ms, 2),
         "worlds": args.worlds,
         "capture_steps": config.solver.capture_steps,
+        "iterations": config.solver.iterations,
         "peer": PEER,
         "ratio_trials_vs_peer": round(report.trials / hours / PEER["trials_per_core_hour"], 3),
         "python": sys.version.split()[0],

@@ -28,7 +28,8 @@ def contact_separations(
     world_part_sep_out: wp.array(dtype=float),
     peak_count_out: wp.array(dtype=wp.int32),
 ):
-    """Per gripper slot: least separation to anything. Per world: least part-part/part-tray separation.
+    """Per gripper slot: least separation to anything. Per world: least separation of a part from
+    anything (another part, the tray, a finger or the palm).
 
     ``shape_finger[s]`` is the gripper slot (``kernels/gripper.py``: world * 3 + 0, 1 the fingers,
     + 2 the palm) of a gripper shape, else -1;
@@ -62,5 +63,5 @@ def contact_separations(
         wp.atomic_min(gripper_sep_out, f0, sep)
     if f1 >= 0:
         wp.atomic_min(gripper_sep_out, f1, sep)
-    if f0 < 0 and f1 < 0 and (shape_part[s0] == 1 or shape_part[s1] == 1):
+    if shape_part[s0] == 1 or shape_part[s1] == 1:
         wp.atomic_min(world_part_sep_out, shape_world[s0], sep)

@@ -14,7 +14,7 @@ from warpick.errors import WarpickError
 from warpick.gripper import Gripper
 from warpick.mesh import Part
 from warpick.camera import heights_from_depth
-from warpick.pick import Grasp, TrialRunner
+from warpick.pick import Grasp, TrialConfig, TrialRunner
 from warpick.piles import settle
 from warpick.scene import Scene, SolverConfig
 
@@ -43,17 +43,29 @@ def _block(density: float, size=BOX_M) -> Part:
     return Part(f"block{density:g}", trimesh.creation.box(size), density)
 
 
-def test_a_part_thirty_times_denser_slips_where_the_normal_one_holds():
-    results = _trials([_block(ALUMINIUM), _block(30 * ALUMINIUM)], [Grasp(0.0, 0.0, 0.0)] * 2)
+LIFT_ACCEL_M_S2 = TrialConfig().lift_accel_m_s2
+
+
+def _coulomb_limit_kg(mu: float, grip_force_n: float = Gripper().grip_force_n) -> float:
+    """The heaviest part two pads at friction ``mu`` pressing ``grip_force_n`` each can lift."""
+    return 2 * mu * grip_force_n / (9.81 + LIFT_ACCEL_M_S2)
+
+
+def test_a_part_sixty_times_denser_slips_where_the_normal_one_holds():
+    heavy_block = _block(60 * ALUMINIUM)
+    assert heavy_block.mass_kg > _coulomb_limit_kg(0.8)  # 3.3 kg: more than friction 0.8 at 20 N holds
+    results = _trials([_block(ALUMINIUM), heavy_block], [Grasp(0.0, 0.0, 0.0)] * 2)
     (light, _), (heavy, heavy_pose) = results
     assert light.kind == "success"
-    assert heavy.kind in ("slip", "miss") and heavy_pose[2] < 0.03, "a 1.6 kg block is not held by 20 N"
+    assert heavy.kind in ("slip", "miss") and heavy_pose[2] < 0.03, "a 3.3 kg block is not held by 20 N"
 
 
-def test_halving_friction_makes_a_marginal_grasp_slip():
-    # A 0.16 kg block is held at friction 0.2 (fingers and part); at 0.1 it slips.
-    block = _block(3 * ALUMINIUM)
-    (held, _), = _trials([block], [Grasp(0.0, 0.0, 0.0)], gripper=Gripper(friction=0.2), friction=0.2)
+def test_quartering_friction_makes_a_grasp_slip_that_coulombs_law_drops():
+    # A 0.48 kg block: held at friction 0.4 (fingers and part; Coulomb holds up to 1.4 kg), above
+    # the 0.34 kg Coulomb holds at 0.1, where it slips.
+    block = _block(0.48 / float(np.prod(BOX_M)))
+    assert _coulomb_limit_kg(0.1) < block.mass_kg < _coulomb_limit_kg(0.4)
+    (held, _), = _trials([block], [Grasp(0.0, 0.0, 0.0)], gripper=Gripper(friction=0.4), friction=0.4)
     (slipped, pose), = _trials([block], [Grasp(0.0, 0.0, 0.0)], gripper=Gripper(friction=0.1), friction=0.1)
     assert held.kind == "success"
     assert slipped.kind in ("slip", "miss") and pose[2] < 0.05

@@ -217,3 +217,15 @@ def test_random_parts_are_closed_seeded_and_sized_as_stated(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "data" / "parts" / "make_parts.py"), "--set", "random",
                           "--count", "0", "--out", str(tmp_path / "d")], capture_output=True, text=True)
     assert bad.returncode != 0 and "--count must be >= 1" in bad.stderr
+
+
+def test_a_part_takes_a_numpy_density_as_a_float_and_refuses_a_bad_one():
+    import trimesh
+
+    from warpick.mesh import Part
+
+    part = Part("block", trimesh.creation.box((0.01, 0.02, 0.03)), np.float64(2700.0) / np.float64(2.0))
+    assert type(part.density_kg_m3) is float and part.density_kg_m3 == 1350.0
+    for bad in (0.0, -1.0, float("nan"), "steel", True):
+        with pytest.raises(MeshError, match="density must be a positive number"):
+            Part("block", trimesh.creation.box((0.01, 0.02, 0.03)), bad)

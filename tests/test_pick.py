@@ -220,3 +220,30 @@ def test_an_unstable_trial_says_why_and_its_record_keeps_it(lone):
     camera = OrthoCamera(125, 125, 0.002)
     assert _trial_record("p", 0, bad, camera, SimulateConfig(), "sampled")["unstable_reason"] == "penetration"
     assert "unstable_reason" not in _trial_record("p", 0, good, camera, SimulateConfig(), "sampled")
+
+
+def test_a_finger_pressed_into_a_part_counts_as_overlap(lone):
+    """The deepest overlap a trial is judged by includes the fingers': a finger tip placed 3 mm
+    inside a part's collision boxes from above reads as -3 mm, against the boxes' own top."""
+    from warpick.piles import posed_bounds
+    from warpick.scene import gripper_poses
+
+    scene, piles, _, _ = lone
+    poses = np.stack([p.poses for p in piles])
+    scene.set_part_poses(poses)
+    _, top = posed_bounds(scene.proxy_points, scene.part_types, piles[0].poses)
+    g = scene.gripper
+    opening = 0.05
+    x, y = piles[0].poses[0, :2]
+    # The +1 finger's centre over the part's centre: the grasp centre half an opening and half a
+    # finger away along the closing axis (yaw 0: x).
+    q = scene.state.body_q.numpy()
+    q[scene.gripper_bodies[0]] = gripper_poses(g, float(x) - opening / 2 - g.finger_thickness_m / 2, float(y), 0.0,
+                                               float(top[0, 2]) - 0.003, opening)
+    scene.state.body_q.assign(q)
+    scene.reset_separations(worlds=True)
+    scene.step()
+    sep = scene.world_part_sep.numpy()
+    assert sep[0] == pytest.approx(-0.003, abs=0.0005)
+    assert sep[1] > -0.0005  # the other world's part lies alone on the floor
+    scene.set_part_poses(poses)

@@ -206,6 +206,13 @@ class Part:
     material: str = ""
     source: Path | None = None
 
+    def __post_init__(self) -> None:
+        density = self.density_kg_m3
+        if isinstance(density, bool) or not isinstance(density, (int, float, np.number)) or not (
+                np.isfinite(density) and density > 0):
+            raise MeshError(f"part {self.name!r}: density must be a positive number of kg/m^3, got {density!r}")
+        object.__setattr__(self, "density_kg_m3", float(density))  # a numpy scalar would reach Warp's kernels
+
     @property
     def mass_kg(self) -> float:
         return float(self.mesh.volume * self.density_kg_m3)

@@ -68,7 +68,12 @@ class SolverConfig:
     """Every setting of the physics engine, in one place."""
 
     dt_s: float = 0.002
-    iterations: int = 10
+    iterations: int = 30
+    """XPBD iterations per step, trials and settling alike. XPBD caps each iteration's friction by
+    that iteration's normal correction, so few iterations grip weakly and let the fingers sink into
+    what they squeeze: at 10, on default bins, trials succeed half as often as at 120, and the
+    fingers overlap a part by more than 2 mm in 7 % of them; at 30 the success labels agree with
+    120's as often as 60's do, for 5 % more trial time (README, "Trials step with 30 iterations")."""
     rigid_gap_m: float = 0.005
     """Speculative contact gap [m] (while settling; trials use ``TrialConfig.contact_gap_m``):
     Newton's 0.1 m default makes useless pairs at centimetre scale."""
@@ -273,6 +278,8 @@ class Scene:
         self.gripper_sep = wp.zeros(3 * self.world_count, dtype=float)
         """Least separation [m] of each gripper slot (``kernels/gripper.py``) to anything, this step."""
         self.world_part_sep = wp.zeros(self.world_count, dtype=float)
+        """Least separation [m] of a part from anything (a part, the tray, the gripper) in each world, since
+        the last reset (:meth:`reset_separations`): a pile's or a trial's deepest overlap."""
         self.body_world = model.body_world
         self._build_sleep()
 
