@@ -1,10 +1,10 @@
 """Sleeping parts: a settled pile held at rest until something disturbs it.
 
-XPBD's friction is limited by each iteration's normal correction, so a settled heap keeps
-creeping (measured on the default stacked bins at 10 iterations: the median part slides 4-5 mm
-in 1.3 s, some 4 cm). Real parts in a bin do not move until touched. As in other rigid-body
-engines (Bullet's and PhysX's deactivation), a sleeping part is held still, as a kinematic body
-at zero velocity, until it is woken:
+XPBD's friction is limited by each iteration's normal correction, so a settled heap keeps creeping
+(measured on the default stacked bins at 10 iterations: the median part slides 4-5 mm in 1.3 s,
+some 4 cm; at 30, 32-45 of 69 parts still moved more than 2 mm). Real parts in a bin do not move
+until touched. As in other rigid-body engines (Bullet's and PhysX's deactivation), a sleeping part
+is held still, as a kinematic body at zero velocity, until it is woken:
 
 - by contact: an awake body touches it (Newton's contact list, speculative pairs included)
   moving faster than the wake speed at the contact point;
