@@ -69,11 +69,12 @@ class SolverConfig:
 
     dt_s: float = 0.002
     iterations: int = 30
-    """XPBD iterations per step, trials and settling alike. XPBD caps each iteration's friction by
-    that iteration's normal correction, so few iterations grip weakly and let the fingers sink into
-    what they squeeze: at 10, on default bins, trials succeed half as often as at 120, and the
-    fingers overlap a part by more than 2 mm in 7 % of them; at 30 the success labels agree with
-    120's as often as 60's do, for 5 % more trial time (README, "Trials step with 30 iterations")."""
+    """XPBD iterations per trial step (piles settle with ``PileConfig.solver_iterations``, also 30).
+    XPBD caps each iteration's friction by that iteration's normal correction, so few iterations
+    grip weakly and let the fingers sink into what they squeeze: at 10, on default bins, trials
+    succeed half as often as at 120 and 11 % end with more than 2 mm of overlap; at 30, 0.2 %, and
+    87 % of the success labels agree with 120's, for 14 % more wall time per simulated second
+    (README, "Trials step with 30 XPBD iterations")."""
     rigid_gap_m: float = 0.005
     """Speculative contact gap [m] (while settling; trials use ``TrialConfig.contact_gap_m``):
     Newton's 0.1 m default makes useless pairs at centimetre scale."""
