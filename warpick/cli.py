@@ -75,6 +75,11 @@ def _load_sensor(path: Path | None):
     return camera.in_bin_frame(bin_pose)
 
 
+def _listed(counts) -> str:
+    """``name n, name n`` of (name, count) pairs, in the order given."""
+    return ", ".join(f"{k} {n}" for k, n in counts)
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from .pick import TrialConfig
     from .sensor import DepthNoise
@@ -112,9 +117,9 @@ def _simulate(args: argparse.Namespace) -> int:
     rate = report.successes / report.trials if report.trials else 0.0
     print(f"{report.trials} trials, {report.successes} successes ({rate:.0%}) from {report.piles} piles "
           f"({sum(report.discarded.values())} discarded) in {report.wall_s:.1f} s")
-    print("kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(report.kinds.items())))
+    print("kinds: " + _listed(sorted(report.kinds.items())))
     if report.unstable:
-        print("unstable: " + ", ".join(f"{k} {n}" for k, n in report.unstable.most_common()))
+        print("unstable: " + _listed(report.unstable.most_common()))
     print(_sources_line(report.source_trials, report.source_successes))
     print(_stats_line(summarize(report.pile_stats), config.part_count))
     for reason, count in report.discarded.items():
@@ -174,7 +179,7 @@ def _inspect(args: argparse.Namespace) -> int:
     if len(shards) > 1:
         print(f"all: {piles} piles ({discarded} discarded), {total} trials, {successes} successes "
               f"({successes / total if total else 0:.0%})")
-    print("outcomes: " + (", ".join(f"{k} {kinds[k]}" for k in sorted(kinds)) or "none"))
+    print("outcomes: " + (_listed(sorted(kinds.items())) or "none"))
     print(_sources_line(source_trials, source_successes))
     stats = [p["info"]["stats"] for s in shards for p in s.piles.values()
              if p.get("info") and p["info"].get("ok", True) and p["info"].get("stats")]
@@ -315,10 +320,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(f"{name:18s} {ci(m, 'successes_per_attempt'):>18s} {ci(m, 'first_attempt_success'):>18s} "
               f"{ci(m, 'clearance'):>18s} {m['attempts']:8d} {m['decision_s_per_attempt']:10.3f}")
     for name, m in metrics["policies"].items():
-        failures = ", ".join(f"{k} {v}" for k, v in m["failures"].items()) or "none"
+        failures = _listed(m["failures"].items()) or "none"
         if m.get("unstable_reasons"):
-            failures += " (unstable: " + ", ".join(f"{k} {v}" for k, v in m["unstable_reasons"].items()) + ")"
-        ended = ", ".join(f"{k} {v}" for k, v in m["ended"].items())
+            failures += " (unstable: " + _listed(m["unstable_reasons"].items()) + ")"
+        ended = _listed(m["ended"].items())
         trays = m["intervals"]["successes_per_attempt"]["ci95_trays"]
         print(f"{name}: failures {failures}; trays ended: {ended}; succ/attempt with trays resampled "
               f"{trays[0]:.2f}-{trays[1]:.2f}")
