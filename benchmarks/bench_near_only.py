@@ -11,7 +11,7 @@ parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the 
 contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
 ``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
 ``--dt-ms`` and ``--iterations`` step the first run (not the reference, nor the settle) with
-another ``SolverConfig`` (default 2 ms, 10 XPBD iterations); ``--reference-iterations`` steps the
+another ``SolverConfig`` (default 2 ms, 30 XPBD iterations); ``--reference-iterations`` steps the
 reference with that many XPBD iterations (``--reference default --reference-iterations 120``: how
 far the default trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
 of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree
@@ -53,7 +53,7 @@ def main() -> None:
     parser.add_argument("--reference", choices=("every_part", "plain", "settle_gap", "default"), default="every_part",
                         help="what the default trials are compared with (see the module docstring)")
     parser.add_argument("--dt-ms", type=float, default=None, help="physics step of the first run [ms] (2)")
-    parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (10)")
+    parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (default: SolverConfig's, 30)")
     parser.add_argument("--reference-iterations", type=int, default=None,
                         help="XPBD iterations of the reference run (the default SolverConfig's)")
     args = parser.parse_args()
