@@ -219,7 +219,7 @@ def test_bad_evaluation_input_is_named(tmp_path, capsys):
     assert main(["evaluate", "--parts", part, "--baselines", "oracle", "--quiet"]) == 2
     assert "unknown baseline 'oracle'; use any of random, top_most, graspability" in capsys.readouterr().err
     assert main(["evaluate", "--parts", part, "--baselines", "--planner", str(tmp_path / "none.pt")]) == 2
-    assert "none.pt: not a planner TorchScript file" in capsys.readouterr().err
+    assert "none.pt: file not found" in capsys.readouterr().err
     assert main(["evaluate", "--parts", part, "--baselines", "graspability", "--proposals", "4", "--quiet"]) == 2
     assert "--proposals 4 is for planners to rank" in capsys.readouterr().err  # not silently ignored
     (tmp_path / "taken").write_text("a file, not a folder")
