@@ -70,7 +70,8 @@ def main() -> None:
     from warpick.camera import OrthoCamera
     from warpick.stats import wilson_interval
     from warpick.camera import heights_from_depth
-    from warpick.pick import TrialConfig, TrialRunner, sample_grasps
+    from warpick.grasps import sample_grasps
+    from warpick.pick import TrialConfig, TrialRunner
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize
     from warpick.scene import Scene, SolverConfig
     from warpick.simulate import DEFAULT_FILL

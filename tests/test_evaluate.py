@@ -106,7 +106,7 @@ class _MissEveryTime:
         return None
 
     def __call__(self, view: View):
-        from warpick.pick import Grasp
+        from warpick.grasps import Grasp
 
         xy = view.pile.poses[view.pile.present][0, :2]
         return Grasp(float(-0.06 * np.sign(xy[0])), float(-0.06 * np.sign(xy[1])), 0.0, view.scene.opening_m)

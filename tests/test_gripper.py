@@ -14,7 +14,8 @@ from warpick.errors import WarpickError
 from warpick.gripper import Gripper
 from warpick.mesh import Part
 from warpick.camera import heights_from_depth
-from warpick.pick import Grasp, TrialConfig, TrialRunner
+from warpick.grasps import Grasp
+from warpick.pick import TrialConfig, TrialRunner
 from warpick.piles import settle
 from warpick.scene import Scene, SolverConfig
 
@@ -184,7 +185,8 @@ def test_the_gripper_starts_clear_of_every_proxy():
     the start pose clears the boxes, not only the depth image's surface (no clearance added, so
     that the 1 cm default does not hide the difference)."""
     from warpick.mesh import bundled_parts
-    from warpick.pick import plan_descent, sample_grasps, TrialConfig
+    from warpick.grasps import plan_descent, sample_grasps
+    from warpick.pick import TrialConfig
     from warpick.scene import gripper_poses
 
     elbow = next(p for p in bundled_parts() if p.name == "pipe_elbow")

@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 import warpick
 from warpick.camera import OrthoCamera
 from warpick.camera import heights_from_depth
-from warpick.pick import Grasp, TrialRunner, plan_descent, sample_grasps, TrialConfig
+from warpick.grasps import Grasp, plan_descent, sample_grasps
+from warpick.pick import TrialRunner, TrialConfig
 from warpick.piles import settle
 from warpick.scene import Scene
 

@@ -195,7 +195,8 @@ def test_thin_parts_rest_on_others_at_half_their_thickness(parts):
 def test_near_only_trials_agree_with_simulating_every_part(stacked):
     """The near-only rule (neighbours, what rests on them, their supports) on a stacked pile."""
     from warpick.camera import heights_from_depth
-    from warpick.pick import TrialConfig, TrialRunner, sample_grasps
+    from warpick.grasps import sample_grasps
+    from warpick.pick import TrialConfig, TrialRunner
 
     scene, piles = stacked
     camera = OrthoCamera(100, 100, 0.001)

@@ -165,7 +165,7 @@ def test_tray_bootstrap_leaves_out_resamples_without_a_trial():
 def test_part_at_reads_the_instance_image_under_the_grasp():
     from warpick.camera import OrthoCamera
     from warpick.evaluate import part_at
-    from warpick.pick import Grasp
+    from warpick.grasps import Grasp
 
     camera = OrthoCamera(10, 10, 0.01, position_m=(0.0, 0.0, 0.5))
     ids = np.full((10, 10), -1, dtype=np.int32)

@@ -54,11 +54,11 @@ _EXPORTS = {
     "settle": "piles",
     "count_for_fill": "piles",
     # pick trials
-    "Grasp": "pick",
+    "Grasp": "grasps",
     "TrialConfig": "pick",
     "TrialResult": "pick",
     "TrialRunner": "pick",
-    "sample_grasps": "pick",
+    "sample_grasps": "grasps",
     # learning
     "FeatureConfig": "features",
     "GraspCNN": "model",

@@ -32,7 +32,8 @@ from .errors import WarpickError
 from .gripper import Gripper
 from .mesh import Part
 from .metrics import paired_comparisons, tray_metrics
-from .pick import Grasp, TrialConfig
+from .grasps import Grasp
+from .pick import TrialConfig
 from .piles import PileConfig, settle
 from .policies import Policy, View, policy_identity
 

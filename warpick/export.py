@@ -422,7 +422,7 @@ def _load_checkpoint(path: Path) -> tuple[GraspCNN, FeatureConfig, NetConfig, di
 
 
 def descent_rule() -> dict:
-    """The simulator's finger-tip target rule (:func:`warpick.pick.plan_descent`), for the metadata:
+    """The simulator's finger-tip target rule (:func:`warpick.grasps.plan_descent`), for the metadata:
     ``z = max(h - grasp_depth_m, min_tip_height_m)``, ``h`` the highest surface within
     ``centre_radius_m`` of the grasp centre [m]."""
     from .pick import TrialConfig

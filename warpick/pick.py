@@ -5,13 +5,7 @@ point ``(x, y, yaw)``, descends vertically, closes its force-limited fingers unt
 squeezes, lifts 10 cm, holds, and is judged from the parts' heights. One trial runs per world,
 all worlds in lockstep; the gripper's state machine runs on the device (``kernels/gripper.py``).
 
-**Descent rule** (from the depth image, heights above the tray floor):
-``z_target = max(h_centre - grasp_depth_m, min_tip_height_m)`` where ``h_centre`` is the highest
-surface within ``centre_radius_m`` of the grasp point. The gripper starts ``start_clearance_m``
-above everything under the open fingers' and the palm's footprints: the visible surface and,
-given the pile, the collision proxies (which can rise above the visible mesh); the free-space
-motion above that cannot change the outcome and is not simulated. A finger or the palm that
-touches something before the tips reach ``z_target`` stops the descent there (``blocked``).
+Grasps, how they are sampled and the descent rule are in :mod:`warpick.grasps`.
 
 **Outcome**: a part is *lifted* when it ends more than ``lifted_fraction * lift_m`` above its
 settled height. ``success`` = exactly one part lifted and held. Kinds: ``success``, ``miss``
@@ -31,6 +25,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from .errors import WarpickError
+from .grasps import Grasp, gripper_rects, opening_of, plan_descent, rect_gap
 from .piles import Pile, posed_bounds
 from .scene import FINGER_STOP_M, GRIPPER_CLEAR_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
@@ -124,18 +119,6 @@ GRIPPER_CONTACTS = 128
 """Contacts a world's gripper (two fingers and the palm) may add to the buffer (a trial's allowance)."""
 
 
-@dataclass(frozen=True)
-class Grasp:
-    """A grasp: the gripper's centre [m] and yaw [rad] (closing axis (cos yaw, sin yaw, 0))."""
-
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    opening_m: float | None = None
-    """Gap between the open fingers' inner faces [m]; default the gripper's opening rule for the
-    scene's parts (:meth:`~warpick.gripper.Gripper.opening_for`)."""
-
-
 @dataclass
 class TrialResult:
     """The outcome of one pick trial."""
@@ -169,129 +152,6 @@ class TrialResult:
     asleep: np.ndarray | None = field(default=None, repr=False)
     """Which parts were at rest, asleep, when the trial ended [N] bool: never disturbed (the parts
     it left out included) or come to rest again (``TrialConfig.rest_speed_m_s``)."""
-
-
-def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: TrialConfig, *,
-                 pile: Pile | None = None) -> tuple[float, float, float]:
-    """(z_start, z_target, surface height at the grasp) [m] of the finger tips by the module's descent rule.
-
-    Args:
-        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
-        pile: the settled pile; given, the start also clears its collision proxies.
-    """
-    g = scene.gripper
-    opening = _opening(grasp, scene)
-    dx = points_m[..., 0] - grasp.x_m
-    dy = points_m[..., 1] - grasp.y_m
-    z = np.nan_to_num(points_m[..., 2], nan=0.0)
-    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-    along, across = dx * c + dy * s, -dx * s + dy * c
-    centre = dx**2 + dy**2 <= config.centre_radius_m**2
-    h_centre = float(z[centre].max()) if centre.any() else 0.0
-    points = np.stack([along.ravel(), across.ravel()], axis=1)  # each pixel as a box of no size
-    fingers_rects, palm_rect = _gripper_rects(g, opening)
-    under_fingers = _overlaps(points, points, fingers_rects).reshape(z.shape)
-    under_palm = _overlaps(points, points, [palm_rect]).reshape(z.shape)
-    h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
-    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
-    if pile is not None:
-        f, p = _proxy_tops(pile, grasp, opening, scene)
-        h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
-    if not _inside_tray(grasp, fingers_rects, scene):
-        h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
-    if not _inside_tray(grasp, [palm_rect], scene):
-        h_palm = max(h_palm, scene.tray.wall_height_m)
-    palm_lo = g.palm_underside_m
-    z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
-    z_start = max(h_centre, h_fingers, h_palm - palm_lo, z_target) + config.start_clearance_m
-    return z_start, z_target, h_centre
-
-
-def _gripper_rects(g, opening: float) -> tuple[list[tuple], tuple]:
-    """The open fingers' footprints (two rectangles) and the palm's, in the gripper frame [m]:
-    each ``(along lo, along hi, across lo, across hi)``."""
-    inner, outer, half = opening / 2, opening / 2 + g.finger_thickness_m, g.finger_width_m / 2
-    return [(inner, outer, -half, half), (-outer, -inner, -half, half)], g.palm_rect_m
-
-
-def _rect_gap(lo: np.ndarray, hi: np.ndarray, rect: tuple) -> np.ndarray:
-    """Distance [m] in the plane from each box (``lo``, ``hi`` [K, >=2], gripper frame) to a
-    rectangle ``(along lo, along hi, across lo, across hi)``; 0 where they overlap or touch."""
-    a0, a1, c0, c1 = rect
-    along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
-    across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
-    return np.hypot(along, across)
-
-
-def _overlaps(lo: np.ndarray, hi: np.ndarray, rects) -> np.ndarray:
-    """Which boxes (``lo``, ``hi`` [K, >=2]) overlap or touch any of the rectangles (bool [K])."""
-    return np.any([_rect_gap(lo, hi, rect) == 0.0 for rect in rects], axis=0)
-
-
-def _proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple[float, float]:
-    """Highest collision-proxy point [m] over the open fingers' and over the palm's footprints.
-
-    Each collision shape is bounded by its box in the gripper's frame (conservative: the gripper
-    may start a little higher than it needs to, never inside a proxy).
-    """
-    from scipy.spatial.transform import Rotation
-
-    present = np.flatnonzero(np.ones(len(pile.part_types), dtype=bool) if pile.present is None else pile.present)
-    if len(present) == 0:
-        return 0.0, 0.0
-    shapes = [scene.type_shapes[int(pile.part_types[k])] for k in present]
-    owner = np.repeat(present, [len(s) for s in shapes])
-    lo, hi = posed_bounds(scene.shape_points, np.concatenate(shapes), pile.poses[owner],
-                          frame=Rotation.from_euler("z", grasp.yaw_rad), origin_m=(grasp.x_m, grasp.y_m, 0.0))
-    fingers_rects, palm_rect = _gripper_rects(scene.gripper, opening)
-    fingers, palm = _overlaps(lo, hi, fingers_rects), _overlaps(lo, hi, [palm_rect])
-    return float(hi[fingers, 2].max(initial=0.0)), float(hi[palm, 2].max(initial=0.0))
-
-
-def _inside_tray(grasp: Grasp, rects, scene: Scene) -> bool:
-    """Whether every rectangle (gripper frame, :func:`_gripper_rects`) lies over the tray interior."""
-    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-    a = np.array([x for r in rects for x in (r[0], r[0], r[1], r[1])])
-    b = np.array([x for r in rects for x in (r[2], r[3], r[2], r[3])])
-    corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
-    return bool(scene.tray.inside_xy(corners).all())
-
-
-def _opening(grasp: Grasp, scene: Scene) -> float:
-    g = scene.gripper
-    opening = scene.opening_m if grasp.opening_m is None else float(grasp.opening_m)
-    if not g.finger_thickness_m <= opening <= g.max_opening_m:
-        raise WarpickError(f"opening {opening} m is outside [{g.finger_thickness_m}, {g.max_opening_m}] m "
-                           "(the gripper's finger thickness and maximum opening)")
-    return opening
-
-
-def sample_grasps(
-    pile: Pile,
-    scene: Scene,
-    count: int,
-    rng: np.random.Generator,
-    *,
-    position_noise_m: float = 0.005,
-    random_share: float = 0.0,
-) -> list[Grasp]:
-    """Grasps as in the paper: at the top-most part's centre plus Gaussian noise, yaw uniform.
-
-    With ``random_share`` > 0 that share of grasps is uniform over the tray interior instead. The
-    fingers open by the gripper's one opening rule (``Scene.opening_m``), as the planner does.
-    """
-    z = pile.poses[:, 2] if pile.present is None else np.where(pile.present, pile.poses[:, 2], -np.inf)
-    k = int(np.argmax(z))
-    top = pile.poses[k, :2]
-    half = np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) / 2
-    grasps = []
-    for _ in range(count):
-        if rng.random() < random_share:
-            xy = rng.uniform(-half, half)
-        else:
-            xy = top + rng.normal(0.0, position_noise_m, size=2)
-        grasps.append(Grasp(float(xy[0]), float(xy[1]), float(rng.uniform(0.0, np.pi)), scene.opening_m))
-    return grasps
 
 
 class TrialRunner:
@@ -350,11 +210,11 @@ class TrialRunner:
         gripper_frame = Rotation.from_euler("z", grasp.yaw_rad)  # axes: along the closing axis, across, up
         lo, hi = posed_bounds(scene.proxy_points, pile.part_types, pile.poses, frame=gripper_frame,
                               origin_m=(grasp.x_m, grasp.y_m, 0.0))
-        (finger, other), palm_rect = _gripper_rects(g, opening)
+        (finger, other), palm_rect = gripper_rects(g, opening)
         strip = (other[0], finger[1], finger[2], finger[3])  # what the closing fingers sweep
         margin = cfg.near_margin_m
-        kept = present & (_rect_gap(lo, hi, strip) <= margin) & (hi[:, 2] >= z_target_m - margin)
-        kept |= present & (_rect_gap(lo, hi, palm_rect) <= margin) & (  # and what the palm can come down on
+        kept = present & (rect_gap(lo, hi, strip) <= margin) & (hi[:, 2] >= z_target_m - margin)
+        kept |= present & (rect_gap(lo, hi, palm_rect) <= margin) & (  # and what the palm can come down on
             hi[:, 2] >= z_target_m + g.palm_underside_m - margin)
         above, touching = pile.resting_on, pile.touching  # above[i, j]: i rests on j
         if above is None:  # no contact graph (a pile made by hand): world boxes 1 mm apart or less, i higher
@@ -448,7 +308,7 @@ class TrialRunner:
         """A queued trial: the grasp, its descent plan, its opening and which parts it simulates."""
         cfg = self.config
         plan = plan_descent(points, grasp, self.scene, cfg, pile=pile)
-        opening = _opening(grasp, self.scene)
+        opening = opening_of(grasp, self.scene)
         kept = np.ones(len(pile.part_types), dtype=bool)
         if cfg.near_margin_m is not None:
             kept = self._near_parts(pile, grasp, opening, plan[1])

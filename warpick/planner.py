@@ -211,7 +211,7 @@ class Planner:
                 filled_share: float | None, view_share: float | None, filled_mask: np.ndarray | None,
                 max_unseen_under_fingers: float, min_p: float) -> GraspPlan:
         """The module's answer in the world: each candidate's position, finger-tip height by the
-        simulator's descent rule (:func:`warpick.pick.plan_descent`), yaw, opening, p and the share
+        simulator's descent rule (:func:`warpick.grasps.plan_descent`), yaw, opening, p and the share
         of its fingers' footprints the camera did not see; the best is the most probable of those
         whose share is at most ``max_unseen_under_fingers``."""
         rule = self.metadata.get("descent") or descent_rule()  # planners exported before it was recorded

@@ -27,7 +27,7 @@ from typing import Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from .errors import WarpickError
-from .pick import Grasp, sample_grasps
+from .grasps import Grasp, sample_grasps
 
 
 @dataclass

@@ -151,7 +151,8 @@ def _rerun(scene, jobs, trial=None) -> list[bool]:
     None, depth image [m], its camera); ``trial`` the :class:`~warpick.pick.TrialConfig`. Each
     pile's contact graph (what near-only trials follow) is found from its poses."""
     from .camera import heights_from_depth
-    from .pick import Grasp, TrialConfig, TrialRunner
+    from .grasps import Grasp
+    from .pick import TrialConfig, TrialRunner
     from .piles import Pile
 
     runner = TrialRunner(scene, trial if trial is not None else TrialConfig())

@@ -334,7 +334,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     from . import __version__
     from .log import ShardWriter
     from .camera import heights_from_depth
-    from .pick import TrialRunner, sample_grasps
+    from .grasps import sample_grasps
+    from .pick import TrialRunner
     from .piles import PileStatistics, settle
     from .scene import Scene
 

@@ -1,0 +1,167 @@
+"""Grasps: where the gripper goes, how the paper samples them, and how deep the fingers descend.
+
+A :class:`Grasp` is the gripper's centre and yaw over the tray; :func:`sample_grasps` draws them as
+the paper's data collection does; :func:`plan_descent` turns one into the finger tips' start and
+target heights from the depth image (and, given the pile, its collision proxies), the rule every
+trial (:mod:`warpick.pick`) and the planner's metadata follow. The gripper's footprints in its own
+frame (fingers, palm) are measured here too, for the descent and for the trial's near-only set.
+
+**Descent rule** (from the depth image, heights above the tray floor):
+``z_target = max(h_centre - grasp_depth_m, min_tip_height_m)`` where ``h_centre`` is the highest
+surface within ``centre_radius_m`` of the grasp point. The gripper starts ``start_clearance_m``
+above everything under the open fingers' and the palm's footprints: the visible surface and,
+given the pile, the collision proxies (which can rise above the visible mesh); the free-space
+motion above that cannot change the outcome and is not simulated. A finger or the palm that
+touches something before the tips reach ``z_target`` stops the descent there (``blocked``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .errors import WarpickError
+from .piles import posed_bounds
+
+if TYPE_CHECKING:
+    from .pick import TrialConfig
+    from .piles import Pile
+    from .scene import Scene
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A grasp: the gripper's centre [m] and yaw [rad] (closing axis (cos yaw, sin yaw, 0))."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    opening_m: float | None = None
+    """Gap between the open fingers' inner faces [m]; default the gripper's opening rule for the
+    scene's parts (:meth:`~warpick.gripper.Gripper.opening_for`)."""
+
+
+
+def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: TrialConfig, *,
+                 pile: Pile | None = None) -> tuple[float, float, float]:
+    """(z_start, z_target, surface height at the grasp) [m] of the finger tips by the module's descent rule.
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        pile: the settled pile; given, the start also clears its collision proxies.
+    """
+    g = scene.gripper
+    opening = opening_of(grasp, scene)
+    dx = points_m[..., 0] - grasp.x_m
+    dy = points_m[..., 1] - grasp.y_m
+    z = np.nan_to_num(points_m[..., 2], nan=0.0)
+    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
+    along, across = dx * c + dy * s, -dx * s + dy * c
+    centre = dx**2 + dy**2 <= config.centre_radius_m**2
+    h_centre = float(z[centre].max()) if centre.any() else 0.0
+    points = np.stack([along.ravel(), across.ravel()], axis=1)  # each pixel as a box of no size
+    fingers_rects, palm_rect = gripper_rects(g, opening)
+    under_fingers = overlaps(points, points, fingers_rects).reshape(z.shape)
+    under_palm = overlaps(points, points, [palm_rect]).reshape(z.shape)
+    h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
+    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
+    if pile is not None:
+        f, p = proxy_tops(pile, grasp, opening, scene)
+        h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
+    if not inside_tray(grasp, fingers_rects, scene):
+        h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
+    if not inside_tray(grasp, [palm_rect], scene):
+        h_palm = max(h_palm, scene.tray.wall_height_m)
+    palm_lo = g.palm_underside_m
+    z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
+    z_start = max(h_centre, h_fingers, h_palm - palm_lo, z_target) + config.start_clearance_m
+    return z_start, z_target, h_centre
+
+
+def gripper_rects(g, opening: float) -> tuple[list[tuple], tuple]:
+    """The open fingers' footprints (two rectangles) and the palm's, in the gripper frame [m]:
+    each ``(along lo, along hi, across lo, across hi)``."""
+    inner, outer, half = opening / 2, opening / 2 + g.finger_thickness_m, g.finger_width_m / 2
+    return [(inner, outer, -half, half), (-outer, -inner, -half, half)], g.palm_rect_m
+
+
+def rect_gap(lo: np.ndarray, hi: np.ndarray, rect: tuple) -> np.ndarray:
+    """Distance [m] in the plane from each box (``lo``, ``hi`` [K, >=2], gripper frame) to a
+    rectangle ``(along lo, along hi, across lo, across hi)``; 0 where they overlap or touch."""
+    a0, a1, c0, c1 = rect
+    along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
+    across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
+    return np.hypot(along, across)
+
+
+def overlaps(lo: np.ndarray, hi: np.ndarray, rects) -> np.ndarray:
+    """Which boxes (``lo``, ``hi`` [K, >=2]) overlap or touch any of the rectangles (bool [K])."""
+    return np.any([rect_gap(lo, hi, rect) == 0.0 for rect in rects], axis=0)
+
+
+def proxy_tops(pile: Pile, grasp: Grasp, opening: float, scene: Scene) -> tuple[float, float]:
+    """Highest collision-proxy point [m] over the open fingers' and over the palm's footprints.
+
+    Each collision shape is bounded by its box in the gripper's frame (conservative: the gripper
+    may start a little higher than it needs to, never inside a proxy).
+    """
+    from scipy.spatial.transform import Rotation
+
+    present = np.flatnonzero(np.ones(len(pile.part_types), dtype=bool) if pile.present is None else pile.present)
+    if len(present) == 0:
+        return 0.0, 0.0
+    shapes = [scene.type_shapes[int(pile.part_types[k])] for k in present]
+    owner = np.repeat(present, [len(s) for s in shapes])
+    lo, hi = posed_bounds(scene.shape_points, np.concatenate(shapes), pile.poses[owner],
+                          frame=Rotation.from_euler("z", grasp.yaw_rad), origin_m=(grasp.x_m, grasp.y_m, 0.0))
+    fingers_rects, palm_rect = gripper_rects(scene.gripper, opening)
+    fingers, palm = overlaps(lo, hi, fingers_rects), overlaps(lo, hi, [palm_rect])
+    return float(hi[fingers, 2].max(initial=0.0)), float(hi[palm, 2].max(initial=0.0))
+
+
+def inside_tray(grasp: Grasp, rects, scene: Scene) -> bool:
+    """Whether every rectangle (gripper frame, :func:`gripper_rects`) lies over the tray interior."""
+    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
+    a = np.array([x for r in rects for x in (r[0], r[0], r[1], r[1])])
+    b = np.array([x for r in rects for x in (r[2], r[3], r[2], r[3])])
+    corners = np.stack([grasp.x_m + a * c - b * s, grasp.y_m + a * s + b * c, np.zeros_like(a)], axis=-1)
+    return bool(scene.tray.inside_xy(corners).all())
+
+
+def opening_of(grasp: Grasp, scene: Scene) -> float:
+    g = scene.gripper
+    opening = scene.opening_m if grasp.opening_m is None else float(grasp.opening_m)
+    if not g.finger_thickness_m <= opening <= g.max_opening_m:
+        raise WarpickError(f"opening {opening} m is outside [{g.finger_thickness_m}, {g.max_opening_m}] m "
+                           "(the gripper's finger thickness and maximum opening)")
+    return opening
+
+
+def sample_grasps(
+    pile: Pile,
+    scene: Scene,
+    count: int,
+    rng: np.random.Generator,
+    *,
+    position_noise_m: float = 0.005,
+    random_share: float = 0.0,
+) -> list[Grasp]:
+    """Grasps as in the paper: at the top-most part's centre plus Gaussian noise, yaw uniform.
+
+    With ``random_share`` > 0 that share of grasps is uniform over the tray interior instead. The
+    fingers open by the gripper's one opening rule (``Scene.opening_m``), as the planner does.
+    """
+    z = pile.poses[:, 2] if pile.present is None else np.where(pile.present, pile.poses[:, 2], -np.inf)
+    k = int(np.argmax(z))
+    top = pile.poses[k, :2]
+    half = np.array([scene.tray.inner_x_m, scene.tray.inner_y_m]) / 2
+    grasps = []
+    for _ in range(count):
+        if rng.random() < random_share:
+            xy = rng.uniform(-half, half)
+        else:
+            xy = top + rng.normal(0.0, position_noise_m, size=2)
+        grasps.append(Grasp(float(xy[0]), float(xy[1]), float(rng.uniform(0.0, np.pi)), scene.opening_m))
+    return grasps
