@@ -525,49 +525,17 @@ class Scene:
         within 60 degrees of vertical (``|n_z| >= min_normal_z``), i above; side contacts are not
         support. The tray and the fingers are not parts.
         """
+        from .contact_graph import contact_graph
+
         previous = self.contact_capacity
         self.use_contact_capacity(self.settle_capacity)  # one collision: the largest buffer costs nothing
         try:
             self.pipeline.collide(self.state, self.contacts)
             self.check_contact_capacity()
-            return self._contact_graph(tolerance_m, min_normal_z)
+            return contact_graph(self.contacts, self.state.body_q.numpy(), self.model.shape_body.numpy(),
+                                 self.part_bodies, tolerance_m=tolerance_m, min_normal_z=min_normal_z)
         finally:
             self.use_contact_capacity(previous)
-
-    def _contact_graph(self, tolerance_m: float, min_normal_z: float):
-        c = self.contacts
-        count = int(c.rigid_contact_count.numpy()[0])
-        n = len(self.part_types)
-        out = np.zeros((self.world_count, n, n), dtype=bool)
-        counts = np.zeros((self.world_count, n), dtype=np.int64)
-        if count == 0:
-            return out, counts, out.copy()
-        s0, s1 = c.rigid_contact_shape0.numpy()[:count], c.rigid_contact_shape1.numpy()[:count]
-        shape_body = self.model.shape_body.numpy()
-        b0, b1 = shape_body[s0], shape_body[s1]
-        q = self.state.body_q.numpy()
-        p0 = _transform_points(q, b0, c.rigid_contact_point0.numpy()[:count])
-        p1 = _transform_points(q, b1, c.rigid_contact_point1.numpy()[:count])
-        sep = (np.einsum("ij,ij->i", c.rigid_contact_normal.numpy()[:count], p1 - p0)
-               - c.rigid_contact_margin0.numpy()[:count] - c.rigid_contact_margin1.numpy()[:count])
-        body_world = np.full(self.model.body_count, -1)
-        body_part = np.full(self.model.body_count, -1)
-        body_world[self.part_bodies.ravel()] = np.repeat(np.arange(self.world_count), n)
-        body_part[self.part_bodies.ravel()] = np.tile(np.arange(n), self.world_count)
-        nz = c.rigid_contact_normal.numpy()[:count, 2]  # the normal points from shape 0 to shape 1
-        for b in (b0, b1):
-            mine = (b >= 0) & (body_part[np.maximum(b, 0)] >= 0)
-            np.add.at(counts, (body_world[b[mine]], body_part[b[mine]]), 1)
-        near = (s0 >= 0) & (s1 >= 0) & (b0 >= 0) & (b1 >= 0) & (sep < tolerance_m) & (b0 != b1)
-        near &= (body_part[np.maximum(b0, 0)] >= 0) & (body_part[np.maximum(b1, 0)] >= 0)
-        touching = np.zeros_like(out)
-        w, i, j = body_world[b0[near]], body_part[b0[near]], body_part[b1[near]]
-        touching[w, i, j] = touching[w, j, i] = True
-        ok = near & (np.abs(nz) >= min_normal_z)
-        w, i, j, up = body_world[b0[ok]], body_part[b0[ok]], body_part[b1[ok]], nz[ok] > 0
-        out[w[up], j[up], i[up]] = True  # 1 lies above 0: 1 rests on 0
-        out[w[~up], i[~up], j[~up]] = True
-        return out, counts, touching
 
     # --- poses -------------------------------------------------------------------------------
 
@@ -657,14 +625,3 @@ class Scene:
             instance_body=[*range(len(self.part_types)), *([-1] * len(tray_ids))], device=self.device,
         )
 
-
-def _transform_points(body_q: np.ndarray, body: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Contact points [P, 3] given in the frames of ``body`` [P] (-1: the world, as Newton lists a
-    static shape's points) moved into the world by ``body_q`` [B, 7] (position, quaternion xyzw) [m]."""
-    from scipy.spatial.transform import Rotation
-
-    out = np.array(points, dtype=np.float64)
-    moving = body >= 0
-    q = body_q[body[moving]]
-    out[moving] = Rotation.from_quat(q[:, 3:]).apply(out[moving]) + q[:, :3]
-    return out
