@@ -53,7 +53,7 @@ demo: $(VENV)/.installed
 
 # The closed-loop benchmark's ranker, trained on stacked bins of all nine bundled parts (the four held-out
 # parts stay unseen): one training round per seed in RANKER_SEEDS (40 bins x 20 trials, 80 % of them aimed by
-# the graspability index, 20 % uniformly random; 12-17 min each on 2 cores), then the CPU-small network in
+# the graspability index, 20 % uniformly random; 9-10 min each on 2 cores), then the CPU-small network in
 # the grasp frame (configs/ranker.yaml), exported symmetry-averaged. A finished round is kept (its .done file):
 # an interrupted run goes on from the rounds not finished; another RANKER_SEEDS trains again.
 # Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
