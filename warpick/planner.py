@@ -71,8 +71,9 @@ class Planner:
 
     @classmethod
     def load(cls, path: str | Path) -> Planner:
-        if not Path(path).is_file():
-            raise WarpickError(f"{path}: file not found" if not Path(path).exists() else f"{path}: not a file")
+        path = Path(path)
+        if not path.is_file():
+            raise WarpickError(f"{path}: {'not a file' if path.exists() else 'file not found'}")
         extra = {METADATA_FILE: ""}
         try:
             module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)

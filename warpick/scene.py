@@ -624,4 +624,3 @@ class Scene:
             camera, meshes, [*self.part_types, *tray_ids],
             instance_body=[*range(len(self.part_types)), *([-1] * len(tray_ids))], device=self.device,
         )
-
