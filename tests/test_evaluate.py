@@ -304,6 +304,7 @@ def test_a_settle_after_a_pick_that_fails_with_sleepers_is_run_again_awake(monke
     """The failed tray settles again from the same poses with every part awake and its run goes on;
     a second failure ends the run with its reason."""
     import warpick.evaluate as evaluate
+    import warpick.pick as pick
 
     calls, real = [], evaluate.settle
 
@@ -315,7 +316,8 @@ def test_a_settle_after_a_pick_that_fails_with_sleepers_is_run_again_awake(monke
             piles[0].ok, piles[0].reason = False, "penetration 9.9 mm between collision shapes (more than 1 mm)"
         return piles
 
-    monkeypatch.setattr(evaluate, "settle", settle)
+    monkeypatch.setattr(evaluate, "settle", settle)  # the first settle
+    monkeypatch.setattr(pick, "settle", settle)  # those after each pick (settle_after_picks)
     config = ClosedLoopConfig(piles=1, part_count=3, max_attempts=2, proxy="boxes", seed=5, max_failures_in_row=None)
     parts = _parts("hex_prism")
     fail_first, fail_awake = 2, False  # the first settle after the pick fails with sleepers; the awake one passes

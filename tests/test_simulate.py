@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,7 +32,8 @@ def test_run_logs_every_trial_and_repeats(tmp_path, parts):
     a = simulate(parts, tmp_path / "a.mcap", TINY, progress=False)
     b = simulate(parts, tmp_path / "b.mcap", TINY, progress=False)
     assert a.piles == 2 and a.trials + 2 * sum(a.discarded.values()) == 4
-    assert set(a.timings_s) == {"settle", "render", "stats", "pick", "write"} and a.timings_s["pick"] > 0
+    assert set(a.timings_s) == {"settle", "prepick", "render", "stats", "pick", "write"} and a.timings_s["pick"] > 0
+    assert a.timings_s["prepick"] == 0.0
     sa, sb = read_shard(tmp_path / "a.mcap"), read_shard(tmp_path / "b.mcap")
     assert not sa.truncated and len(sa.trials) == a.trials
     assert [_strip(t) for t in sa.trials] == [_strip(t) for t in sb.trials]
@@ -51,6 +53,37 @@ def test_run_logs_every_trial_and_repeats(tmp_path, parts):
     cam = TINY.camera()
     np.testing.assert_allclose(cam.world_to_pixel(np.array([trial["x_m"], trial["y_m"], 0.0])),
                                [trial["u_px"], trial["v_px"]], atol=1e-6)
+
+
+def test_prepicked_piles_are_the_fresh_ones_less_what_their_picks_lifted(tmp_path, parts):
+    """The same seeds with and without prepicks: a pile picked 0 times is the fresh pile; one picked
+    once by the top-most rule lost the fresh pile's highest part (its centre is aimed at), and its
+    statistics count what is left."""
+    config = SimulateConfig(piles=3, trials_per_pile=1, worlds=3, part_count=4, image_px=64, seed=2,
+                            prepick_policy="top_most")
+    fresh = read_shard(simulate(parts, tmp_path / "a.mcap", config, progress=False).paths[0])
+    report = simulate(parts, tmp_path / "b.mcap", replace(config, prepicks=1), progress=False)
+    assert report.timings_s["prepick"] > 0
+    picked = read_shard(report.paths[0])
+    attempts, tops_lifted = [], 0
+    for pile_id, pile in picked.piles.items():
+        info, before = pile["info"], fresh.piles[pile_id]["info"]
+        done = info["prepicks"]
+        attempts.append(done["attempts"])
+        present = [q["present"] for q in info["parts"]]
+        assert info["stats"]["part_count"] == sum(present) == 4 - done["removed"]
+        if done["attempts"] == 0:
+            assert info["parts"] == before["parts"]
+            np.testing.assert_array_equal(pile["depth"], fresh.piles[pile_id]["depth"])
+        elif done["picked"] == 1:
+            top = int(np.argmax([q["position_m"][2] for q in before["parts"]]))
+            assert not present[top] and done["removed"] >= 1
+            tops_lifted += 1
+    assert sorted(attempts) == [0, 1, 1]  # the seeded counts of seed 2 (0 to 1 each)
+    assert tops_lifted >= 1, "a pick lifted the top-most part"
+    assert all(p["info"]["prepicks"] is None for p in fresh.piles.values())
+    with pytest.raises(warpick.WarpickError, match="prepicks must be >= 0"):
+        simulate(parts, tmp_path / "c.mcap", replace(config, prepicks=-1), progress=False)
 
 
 def test_a_last_batch_with_idle_worlds_logs_only_its_own_piles(tmp_path, parts):

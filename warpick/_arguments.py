@@ -111,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--policy-proposals", type=int_at_least(0), default=0, metavar="N",
                      help="with a planner as --policy: it scores the graspability index's N best distinct candidates "
                      "instead of its grid (0: the grid)")
+    sim.add_argument("--prepicks", type=non_negative_int, default=0, metavar="N",
+                     help="before its trials, pick each pile a seeded number of times, 0 to N, with --prepick-policy "
+                     "(lifted parts leave, the heap settles again): trials on bins being emptied, not only fresh "
+                     "heaps (0)")
+    sim.add_argument("--prepick-policy", default="graspability", metavar="planner.pt|NAME",
+                     help="with --prepicks: what picks the piles before their trials (graspability)")
     sim.add_argument("--contacts-per-body", type=positive_int, metavar="N",
                      help="contact buffer per body while settling (default: from the parts' collision shapes)")
     sim.add_argument("--contact-headroom", type=positive_float, metavar="X",

@@ -33,7 +33,7 @@ from .gripper import Gripper
 from .mesh import Part
 from .metrics import paired_comparisons, tray_metrics
 from .grasps import Grasp
-from .pick import TrialConfig
+from .pick import TrialConfig, settle_after_picks
 from .piles import PileConfig, settle
 from .policies import Policy, View, policy_identity
 
@@ -283,8 +283,6 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             k = part_at(ids, camera, grasps[w], len(types))
             aimed[w] = int(types[k]) if k >= 0 else -1
         results = runner.run(piles, grasps, points)
-        poses = np.stack([p.poses for p in piles])
-        resting = np.ones(present.shape, dtype=bool)  # trays whose runs ended only wait
         for w in active:
             r, run = results[w], runs[w]
             run.kinds.append(r.kind)
@@ -295,12 +293,14 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             if r.success:
                 run.picked_types.append(int(types[np.flatnonzero(r.lifted)[0]]))
             failed[w] = [] if r.success else failed[w] + [r.grasp]
-            poses[w] = r.final_poses
-            resting[w] = r.asleep
-            spilled = present[w] & ~scene.tray.inside_xy(r.final_poses[:, :3], margin_m=0.005) & ~r.lifted
-            gone = present[w] & (r.lifted | spilled)
-            run.removed += int(gone.sum())
-            present[w] &= ~gone
+        # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
+        piles, gone, retried = settle_after_picks(scene, piles, [results[w] if w in active else None for w in range(n)],
+                                                  config=config.pile)
+        for w in active:
+            run = runs[w]
+            run.removed += int(gone[w].sum())
+            run.settle_retries += int(retried[w])
+            present[w] &= ~gone[w]
             streak = config.max_failures_in_row
             if not present[w].any():
                 run.ended = "empty"
@@ -308,25 +308,9 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
                 run.ended = "failures"
             elif len(run.kinds) >= config.budget:
                 run.ended = "budget"
+            elif not piles[w].ok:
+                run.ended = f"pile failed: {piles[w].reason}"
             tick(1)
-        # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
-        piles = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=resting & present)
-        retry = [w for w in active if not piles[w].ok and (resting[w] & present[w]).any()]
-        if retry:
-            # A sleeping part is immovable: a woken part pressed against sleepers can stay pressed in
-            # (penetration past the pile's limit). Those trays settle again from the same poses with
-            # every part awake; the others keep their first settle.
-            asleep = resting & present
-            asleep[retry] = False
-            again = settle(scene, seeds, config=config.pile, poses=poses, parked=~present, asleep=asleep)
-            for w in retry:
-                piles[w] = again[w]
-                runs[w].settle_retries += 1
-        for w in active:
-            runs[w].removed += int((present[w] & ~piles[w].present).sum())  # fell out while settling again
-            present[w] &= piles[w].present
-            if not runs[w].ended and not piles[w].ok:
-                runs[w].ended = f"pile failed: {piles[w].reason}"
     for run in runs:
         run.ended = run.ended or "budget"
     tick(n * config.budget - sum(len(r.kinds) for r in runs))  # trays that ended early skip the rest of their budget

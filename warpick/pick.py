@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import WarpickError
 from .grasps import Grasp, gripper_rects, opening_of, plan_descent, rect_gap
-from .piles import Pile, posed_bounds
+from .piles import Pile, PileConfig, posed_bounds, settle
 from .scene import FINGER_STOP_M, GRIPPER_CLEAR_M, WAKE_SPEED_M_S, Scene, gripper_poses, park_positions
 
 KINDS = ("success", "miss", "slip", "multi", "blocked", "palm", "unstable")
@@ -514,3 +514,47 @@ class TrialRunner:
             grip_opening_m=float(state["grip"][w]), sim_s=sim_s, wall_s=t["wall_s"], final_poses=final,
             lifted=lifted_all, asleep=asleep,
         )
+
+
+def settle_after_picks(scene: Scene, piles: Sequence[Pile], results: Sequence[TrialResult | None], *,
+                       config: PileConfig = PileConfig()) -> tuple[list[Pile], np.ndarray, np.ndarray]:
+    """The piles a pick trial per world left (``results[w]``; ``None``: the world's pile is kept as it is).
+
+    What a trial lifted, and what it pushed over a wall, leaves the tray; what it left at rest
+    sleeps and the heap settles again where the pick disturbed it. A sleeping part is immovable, and
+    a woken part pressed against sleepers can stay pressed in (penetration past the pile's limit):
+    those worlds settle again from the same poses with every part awake. The trials must have
+    simulated every part (``TrialConfig.near_margin_m=None``): a near-only trial's moved parts may
+    overlap the ones it left out. Returns the settled piles (their ``spilled`` counting on from the
+    old ones'), the parts each world lost [W, N] bool (lifted, spilled by the pick, or fallen out
+    while settling again), and which worlds settled a second time, every part awake [W] bool.
+    """
+    n = len(scene.part_types)
+    present = np.stack([np.ones(n, dtype=bool) if p.present is None else p.present.copy() for p in piles])
+    poses = np.stack([p.poses for p in piles])
+    resting = np.ones(present.shape, dtype=bool)  # waiting worlds stay as they are
+    gone = np.zeros(present.shape, dtype=bool)
+    for w, r in enumerate(results):
+        if r is None:
+            continue
+        poses[w] = r.final_poses
+        resting[w] = r.asleep
+        spilled = present[w] & ~scene.tray.inside_xy(r.final_poses[:, :3], margin_m=0.005) & ~r.lifted
+        gone[w] = present[w] & (r.lifted | spilled)
+    present &= ~gone
+    seeds = [p.seed for p in piles]
+    asleep = resting & present
+    settled = settle(scene, seeds, config=config, poses=poses, parked=~present, asleep=asleep)
+    retry = np.array([r is not None and not settled[w].ok and asleep[w].any() for w, r in enumerate(results)])
+    if retry.any():
+        asleep[retry] = False
+        again = settle(scene, seeds, config=config, poses=poses, parked=~present, asleep=asleep)
+        for w in np.flatnonzero(retry):
+            settled[w] = again[w]
+    out = list(piles)
+    for w, r in enumerate(results):
+        if r is not None:
+            gone[w] |= present[w] & ~settled[w].present
+            settled[w].spilled += piles[w].spilled
+            out[w] = settled[w]
+    return out, gone, retry

@@ -76,6 +76,15 @@ class SimulateConfig:
     policy_proposals: int = 0
     """With an exported planner as ``policy``: score the graspability index's best distinct candidates,
     this many, instead of the planner's grid (:class:`~warpick.policies.PlannerPolicy`); 0: the grid."""
+    prepicks: int = 0
+    """Before its trials, each pile is picked a seeded number of times, 0 to this many, by
+    ``prepick_policy`` (every part simulated; what a pick lifts out leaves the tray, the heap settles
+    again: :func:`~warpick.pick.settle_after_picks`), so the trials start from the states a bin is in
+    while it is emptied, not only from fresh heaps; the pile's info records them (``prepicks``).
+    0: fresh heaps only."""
+    prepick_policy: str = "graspability"
+    """What picks the piles before their trials (:func:`warpick.policies.policy_from_spec`), from
+    the orthographic depth without sensor noise."""
     depth_noise: DepthNoise | None = None
     """Noise of the depth images: of the sensor's image with ``sensor``, else of the orthographic one."""
     sensor: PinholeCamera | None = None
@@ -126,8 +135,8 @@ class SimulateReport:
     """Reason -> count of discarded piles."""
     pile_stats: list = field(default_factory=list)
     """:class:`~warpick.piles.PileStats` (as dicts) of every logged pile that settled."""
-    timings_s: dict = field(default_factory=lambda: {"settle": 0.0, "render": 0.0, "stats": 0.0, "pick": 0.0,
-                                                     "write": 0.0})
+    timings_s: dict = field(default_factory=lambda: {"settle": 0.0, "prepick": 0.0, "render": 0.0, "stats": 0.0,
+                                                     "pick": 0.0, "write": 0.0})
     wall_s: float = 0.0
     interrupted: bool = False
 
@@ -183,6 +192,13 @@ def simulate(
             raise WarpickError(f"policy proposals must be >= 0 (0: the planner's grid), got {config.policy_proposals}")
         policy_from_spec(config.policy, proposals=config.policy_proposals).check(gripper=config.gripper,
                                                                                  camera=config.camera())
+    if config.prepicks < 0:
+        raise WarpickError(f"prepicks must be >= 0 (0: fresh heaps only), got {config.prepicks}")
+    if config.prepicks:
+        from .policies import policy_from_spec
+
+        policy_from_spec(config.prepick_policy, proposals=config.policy_proposals).check(gripper=config.gripper,
+                                                                                         camera=config.camera())
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -358,6 +374,12 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
         policy = policy_from_spec(config.policy, threads=1, proposals=config.policy_proposals)  # one core per worker
         if isinstance(policy, PlannerPolicy):
             planner_sha256 = policy.planner.metadata.get("weights_sha256")
+    prepick = None
+    if config.prepicks:
+        from .policies import policy_from_spec
+
+        prepick = (policy_from_spec(config.prepick_policy, threads=1, proposals=config.policy_proposals),
+                   TrialRunner(scene, replace(config.trial, near_margin_m=None)))
     renderer = scene.depth_renderer(camera)
     sensor_renderer = None if config.sensor is None else scene.depth_renderer(replace(config.sensor, distortion=()))
     statistics = PileStatistics(scene, config=config.pile)
@@ -394,6 +416,11 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 tick = time.perf_counter()
                 piles = settle(scene, seeds, config=config.pile)
                 report.timings_s["settle"] += time.perf_counter() - tick
+                prepicked: list[dict | None] = [None] * worlds
+                if prepick is not None:
+                    tick = time.perf_counter()
+                    piles, prepicked = _prepick(*prepick, piles, batch, scene, renderer, camera, config)
+                    report.timings_s["prepick"] += time.perf_counter() - tick
                 points, grasps = [], []
                 sources: dict[int, list[str]] = {}
                 pile_ids = [f"{config.seed}-{i:06d}" for i in batch]
@@ -429,7 +456,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                                                         random_share=config.random_share))
                     sources[w] = [policy.name for _ in aimed] + ["sampled"] * (len(grasps[w]) - len(aimed))
                     unwritten[w] = {"pile_id": pile_id, "depth": depth, "trials": [], "expected": len(grasps[w]),
-                                    "info": {**_pile_info(pile, scene, camera, config, stats), **seen}}
+                                    "info": {**_pile_info(pile, scene, camera, config, stats), **seen,
+                                             "prepicks": prepicked[w]}}
                     if not grasps[w]:
                         write(w)
                 tick = time.perf_counter()
@@ -459,6 +487,41 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 write(w)
             writer.close(complete=False)
     return report
+
+
+def _prepick(policy, runner, piles, batch, scene, renderer, camera, config: SimulateConfig) -> tuple[list, list]:
+    """The piles of ``batch`` (the worlds after them idle) each picked by ``policy`` a seeded number
+    of times, 0 to ``config.prepicks``, as the closed loop picks; per world what was done
+    (``attempts``, ``picked``, parts ``removed``; ``None`` for an idle world)."""
+    from .camera import heights_from_depth
+    from .pick import settle_after_picks
+    from .policies import View
+
+    n = scene.world_count
+    counts = [int(np.random.default_rng([config.seed, i, 3]).integers(0, config.prepicks + 1)) for i in batch]
+    rngs = [np.random.default_rng([config.seed, i, 4]) for i in batch]
+    done: list[dict | None] = [{"attempts": 0, "picked": 0, "removed": 0} for _ in batch] + [None] * (n - len(batch))
+    failed: list[list] = [[] for _ in batch]
+    for step in range(max(counts, default=0)):
+        grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
+        for w, pile in enumerate(piles[:len(batch)]):
+            if step < counts[w] and pile.ok and pile.present.any():
+                depth = renderer.render(pile.poses)
+                points[w] = heights_from_depth(depth, camera)
+                grasps[w] = policy(View(depth, camera, points[w], pile, scene, rngs[w], failed[w]))
+        if all(g is None for g in grasps):
+            break
+        results = runner.run(piles, grasps, points)
+        piles, gone, _ = settle_after_picks(scene, piles, results, config=config.pile)
+        for w, r in enumerate(results):
+            if r is not None:
+                done[w]["attempts"] += 1
+                done[w]["picked"] += int(r.success)
+                done[w]["removed"] += int(gone[w].sum())
+                failed[w] = [] if r.success else failed[w] + [r.grasp]
+                if not piles[w].ok:
+                    piles[w].reason = f"settling after pick {done[w]['attempts']}: {piles[w].reason}"
+    return piles, done
 
 
 def _pile_depth(pile, renderer, sensor_renderer, camera: OrthoCamera, config: SimulateConfig,
