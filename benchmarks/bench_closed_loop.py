@@ -79,6 +79,7 @@ def main() -> None:
                             "attempts": m["attempts"], "failures": m["failures"], "ended": m["ended"],
                             "settle_retries": m["settle_retries"], "decision_s_per_attempt": m["decision_s_per_attempt"],
                             "picked_by_type": m["picked_by_type"], "success_by_aimed_type": m["success_by_aimed_type"],
+                            "success_by_attempt": m.get("success_by_attempt"),
                             "core_s": m["wall_s"]}
                      for name, m in metrics["policies"].items()},
         "paired": metrics["paired"],

@@ -121,3 +121,11 @@ def posed(mesh: trimesh.Trimesh, pose7) -> trimesh.Trimesh:
     transform[:3, :3] = Rotation.from_quat(pose7[3:]).as_matrix()
     transform[:3, 3] = pose7[:3]
     return mesh.copy().apply_transform(transform)
+
+
+def parts_named(*names: str) -> list:
+    """Bundled parts by name, in the order given."""
+    import warpick
+
+    found = {p.name: p for p in warpick.bundled_parts()}
+    return [found[n] for n in names]

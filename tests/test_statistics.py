@@ -154,6 +154,21 @@ def test_success_by_aimed_type_counts_each_attempt_under_the_type_it_aimed_at():
     assert success_by_aimed_type(runs + [TrayRun(2, 5, kinds=["miss"])], ["gear", "bolt"]) is None
 
 
+def test_success_by_attempt_counts_the_trays_that_reached_each_attempt():
+    from warpick.evaluate import TrayRun
+    from warpick.metrics import describe_success_by_attempt, success_by_attempt, tray_metrics
+
+    runs = [TrayRun(0, 5, kinds=["success", "miss", "success"], picked=2),
+            TrayRun(1, 5, kinds=["blocked", "success"], picked=1),
+            TrayRun(2, 5, kinds=[])]  # a pile that failed to settle: no attempt
+    rows = success_by_attempt(runs)
+    assert [(r["attempt"], r["successes"], r["n"]) for r in rows] == [(1, 1, 2), (2, 1, 2), (3, 1, 1)]
+    assert rows[0]["value"] == 0.5 and rows[0]["ci95"] == [round(x, 3) for x in wilson_interval(1, 2)]
+    assert sum(r["n"] for r in rows) == sum(len(r.kinds) for r in runs)  # every attempt counted once
+    assert describe_success_by_attempt(rows) == "1: 1 / 2, 2: 1 / 2, 3: 1 / 1"
+    assert tray_metrics(runs, ["gear"])["success_by_attempt"] == rows and success_by_attempt([]) == []
+
+
 def test_tray_bootstrap_leaves_out_resamples_without_a_trial():
     """A type tried on 2 of 60 trays and always with success: the interval is 1-1, not pulled to 0
     by the resamples that drew neither tray."""

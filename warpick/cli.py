@@ -122,7 +122,8 @@ def _simulate(args: argparse.Namespace) -> int:
     if report.unstable:
         print("unstable: " + _listed(report.unstable.most_common()))
     print(_sources_line(report.source_trials, report.source_successes))
-    print(_stats_line(summarize(report.pile_stats), config.part_count))
+    # The parts dropped, unless picks before the trials took some: then the median left in the tray.
+    print(_stats_line(summarize(report.pile_stats), None if config.prepicks else config.part_count))
     for reason, count in report.discarded.items():
         print(f"discarded {count}: {reason}")
     print("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))
@@ -278,8 +279,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .evaluate import ClosedLoopConfig, closed_loop
-    from .metrics import (describe_comparison, describe_picked_by_type, describe_success_by_aimed_type, headline,
-                          headline_intervals)
+    from .metrics import (describe_comparison, describe_picked_by_type, describe_success_by_aimed_type,
+                          describe_success_by_attempt, headline, headline_intervals)
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
@@ -333,6 +334,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         if m.get("success_by_aimed_type"):
             print(f"{name}: successes / attempts by the part type aimed at: "
                   f"{describe_success_by_aimed_type(m['success_by_aimed_type'])}")
+        if m.get("success_by_attempt"):
+            print(f"{name}: successes / trays at each attempt: {describe_success_by_attempt(m['success_by_attempt'])}")
     for pair, comparison in metrics["paired"].items():
         print(describe_comparison(pair, comparison))
     if args.out is not None:

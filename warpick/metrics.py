@@ -3,7 +3,7 @@
 Each share has its 95 % Wilson interval; successes per attempt and clearance also get an interval
 that resamples whole trays (a tray's attempts share its pile), and two policies are compared paired
 by tray (:func:`compare_policies`). The per-type breakdowns say which parts were picked and which
-were aimed at. Functions take :class:`~warpick.evaluate.TrayRun` lists (or their dicts, as stored).
+were aimed at; the per-attempt one how the picks fare as a tray is emptied. Functions take :class:`~warpick.evaluate.TrayRun` lists (or their dicts, as stored).
 """
 
 from __future__ import annotations
@@ -120,7 +120,6 @@ def picked_by_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, d
     return by_type
 
 
-
 def success_by_aimed_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict[str, dict] | None:
     """Part type aimed at (:attr:`TrayRun.aimed_types`; ``none``: the floor or the tray) ->
     attempts, successes and the success per attempt with its Wilson interval and one resampling
@@ -141,6 +140,23 @@ def success_by_aimed_type(runs: Sequence[TrayRun], names: Sequence[str]) -> dict
             by_type[label] = {"attempts": attempts, "successes": successes, **_share(successes, attempts),
                               "ci95_trays": _rounded(tray_bootstrap_interval(won[:, k], tried[:, k]))}
     return by_type
+
+
+def success_by_attempt(runs: Sequence[TrayRun]) -> list[dict]:
+    """Per attempt of a tray's run, first attempt first: the trays that made it (``attempts``), how
+    many succeeded, and the share with its Wilson interval. A tray changes as it is picked: this says
+    whether a policy's later picks, on bins being emptied, fare as its first."""
+    longest = max((len(r.kinds) for r in runs), default=0)
+    rows = []
+    for k in range(longest):
+        made = [r.kinds[k] == "success" for r in runs if len(r.kinds) > k]
+        rows.append({"attempt": k + 1, "successes": int(sum(made)), **_share(int(sum(made)), len(made))})
+    return rows
+
+
+def describe_success_by_attempt(rows: list[dict]) -> str:
+    """A :func:`success_by_attempt` result as ``1: 9 / 10, 2: 7 / 10, ...`` (printed by ``warpick evaluate``)."""
+    return ", ".join(f"{r['attempt']}: {r['successes']} / {r['n']}" for r in rows)
 
 
 def describe_success_by_aimed_type(by_type: dict[str, dict]) -> str:
@@ -193,4 +209,5 @@ def tray_metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
         "unstable_reasons": dict(Counter(u for r in runs for u in r.unstable_reasons).most_common()),
         "picked_by_type": picked_by_type(runs, names),
         "success_by_aimed_type": success_by_aimed_type(runs, names),
+        "success_by_attempt": success_by_attempt(runs),
     }
