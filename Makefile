@@ -53,14 +53,17 @@ demo: $(VENV)/.installed
 
 # The closed-loop benchmark's ranker, trained on stacked bins of all nine bundled parts (the four held-out
 # parts stay unseen): one training round per seed in RANKER_SEEDS (40 bins x 20 trials, 80 % of them aimed by
-# the graspability index, 20 % uniformly random; 9-10 min each on 2 cores), then the CPU-small network in
-# the grasp frame (configs/ranker.yaml), exported symmetry-averaged. A finished round is kept (its .done file):
-# an interrupted run goes on from the rounds not finished; another RANKER_SEEDS trains again.
+# the graspability index, 20 % uniformly random; 9-10 min each on 2 cores) and one per seed in
+# RANKER_PREPICK_SEEDS on bins being emptied (the same, each bin first picked 0-9 times by the index:
+# --prepicks 9; about 13 min each), then the CPU-small network in the grasp frame (configs/ranker.yaml,
+# about 8 min), exported symmetry-averaged: about 60 min in all. A finished round is kept (its .done file):
+# an interrupted run goes on from the rounds not finished; other seeds train again.
 # Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
 # RANKER (the folder) and RANKER_PARTS (the parts of its bins) may be set to train another ranker, e.g.
 # make random-parts && make ranker RANKER=out/ranker-random RANKER_PARTS="data/parts/*.obj data/random/*.obj"
 RANKER       ?= out/ranker
-RANKER_SEEDS ?= 43 47 53 59 61
+RANKER_SEEDS ?= 43 47 53
+RANKER_PREPICK_SEEDS ?= 67 71
 RANKER_PARTS ?= $(sort $(wildcard data/parts/*.obj))
 comma        := ,
 empty        :=
@@ -73,11 +76,21 @@ $(RANKER)/round%.done: | $(VENV)/.installed
 		--random-share 0.2 --policy graspability --policy-share 0.8 --seed $* --out $(RANKER)/round$*.mcap --overwrite
 	touch $@
 
-$(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) configs/ranker.yaml
+$(RANKER)/prepick%.done: | $(VENV)/.installed
+	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
+		--random-share 0.2 --policy graspability --policy-share 0.8 --prepicks 9 --seed $* \
+		--out $(RANKER)/prepick$*.mcap --overwrite
+	touch $@
+
+RANKER_SHARDS := $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s)-w*.mcap) \
+	$(foreach s,$(RANKER_PREPICK_SEEDS),$(RANKER)/prepick$(s)-w*.mcap)
+
+$(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) \
+		$(foreach s,$(RANKER_PREPICK_SEEDS),$(RANKER)/prepick$(s).done) configs/ranker.yaml
 	rm -rf $(RANKER)/train
 	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(RANKER)/train \
 		--trainer.logger.init_args.save_dir $(RANKER)/train --trainer.callbacks.init_args.dirpath $(RANKER)/train \
-		--data.paths '[$(subst $(space),$(comma),$(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s)-w*.mcap))]'
+		--data.paths '[$(subst $(space),$(comma),$(strip $(RANKER_SHARDS)))]'
 
 $(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
