@@ -372,4 +372,8 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert "policy share must lie between 0 and 1" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "graspability", "--policy-proposals", "4"]) == 2
     assert "the baseline 'graspability' takes none" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--prepick-policy", "top_most"]) == 2
+    assert "--prepick-policy top_most picks before the trials only with --prepicks N" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--prepicks", "2", "--prepick-policy", "nonsense"]) == 2
+    assert "policy 'nonsense' is neither a baseline" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()

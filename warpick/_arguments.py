@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="before its trials, pick each pile a seeded number of times, 0 to N, with --prepick-policy "
                      "(lifted parts leave, the heap settles again): trials on bins being emptied, not only fresh "
                      "heaps (0)")
-    sim.add_argument("--prepick-policy", default="graspability", metavar="planner.pt|NAME",
+    sim.add_argument("--prepick-policy", metavar="planner.pt|NAME",
                      help="with --prepicks: what picks the piles before their trials (graspability)")
     sim.add_argument("--contacts-per-body", type=positive_int, metavar="N",
                      help="contact buffer per body while settling (default: from the parts' collision shapes)")

@@ -89,6 +89,9 @@ def _simulate(args: argparse.Namespace) -> int:
     from .proxy import Proxy
     from .simulate import SimulateConfig, shard_paths, simulate
 
+    if args.prepick_policy is not None and not args.prepicks:
+        raise WarpickError(f"--prepick-policy {args.prepick_policy} picks before the trials only with --prepicks N "
+                           "(N > 0); without it every pile is a fresh heap")
     parts = _load_parts(args)
     if args.ray is None:
         for path in shard_paths(args.out, args.workers):
@@ -99,7 +102,8 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
-        prepicks=args.prepicks, prepick_policy=args.prepick_policy, gripper=_load_gripper(args), solver=SolverConfig(contacts_per_body=args.contacts_per_body),
+        prepicks=args.prepicks, prepick_policy=args.prepick_policy or "graspability", gripper=_load_gripper(args),
+        solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
         sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),
     ).for_parts(parts)

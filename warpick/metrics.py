@@ -3,7 +3,8 @@
 Each share has its 95 % Wilson interval; successes per attempt and clearance also get an interval
 that resamples whole trays (a tray's attempts share its pile), and two policies are compared paired
 by tray (:func:`compare_policies`). The per-type breakdowns say which parts were picked and which
-were aimed at; the per-attempt one how the picks fare as a tray is emptied. Functions take :class:`~warpick.evaluate.TrayRun` lists (or their dicts, as stored).
+were aimed at; the per-attempt one how the picks fare as a tray is emptied. Functions take
+:class:`~warpick.evaluate.TrayRun` lists (or their dicts, as stored).
 """
 
 from __future__ import annotations
