@@ -259,7 +259,6 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
     types = np.asarray(scene.part_types)
     runs = [TrayRun(int(s), int(p.present.sum()), type_counts=np.bincount(types[p.present], minlength=len(scene.parts))
                     .tolist()) for s, p in zip(seeds, piles)]
-    present = np.stack([p.present for p in piles])  # parts that fell out while settling are not in the tray
     rngs = [np.random.default_rng([config.seed, 99, t]) for t in trays]  # a tray's own: the same in any run
     failed: list[list[Grasp]] = [[] for _ in range(n)]
     thinking_s, asked = 0.0, 0
@@ -300,9 +299,8 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
             run = runs[w]
             run.removed += int(gone[w].sum())
             run.settle_retries += int(retried[w])
-            present[w] &= ~gone[w]
             streak = config.max_failures_in_row
-            if not present[w].any():
+            if not piles[w].present.any():  # what left the tray, lifted or fallen out, is not present
                 run.ended = "empty"
             elif streak is not None and len(run.kinds) >= streak and "success" not in run.kinds[-streak:]:
                 run.ended = "failures"
