@@ -54,9 +54,10 @@ demo: $(VENV)/.installed
 # The closed-loop benchmark's ranker, trained on stacked bins of all nine bundled parts (the four held-out
 # parts stay unseen): one training round per seed in RANKER_SEEDS (40 bins x 20 trials, 80 % of them aimed by
 # the graspability index, 20 % uniformly random; 9-10 min each on 2 cores) and one per seed in
-# RANKER_PREPICK_SEEDS on bins being emptied (the same, each bin first picked 0-9 times by the index:
-# --prepicks 9; about 13 min each), then the CPU-small network in the grasp frame (configs/ranker.yaml,
-# about 8 min), exported symmetry-averaged: about 60 min in all. A finished round is kept (its .done file):
+# RANKER_PREPICK_SEEDS on bins being emptied (RANKER_PREPICK_PILES bins x 20 trials, each bin first picked
+# 0-9 times by the index: --prepicks 9; about 11 min each: a pick that simulates every part costs more than a
+# trial), then the CPU-small network in the grasp frame (configs/ranker.yaml, about 8 min), exported
+# symmetry-averaged: under 60 min in all. A finished round is kept (its .done file):
 # an interrupted run goes on from the rounds not finished; other seeds train again.
 # Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
 # RANKER (the folder) and RANKER_PARTS (the parts of its bins) may be set to train another ranker, e.g.
@@ -64,6 +65,7 @@ demo: $(VENV)/.installed
 RANKER       ?= out/ranker
 RANKER_SEEDS ?= 43 47 53
 RANKER_PREPICK_SEEDS ?= 67 71
+RANKER_PREPICK_PILES ?= 34
 RANKER_PARTS ?= $(sort $(wildcard data/parts/*.obj))
 comma        := ,
 empty        :=
@@ -77,8 +79,8 @@ $(RANKER)/round%.done: | $(VENV)/.installed
 	touch $@
 
 $(RANKER)/prepick%.done: | $(VENV)/.installed
-	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
-		--random-share 0.2 --policy graspability --policy-share 0.8 --prepicks 9 --seed $* \
+	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles $(RANKER_PREPICK_PILES) --trials-per-pile 20 --workers 2 \
+		--worlds 20 --random-share 0.2 --policy graspability --policy-share 0.8 --prepicks 9 --seed $* \
 		--out $(RANKER)/prepick$*.mcap --overwrite
 	touch $@
 
