@@ -178,3 +178,16 @@ def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
     err = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(err) == 1, result.stderr
     assert err[0].startswith(f"{script}: error: missing.") and "Traceback" not in result.stderr
+
+
+def test_the_summary_line_counts_the_parts_left_after_prepicks():
+    """simulate's pile line names the parts dropped, or (after prepicks, part_count None) the median
+    of what the piles have left."""
+    from warpick.cli import _stats_line
+    from warpick.piles import summarize
+
+    stats = [{"part_count": n, "resting_share": 0.5, "floor_coverage": 0.6, "height_m": 0.08, "visible_count": 20,
+              "visible_share": 0.3, "top_part_resting": True} for n in (70, 75, 79)]
+    assert _stats_line(summarize(stats), None).startswith("piles (median of 3): 75 parts, 50% resting on others, ")
+    assert _stats_line(summarize(stats), 79).startswith("piles (median of 3): 79 parts, ")
+    assert "no statistics" in _stats_line(summarize([]))

@@ -83,6 +83,22 @@ def test_the_stores_code_digest_ignores_docstrings_comments_and_layout_not_code(
     assert code_digest('class A:\n    """Only a docstring."""\n') == code_digest("class A:\n    pass\n")
 
 
+def test_the_store_keys_on_the_simulators_versions(tmp_path, monkeypatch):
+    """A task stored under one Newton or Warp release is not served under another: they settle and
+    label the same seeded trays differently."""
+    from warpick import _runs
+    from warpick.evaluate import TaskStore
+
+    parts = parts_named("hex_prism", "l_bracket")
+    config = ClosedLoopConfig(piles=2, part_count=2)
+    key = TaskStore(tmp_path, parts, config).key(TopMostPolicy(), [0])
+    assert TaskStore(tmp_path, parts, config).key(TopMostPolicy(), [0]) == key
+    installed = _runs.run_versions()
+    for package in ("newton", "warp-lang"):
+        monkeypatch.setattr(_runs, "run_versions", lambda: {**installed, package: "0.0.1"})
+        assert TaskStore(tmp_path, parts, config).key(TopMostPolicy(), [0]) != key, package
+
+
 class _MissEveryTime:
     """A policy that grasps the empty floor opposite the tray's part."""
 

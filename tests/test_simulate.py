@@ -86,6 +86,32 @@ def test_prepicked_piles_are_the_fresh_ones_less_what_their_picks_lifted(tmp_pat
         simulate(parts, tmp_path / "c.mcap", replace(config, prepicks=-1), progress=False)
 
 
+def test_a_pile_discarded_after_a_prepick_records_its_prepicks(tmp_path, parts, monkeypatch):
+    """A heap that fails to settle again after a prepick is discarded, counted under the pick that
+    broke it, and its info still says what picked it (injected: every prepicked heap fails)."""
+    import warpick.policies as policies
+
+    real = policies.pick_round
+
+    def failing(*args, **kwargs):
+        picks = real(*args, **kwargs)
+        for w in args[4]:  # the worlds that picked
+            picks.piles[w].ok, picks.piles[w].reason = False, "blew up (injected)"
+        return picks
+
+    monkeypatch.setattr(policies, "pick_round", failing)
+    config = SimulateConfig(piles=3, trials_per_pile=1, worlds=3, part_count=4, image_px=64, seed=2,
+                            prepick_policy="top_most", prepicks=1)
+    report = simulate(parts, tmp_path / "a.mcap", config, progress=False)
+    infos = [p["info"] for p in read_shard(report.paths[0]).piles.values()]
+    assert report.discarded == {"settling after pick 1: blew up (injected)": 2}  # seed 2 picks two of its piles once
+    assert report.trials == 1
+    for info in infos:
+        assert info["ok"] == (info["prepicks"]["attempts"] == 0)
+        if not info["ok"]:
+            assert info["reason"] == "settling after pick 1: blew up (injected)" and info["stats"] is None
+
+
 def test_a_last_batch_with_idle_worlds_logs_only_its_own_piles(tmp_path, parts):
     """3 piles in batches of 2 worlds: the second batch fills its idle world with a settled pile that is
     neither rendered nor logged (it once crashed the run: its pile index was looked up)."""

@@ -124,3 +124,13 @@ class Progress:
             self.sink.put(success)
         else:
             tick(self.sink, success)
+
+
+def run_versions() -> dict:
+    """The versions of the packages a run's results depend on (the simulator, Warp, the
+    decomposition, the mesh and array libraries, the log format): recorded in every shard and part
+    of the closed-loop store's keys, since another Newton or Warp release settles and labels the
+    same seeded piles differently."""
+    from importlib.metadata import version
+
+    return {name: version(name) for name in ("warp-lang", "newton", "coacd", "trimesh", "numpy", "mcap")}

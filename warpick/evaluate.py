@@ -27,15 +27,14 @@ from typing import Sequence
 
 import numpy as np
 
-from .camera import heights_from_depth
 from .errors import WarpickError
 from .gripper import Gripper
 from .mesh import Part
 from .metrics import paired_comparisons, tray_metrics
 from .grasps import Grasp
-from .pick import TrialConfig, settle_after_picks
+from .pick import TrialConfig
 from .piles import PileConfig, settle
-from .policies import Policy, View, policy_identity
+from .policies import Policy, pick_round, policy_identity
 
 
 @dataclass(frozen=True)
@@ -269,34 +268,23 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
         active = [w for w in range(n) if not runs[w].ended]
         if not active:
             break
-        grasps, points, aimed = [None] * n, [np.zeros((1, 1, 3))] * n, [-1] * n
+        # One pick per tray; what the pick left at rest sleeps: the heap settles again where it was disturbed.
+        picks = pick_round(policy, runner, renderer, piles, active, rngs, failed, config=config.pile)
+        piles, gone, retried = picks.piles, picks.gone, picks.retried
+        thinking_s += picks.thinking_s
+        asked += len(active)
         for w in active:
-            depth, ids = renderer.render(piles[w].poses, ids=True)
+            r, run = picks.results[w], runs[w]
             if first_depths[w] is None:
-                first_depths[w] = depth
-            points[w] = heights_from_depth(depth, camera)
-            tick_s = time.perf_counter()
-            grasps[w] = policy(View(depth, camera, points[w], piles[w], scene, rngs[w], failed[w]))
-            thinking_s += time.perf_counter() - tick_s
-            asked += 1
-            k = part_at(ids, camera, grasps[w], len(types))
-            aimed[w] = int(types[k]) if k >= 0 else -1
-        results = runner.run(piles, grasps, points)
-        for w in active:
-            r, run = results[w], runs[w]
+                first_depths[w] = picks.depths[w]
+            k = part_at(picks.ids[w], camera, r.grasp, len(types))
+            run.aimed_types.append(int(types[k]) if k >= 0 else -1)
             run.kinds.append(r.kind)
-            run.aimed_types.append(aimed[w])
             if r.unstable_reason:
                 run.unstable_reasons.append(r.unstable_reason)
             run.picked += int(r.success)
             if r.success:
                 run.picked_types.append(int(types[np.flatnonzero(r.lifted)[0]]))
-            failed[w] = [] if r.success else failed[w] + [r.grasp]
-        # What the pick left at rest sleeps: the heap settles again where the pick disturbed it.
-        piles, gone, retried = settle_after_picks(scene, piles, [results[w] if w in active else None for w in range(n)],
-                                                  config=config.pile)
-        for w in active:
-            run = runs[w]
             run.removed += int(gone[w].sum())
             run.settle_retries += int(retried[w])
             streak = config.max_failures_in_row
@@ -423,7 +411,9 @@ def code_digest(source: str) -> str:
 class TaskStore:
     """Finished closed-loop tasks in a folder, one ``.json`` (tray runs, times) and one ``.npz``
     (first depths) per task, each named by a key of everything its result depends on: warpick's
-    version and code (:func:`source_digest`), the parts (names and mesh checksums), the config
+    version and code (:func:`source_digest`), the simulator's and its libraries' versions
+    (:func:`~warpick._runs.run_versions`: another Newton or Warp release settles the same trays
+    differently), the parts (names and mesh checksums), the config
     but for its tray count (a tray's seed and run do not depend on it), the policy (its name,
     type and settings; a planner by its metadata) and the task's trays. A file that is unreadable
     or whose key differs is not used: the task runs again (unreadable: with a warning) and
@@ -435,6 +425,7 @@ class TaskStore:
 
     def __init__(self, folder: str | Path, parts: Sequence[Part], config: ClosedLoopConfig):
         from . import __version__
+        from ._runs import run_versions
 
         self.folder = Path(folder)
         try:
@@ -442,8 +433,8 @@ class TaskStore:
         except OSError as exc:
             raise WarpickError(f"{self.folder}: cannot make the store folder ({exc.strerror or exc})") from None
         settings = {k: v for k, v in config.to_dict().items() if k != "piles"}
-        self._base = {"format": self.FORMAT, "warpick": [__version__, source_digest()], "config": settings,
-                      "parts": [[p.name, p.sha256] for p in parts]}
+        self._base = {"format": self.FORMAT, "warpick": [__version__, source_digest()], "versions": run_versions(),
+                      "config": settings, "parts": [[p.name, p.sha256] for p in parts]}
 
     def key(self, policy: Policy, trays: Sequence[int]) -> str:
         doc = {**self._base, "policy": policy_identity(policy), "trays": list(map(int, trays))}

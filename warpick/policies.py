@@ -20,6 +20,7 @@ repeat of a grasp that already failed on the tray since its last successful pick
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, Sequence, runtime_checkable
@@ -356,3 +357,56 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
 
         torch.set_num_threads(int(threads))
     return PlannerPolicy(path, proposals=proposals)
+
+
+@dataclass
+class PickRound:
+    """One pick by a policy in each of some worlds, and the heaps settled again after it
+    (:func:`pick_round`); per world, ``None`` where the world did not pick."""
+
+    piles: list
+    """The piles after the picks: what left the tray removed, the rest settled again."""
+    results: list
+    """Each world's :class:`~warpick.pick.TrialResult`."""
+    depths: list
+    """The depth image [H, W] each world's grasp was chosen on [m]."""
+    ids: list
+    """Its instance image [H, W] (part ``k`` is ``k``; the floor and tray are not parts)."""
+    gone: np.ndarray
+    """[W, N] bool: the parts each world lost (lifted, pushed out, or fallen out settling again)."""
+    retried: np.ndarray
+    """[W] bool: the worlds that settled a second time, every part awake."""
+    thinking_s: float
+    """Seconds the policy spent choosing, all worlds together."""
+
+
+def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequence[int], rngs: Sequence,
+               failed: list[list[Grasp]], *, config) -> PickRound:
+    """Each world in ``worlds`` picks once: ``policy`` chooses a grasp on its pile's depth (through
+    ``renderer``, exact meshes), ``runner`` (a :class:`~warpick.pick.TrialRunner` that simulates
+    every part) runs every world's trial at once, and the heaps settle again
+    (:func:`~warpick.pick.settle_after_picks`, ``config`` a :class:`~warpick.piles.PileConfig`).
+    ``rngs[w]`` is world ``w``'s generator; ``failed[w]``, the grasps that failed on its tray since
+    its last success, is updated in place (emptied by a success). The closed loop and
+    ``simulate --prepicks`` both pick this way."""
+    from .camera import heights_from_depth
+    from .pick import settle_after_picks
+
+    scene, camera = runner.scene, renderer.camera
+    n = scene.world_count
+    grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
+    depths, ids = [None] * n, [None] * n
+    thinking_s = 0.0
+    for w in worlds:
+        depths[w], ids[w] = renderer.render(piles[w].poses, ids=True)
+        points[w] = heights_from_depth(depths[w], camera)
+        tick = time.perf_counter()
+        grasps[w] = policy(View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w]))
+        thinking_s += time.perf_counter() - tick
+    results = runner.run(piles, grasps, points)
+    results = [results[w] if grasps[w] is not None else None for w in range(n)]
+    for w, r in enumerate(results):
+        if r is not None:
+            failed[w] = [] if r.success else failed[w] + [r.grasp]
+    settled, gone, retried = settle_after_picks(scene, piles, results, config=config)
+    return PickRound(settled, results, depths, ids, gone, retried, thinking_s)

@@ -30,7 +30,7 @@ from .errors import WarpickError
 from .log import PARTIAL_SUFFIX, partial_path
 from .mesh import Part
 from .pick import TrialConfig, TrialResult
-from ._runs import Progress, deferred_signals, progress_bar, run_lock, stop_on_signals, tick
+from ._runs import Progress, deferred_signals, progress_bar, run_lock, run_versions, stop_on_signals, tick
 from .gripper import Gripper
 from .piles import PileConfig
 from .scene import SolverConfig
@@ -185,20 +185,16 @@ def simulate(
         raise WarpickError(f"random share must lie between 0 and 1 (a share of the trials), got {config.random_share}")
     if not 0.0 <= config.policy_share <= 1.0:
         raise WarpickError(f"policy share must lie between 0 and 1 (a share of the trials), got {config.policy_share}")
-    if config.policy is not None:
-        from .policies import policy_from_spec
-
-        if config.policy_proposals < 0:
-            raise WarpickError(f"policy proposals must be >= 0 (0: the planner's grid), got {config.policy_proposals}")
-        policy_from_spec(config.policy, proposals=config.policy_proposals).check(gripper=config.gripper,
-                                                                                 camera=config.camera())
+    if config.policy_proposals < 0:
+        raise WarpickError(f"policy proposals must be >= 0 (0: the planner's grid), got {config.policy_proposals}")
     if config.prepicks < 0:
         raise WarpickError(f"prepicks must be >= 0 (0: fresh heaps only), got {config.prepicks}")
-    if config.prepicks:
-        from .policies import policy_from_spec
+    from .policies import policy_from_spec
 
-        policy_from_spec(config.prepick_policy, proposals=config.policy_proposals).check(gripper=config.gripper,
-                                                                                         camera=config.camera())
+    for spec in (config.policy, config.prepick_policy if config.prepicks else None):
+        if spec is not None:  # a planner made for another gripper or camera is refused before anything runs
+            policy_from_spec(spec, proposals=config.policy_proposals).check(gripper=config.gripper,
+                                                                            camera=config.camera())
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -391,7 +387,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                   for p in parts],
         "pile_indices": [int(i) for i in pile_indices],
         "policy": None if policy is None else {"name": policy.name, "weights_sha256": planner_sha256},
-        "versions": _versions(),
+        "versions": run_versions(),
         "warpick": __version__,
     }
     t0 = time.time_ns()
@@ -419,7 +415,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 prepicked: list[dict | None] = [None] * worlds
                 if prepick is not None:
                     tick = time.perf_counter()
-                    piles, prepicked = _prepick(*prepick, piles, batch, scene, renderer, camera, config)
+                    piles, prepicked = _prepick(*prepick, piles, batch, scene, renderer, config)
                     report.timings_s["prepick"] += time.perf_counter() - tick
                 points, grasps = [], []
                 sources: dict[int, list[str]] = {}
@@ -435,7 +431,8 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                         report.discarded[pile.reason] = report.discarded.get(pile.reason, 0) + 1
                         tick = time.perf_counter()
                         with deferred_signals():
-                            writer.write_pile_discarded(pile_id, _pile_info(pile, scene, camera, config), time_ns=t0)
+                            writer.write_pile_discarded(pile_id, {**_pile_info(pile, scene, camera, config),
+                                                                  "prepicks": prepicked[w]}, time_ns=t0)
                         report.timings_s["write"] += time.perf_counter() - tick
                         points.append(np.zeros((1, 1, 3)))
                         grasps.append([])
@@ -489,38 +486,30 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     return report
 
 
-def _prepick(policy, runner, piles, batch, scene, renderer, camera, config: SimulateConfig) -> tuple[list, list]:
+def _prepick(policy, runner, piles, batch, scene, renderer, config: SimulateConfig) -> tuple[list, list]:
     """The piles of ``batch`` (the worlds after them idle) each picked by ``policy`` a seeded number
     of times, 0 to ``config.prepicks``, as the closed loop picks; per world what was done
     (``attempts``, ``picked``, parts ``removed``; ``None`` for an idle world)."""
-    from .camera import heights_from_depth
-    from .pick import settle_after_picks
-    from .policies import View
+    from .policies import pick_round
 
     n = scene.world_count
     counts = [int(np.random.default_rng([config.seed, i, 3]).integers(0, config.prepicks + 1)) for i in batch]
-    rngs = [np.random.default_rng([config.seed, i, 4]) for i in batch]
+    rngs = [np.random.default_rng([config.seed, i, 4]) for i in batch] + [None] * (n - len(batch))
     done: list[dict | None] = [{"attempts": 0, "picked": 0, "removed": 0} for _ in batch] + [None] * (n - len(batch))
-    failed: list[list] = [[] for _ in batch]
+    failed: list[list] = [[] for _ in range(n)]
     for step in range(max(counts, default=0)):
-        grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
-        for w, pile in enumerate(piles[:len(batch)]):
-            if step < counts[w] and pile.ok and pile.present.any():
-                depth = renderer.render(pile.poses)
-                points[w] = heights_from_depth(depth, camera)
-                grasps[w] = policy(View(depth, camera, points[w], pile, scene, rngs[w], failed[w]))
-        if all(g is None for g in grasps):
+        worlds = [w for w, pile in enumerate(piles[:len(batch)]) if step < counts[w] and pile.ok and pile.present.any()]
+        if not worlds:
             break
-        results = runner.run(piles, grasps, points)
-        piles, gone, _ = settle_after_picks(scene, piles, results, config=config.pile)
-        for w, r in enumerate(results):
-            if r is not None:
-                done[w]["attempts"] += 1
-                done[w]["picked"] += int(r.success)
-                done[w]["removed"] += int(gone[w].sum())
-                failed[w] = [] if r.success else failed[w] + [r.grasp]
-                if not piles[w].ok:
-                    piles[w].reason = f"settling after pick {done[w]['attempts']}: {piles[w].reason}"
+        picks = pick_round(policy, runner, renderer, piles, worlds, rngs, failed, config=config.pile)
+        piles = picks.piles
+        for w in worlds:
+            r = picks.results[w]
+            done[w]["attempts"] += 1
+            done[w]["picked"] += int(r.success)
+            done[w]["removed"] += int(picks.gone[w].sum())
+            if not piles[w].ok:
+                piles[w].reason = f"settling after pick {done[w]['attempts']}: {piles[w].reason}"
     return piles, done
 
 
@@ -605,11 +594,5 @@ def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: Simu
         "grasp_source": source,
         "timings": {"sim_s": r.sim_s, "wall_s": r.wall_s},
     }
-
-
-def _versions() -> dict:
-    from importlib.metadata import version
-
-    return {name: version(name) for name in ("warp-lang", "newton", "coacd", "trimesh", "numpy", "mcap")}
 
 
