@@ -55,9 +55,10 @@ demo: $(VENV)/.installed
 # parts stay unseen): one training round per seed in RANKER_SEEDS (40 bins x 20 trials, 80 % of them aimed by
 # the graspability index, 20 % uniformly random; 9-10 min each on 2 cores) and one per seed in
 # RANKER_PREPICK_SEEDS on bins being emptied (RANKER_PREPICK_PILES bins x 20 trials, each bin first picked
-# 0-9 times by the index: --prepicks 9; about 11 min each: a pick that simulates every part costs more than a
-# trial), then the CPU-small network in the grasp frame (configs/ranker.yaml, about 8 min), exported
-# symmetry-averaged: under 60 min in all. A finished round is kept (its .done file):
+# 0-9 times by the index: --prepicks 9; about 13 min each at 40 bins: a pick that simulates every part costs
+# more than a trial), then the CPU-small network in the grasp frame (configs/ranker.yaml, about 8 min),
+# exported symmetry-averaged: about 61 min in all, measured round by round on 2 cores (README). A finished
+# round is kept (its .done file):
 # an interrupted run goes on from the rounds not finished; other seeds train again.
 # Then: benchmarks/bench_closed_loop.py [--part-set heldout] --planner ranker=out/ranker/planner.pt --proposals 16
 # RANKER (the folder) and RANKER_PARTS (the parts of its bins) may be set to train another ranker, e.g.
@@ -65,7 +66,7 @@ demo: $(VENV)/.installed
 RANKER       ?= out/ranker
 RANKER_SEEDS ?= 43 47 53
 RANKER_PREPICK_SEEDS ?= 67 71
-RANKER_PREPICK_PILES ?= 34
+RANKER_PREPICK_PILES ?= 40
 RANKER_PARTS ?= $(sort $(wildcard data/parts/*.obj))
 comma        := ,
 empty        :=
