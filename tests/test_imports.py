@@ -25,3 +25,17 @@ def test_public_names_resolve_lazily():
         assert getattr(warpick, name) is not None
     # Loading the mesh API pulls in trimesh, not the simulator or learning stack.
     assert _loaded_after("import warpick; warpick.load_mesh") == {"trimesh"}
+
+
+def test_a_simulator_release_outside_the_declared_range_is_named(monkeypatch):
+    """Newton or Warp at a release warpick was not measured with: one line each, naming the
+    installed release and the declared range; the installed (declared) releases give none."""
+    from warpick import _runs
+    from warpick._warp import unmeasured_versions
+
+    assert unmeasured_versions() == []
+    installed = _runs.run_versions()
+    monkeypatch.setattr(_runs, "run_versions", lambda: {**installed, "newton": "1.9.0"})
+    (line,) = unmeasured_versions()
+    assert line.startswith("newton 1.9.0 is installed; warpick's figures were measured with newton")
+    assert "<1.9" in line and ">=1.8" in line

@@ -15,6 +15,7 @@ _EXPORTS = {
     "WarpickError": "errors",
     "MeshError": "errors",
     "MeshRepairWarning": "errors",
+    "SimulatorVersionWarning": "errors",
     # mesh loading
     "Part": "mesh",
     "load_mesh": "mesh",

@@ -21,6 +21,11 @@ class UngraspableWarning(UserWarning):
     """A part whose narrowest side is wider than the gripper opens: no trial can lift it."""
 
 
+class SimulatorVersionWarning(UserWarning):
+    """Newton or Warp installed at a release outside the ones warpick declares (those its figures
+    were measured with): another release settles and labels the same seeded piles differently."""
+
+
 def run_reporting_errors(main, *, prog: str) -> int:
     """Run a command's ``main()`` as a user sees it: its exit status, 0 where it returns ``None``.
 
