@@ -403,8 +403,7 @@ def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequen
         tick = time.perf_counter()
         grasps[w] = policy(View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w]))
         thinking_s += time.perf_counter() - tick
-    results = runner.run(piles, grasps, points)
-    results = [results[w] if grasps[w] is not None else None for w in range(n)]
+    results = runner.run(piles, grasps, points)  # None for the worlds that did not pick
     for w, r in enumerate(results):
         if r is not None:
             failed[w] = [] if r.success else failed[w] + [r.grasp]

@@ -594,5 +594,3 @@ def _trial_record(pile_id: str, index: int, r: TrialResult, camera, config: Simu
         "grasp_source": source,
         "timings": {"sim_s": r.sim_s, "wall_s": r.wall_s},
     }
-
-
