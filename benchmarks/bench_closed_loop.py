@@ -48,6 +48,8 @@ def main() -> None:
     parser.add_argument("--planner", action="append", default=[], metavar="[NAME=]planner.pt")
     parser.add_argument("--proposals", type=int, nargs="+", default=[0], metavar="N",
                         help="planners score the graspability index's N best distinct candidates (0: their grid)")
+    parser.add_argument("--descent-check", nargs="+", choices=["off", "on"], default=["off"],
+                        help="on: planners skip candidates whose descent the depth shows blocked; both: each once each")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--part-set", choices=sorted(PART_SETS), default="demo",
@@ -66,7 +68,7 @@ def main() -> None:
         for spec in args.planner:
             argv += ["--planner", spec]
         if args.planner:
-            argv += ["--proposals", *map(str, args.proposals)]
+            argv += ["--proposals", *map(str, args.proposals), "--descent-check", *args.descent_check]
         code = warpick(argv)
         if code != 0:
             sys.exit(code)

@@ -191,3 +191,36 @@ def test_the_summary_line_counts_the_parts_left_after_prepicks():
     assert _stats_line(summarize(stats), None).startswith("piles (median of 3): 75 parts, 50% resting on others, ")
     assert _stats_line(summarize(stats), 79).startswith("piles (median of 3): 79 parts, ")
     assert "no statistics" in _stats_line(summarize([]))
+
+
+def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, capsys):
+    """--descent-check off on: each planner twice, named apart; on alone: checked, under its name;
+    on without a planner: refused, not ignored."""
+    import warpick.evaluate
+    import warpick.policies
+
+    made = []
+
+    class _Planner:
+        def __init__(self, path, *, name=None, proposals=0, descent_check=False):
+            made.append((name, proposals, descent_check))
+
+    class _Stop(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise _Stop
+
+    monkeypatch.setattr(warpick.policies, "PlannerPolicy", _Planner)
+    monkeypatch.setattr(warpick.evaluate, "closed_loop", stop)
+    base = ["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "--planner", "r=p.pt", "--quiet"]
+    with pytest.raises(_Stop):
+        main([*base, "--proposals", "16", "--descent-check", "off", "on"])
+    assert made == [("r", 16, False), ("r+dc", 16, True)]
+    made.clear()
+    with pytest.raises(_Stop):
+        main([*base, "--descent-check", "on"])
+    assert made == [("r", 0, True)]
+    assert main(["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "graspability",
+                 "--descent-check", "on", "--quiet"]) == 2
+    assert "--descent-check on is for planners" in capsys.readouterr().err

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 import warpick
 from warpick.camera import OrthoCamera
 from warpick.camera import heights_from_depth
-from warpick.grasps import Grasp, plan_descent, sample_grasps
+from warpick.grasps import Grasp, descent_blockage_m, footprint_heights, plan_descent, sample_grasps
 from warpick.pick import TrialRunner, TrialConfig
 from warpick.piles import settle
 from warpick.scene import Scene
@@ -78,6 +78,63 @@ def test_finger_over_a_wall_is_blocked(lone):
     result = runner.run(piles, [near_wall, None], points)[0]
     assert result.blocked and result.kind == "blocked"
     assert result.z_stop_m == pytest.approx(scene.tray.wall_height_m, abs=0.002)
+    rule = {k: getattr(TrialConfig(), k) for k in ("grasp_depth_m", "centre_radius_m", "min_tip_height_m")}
+    assert descent_blockage_m(points[0], near_wall, scene, **rule) == pytest.approx(
+        scene.tray.wall_height_m - z_target)  # the check a planner makes sees it coming
+    assert descent_blockage_m(points[0], _across(piles[0]), scene, **rule) <= 0.0  # the centred grasp: clear
+
+
+def _inside(points_xy: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Which points lie in the convex polygon ``corners`` [4, 2] (counter-clockwise), edges included."""
+    inside = np.ones(len(points_xy), dtype=bool)
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        cross = (b[0] - a[0]) * (points_xy[:, 1] - a[1]) - (b[1] - a[1]) * (points_xy[:, 0] - a[0])
+        inside &= cross >= -1e-12
+    return inside
+
+
+def test_footprint_heights_are_the_highest_pixels_inside_the_rotated_footprints():
+    """Against explicit geometry: each footprint's corners rotated into the world, every pixel
+    tested against its edges; and the blockage is what rises above the descent rule's tip target."""
+    from types import SimpleNamespace
+
+    from warpick.gripper import Gripper
+    from warpick.grasps import gripper_rects
+    from warpick.tray import Tray
+
+    rng = np.random.default_rng(3)
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = np.full((96, 96), 0.5, np.float32)
+    for _ in range(14):
+        u, v = rng.integers(0, 86, 2)
+        depth[v:v + rng.integers(3, 12), u:u + rng.integers(3, 12)] = rng.uniform(0.44, 0.49)
+    points = heights_from_depth(depth, camera)
+    scene = SimpleNamespace(gripper=Gripper(), tray=Tray(), opening_m=0.03)
+    z = points[..., 2].reshape(-1)
+    xy = points[..., :2].reshape(-1, 2)
+    fingers, palm = gripper_rects(scene.gripper, 0.03)
+    signs = set()
+    for _ in range(40):
+        grasp = Grasp(*rng.uniform(-0.06, 0.06, 2), rng.uniform(0, np.pi), 0.03)
+        c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
+
+        def world(rect):
+            a0, a1, c0, c1 = rect
+            local = np.array([[a0, c0], [a1, c0], [a1, c1], [a0, c1]])
+            return np.column_stack([grasp.x_m + local[:, 0] * c - local[:, 1] * s, grasp.y_m + local[:, 0] * s + local[:, 1] * c])
+
+        under_fingers = _inside(xy, world(fingers[0])) | _inside(xy, world(fingers[1]))
+        under_palm = _inside(xy, world(palm))
+        centre = np.hypot(xy[:, 0] - grasp.x_m, xy[:, 1] - grasp.y_m) <= 0.003
+        expected = [z[m].max(initial=0.0) for m in (centre, under_fingers, under_palm)]
+        got = footprint_heights(points, grasp, scene, 0.03, centre_radius_m=0.003)
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+        tip = max(expected[0] - 0.015, 0.002)
+        blockage = descent_blockage_m(points, grasp, scene, grasp_depth_m=0.015, centre_radius_m=0.003,
+                                      min_tip_height_m=0.002)
+        assert blockage == pytest.approx(max(expected[1], expected[2] - scene.gripper.palm_underside_m) - tip)
+        signs.add(blockage > 0)
+    assert signs == {True, False}  # blocked descents and clear ones among the grasps
 
 
 def test_sampled_grasps_aim_at_the_top_part(lone):

@@ -243,6 +243,54 @@ def test_a_planner_ranking_the_graspability_proposals_takes_the_best_scored_dist
         PlannerPolicy(tmp_path / "p.pt", proposals=-1)
 
 
+def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_land_on_what_it_sees(tmp_path):
+    """descent_check: the most probable candidate whose descent the depth does not show blocked
+    (descent_blockage_m, by the planner's recorded rule); all blocked: the most probable untried one."""
+    import pickle
+
+    from warpick.camera import OrthoCamera, heights_from_depth
+    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.policies import PlannerPolicy, View, policy_identity
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = np.full((96, 96), 0.5, np.float32)
+    depth[44:52, 44:52] = 0.48  # a 2 cm tall part at the image centre, 16 mm square
+    depth[40:56, 56:60] = 0.47  # a taller one beside it, under the +x finger of a grasp at yaw 0
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), 0.03
+
+    centre = points[48, 48, :2]
+    candidates = np.array([[centre[0], centre[1], 0.0], [centre[0], centre[1], np.pi / 2], [-0.03, -0.03, 0.0]])
+    rule = Planner.load(tmp_path / "p.pt").metadata["descent"]
+    blockage = [descent_blockage_m(points, Grasp(*c, 0.03), _Scene(), **rule) for c in candidates]
+    assert blockage[0] > 0.0 >= max(blockage[1:])  # yaw 0 lands on the neighbour; across it, clear; the floor, clear
+
+    def view(failed=()):
+        return View(depth, camera, points, None, _Scene(), np.random.default_rng(0), list(failed))
+
+    def chosen(policy, p, failed=()):
+        policy.ranked = lambda v: (candidates, np.array(p))  # the network's scores, fixed
+        g = policy(view(failed))
+        return int(np.flatnonzero((np.abs(candidates - [g.x_m, g.y_m, g.yaw_rad]) < 1e-9).all(axis=1))[0])
+
+    checked, plain = PlannerPolicy(tmp_path / "p.pt", descent_check=True), PlannerPolicy(tmp_path / "p.pt")
+    assert chosen(plain, [0.9, 0.6, 0.1]) == 0 and chosen(checked, [0.9, 0.6, 0.1]) == 1
+    assert chosen(checked, [0.9, 0.6, 0.95]) == 2  # the most probable clear one
+    tried = [Grasp(*candidates[1], 0.03)]
+    assert chosen(checked, [0.9, 0.6, 0.1], tried) == 2  # the clear one failed already: the next clear one
+    everything = [Grasp(*candidates[k], 0.03) for k in (1, 2)]
+    assert chosen(checked, [0.9, 0.6, 0.1], everything) == 0  # nothing clear untried: the most probable untried
+    assert checked.name == "cnn:p+dc" and plain.name == "cnn:p"
+    assert pickle.loads(pickle.dumps(checked)).descent_check  # a worker process checks too
+    assert policy_identity(checked)["settings"]["descent_check"] is True
+    assert "descent_check" not in policy_identity(plain)["settings"]  # the keys of earlier runs stay as they were
+
+
 def test_snapped_positions_stay_near_the_cell_centres(tmp_path):
     planner, _ = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES), image_hw=(96, 96))
     assert planner.lattice_px == 8

@@ -209,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     evl.add_argument("--proposals", type=int_at_least(0), nargs="+", default=[0], metavar="N",
                      help="each planner scores the graspability index's N best distinct candidates instead of its grid "
                      "(0: the grid, the default); several values evaluate each planner once per value")
+    evl.add_argument("--descent-check", nargs="+", choices=["off", "on"], default=["off"], metavar="off|on",
+                     help="on: each planner skips candidates whose descent the depth image shows blocked (a finger "
+                     "or the palm would land on a surface it sees); both values evaluate each planner once each")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
                      help="baseline policies (random top_most graspability)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",

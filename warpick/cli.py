@@ -294,6 +294,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if any(args.proposals) and not args.planner:
         raise WarpickError(f"--proposals {' '.join(map(str, args.proposals))} is for planners to rank the graspability "
                            "index's candidates; give --planner NAME=planner.pt")
+    if "on" in args.descent_check and not args.planner:
+        raise WarpickError("--descent-check on is for planners; give --planner NAME=planner.pt")
     policies = []
     for name in args.baselines:
         if name not in POLICIES:
@@ -302,8 +304,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     for spec in args.planner or []:
         name, _, path = spec.rpartition("=")
         for n in args.proposals:
-            suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
-            policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n))
+            for check in dict.fromkeys(args.descent_check):
+                suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
+                suffix += "+dc" if name and check == "on" and len(set(args.descent_check)) > 1 else ""
+                policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n,
+                                              descent_check=check == "on"))
     if not policies:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
     from .piles import PileConfig

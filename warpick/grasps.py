@@ -52,32 +52,62 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
         points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
         pile: the settled pile; given, the start also clears its collision proxies.
     """
-    g = scene.gripper
     opening = opening_of(grasp, scene)
-    dx = points_m[..., 0] - grasp.x_m
-    dy = points_m[..., 1] - grasp.y_m
-    z = np.nan_to_num(points_m[..., 2], nan=0.0)
-    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-    along, across = dx * c + dy * s, -dx * s + dy * c
-    centre = dx**2 + dy**2 <= config.centre_radius_m**2
-    h_centre = float(z[centre].max()) if centre.any() else 0.0
-    points = np.stack([along.ravel(), across.ravel()], axis=1)  # each pixel as a box of no size
-    fingers_rects, palm_rect = gripper_rects(g, opening)
-    under_fingers = overlaps(points, points, fingers_rects).reshape(z.shape)
-    under_palm = overlaps(points, points, [palm_rect]).reshape(z.shape)
-    h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
-    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
+    h_centre, h_fingers, h_palm = footprint_heights(points_m, grasp, scene, opening, centre_radius_m=config.centre_radius_m)
     if pile is not None:
         f, p = proxy_tops(pile, grasp, opening, scene)
         h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
+    z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
+    z_start = max(h_centre, h_fingers, h_palm - scene.gripper.palm_underside_m, z_target) + config.start_clearance_m
+    return z_start, z_target, h_centre
+
+
+def footprint_heights(points_m: np.ndarray, grasp: Grasp, scene: Scene, opening_m: float, *,
+                      centre_radius_m: float) -> tuple[float, float, float]:
+    """Highest visible surface [m] within ``centre_radius_m`` of the grasp centre, under the open
+    fingers' footprints and under the palm's (the tray's wall height where a footprint leaves the
+    tray's interior); 0 where a region holds no pixel.
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+    """
+    fingers_rects, palm_rect = gripper_rects(scene.gripper, opening_m)
+    reach = max(np.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in fingers_rects + [palm_rect])
+    dx = points_m[..., 0] - grasp.x_m
+    dy = points_m[..., 1] - grasp.y_m
+    near = (np.abs(dx) <= reach + centre_radius_m) & (np.abs(dy) <= reach + centre_radius_m)  # the rest cannot count
+    dx, dy = dx[near], dy[near]
+    z = np.nan_to_num(points_m[..., 2][near], nan=0.0)
+    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
+    centre = dx**2 + dy**2 <= centre_radius_m**2
+    points = np.stack([dx * c + dy * s, -dx * s + dy * c], axis=1)  # each pixel as a box of no size
+    under_fingers = overlaps(points, points, fingers_rects)
+    under_palm = overlaps(points, points, [palm_rect])
+    h_centre = float(z[centre].max()) if centre.any() else 0.0
+    h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
+    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
     if not inside_tray(grasp, fingers_rects, scene):
         h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
     if not inside_tray(grasp, [palm_rect], scene):
         h_palm = max(h_palm, scene.tray.wall_height_m)
-    palm_lo = g.palm_underside_m
-    z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
-    z_start = max(h_centre, h_fingers, h_palm - palm_lo, z_target) + config.start_clearance_m
-    return z_start, z_target, h_centre
+    return h_centre, h_fingers, h_palm
+
+
+def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_depth_m: float,
+                       centre_radius_m: float, min_tip_height_m: float) -> float:
+    """How far [m] the visible surface under the open fingers, or under the palm less the palm's
+    height above the tips, rises above the finger tips' target by the descent rule (the rule's
+    three settings, as :class:`~warpick.pick.TrialConfig` or a planner's ``descent`` metadata
+    give them): > 0, a finger or the palm lands on what the depth image shows before the tips
+    reach their target, a ``blocked`` descent unless what it lands on moves; <= 0, nothing seen is in the way.
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+    """
+    h_centre, h_fingers, h_palm = footprint_heights(points_m, grasp, scene, opening_of(grasp, scene),
+                                                    centre_radius_m=centre_radius_m)
+    z_target = max(h_centre - grasp_depth_m, min_tip_height_m)
+    return max(h_fingers, h_palm - scene.gripper.palm_underside_m) - z_target
 
 
 def gripper_rects(g, opening: float) -> tuple[list[tuple], tuple]:

@@ -66,10 +66,18 @@ def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequ
     ``radius_m`` and ``yaw_tolerance_rad`` (modulo π) of a failed grasp; ``order[0]`` if all are."""
     if not failed:
         return int(order[0])
-    f = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed])
-    tried = _near(candidates_xy_yaw[order], f, radius_m, yaw_tolerance_rad).any(axis=1)
+    tried = _tried(candidates_xy_yaw[order], failed, radius_m=radius_m, yaw_tolerance_rad=yaw_tolerance_rad)
     free = np.flatnonzero(~tried)
     return int(order[free[0]]) if len(free) else int(order[0])
+
+
+def _tried(candidates_xy_yaw: np.ndarray, failed: Sequence[Grasp], *, radius_m: float = 0.01,
+           yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
+    """[N] bool: the candidates that repeat a failed grasp (:func:`first_untried`'s rule)."""
+    if not failed:
+        return np.zeros(len(candidates_xy_yaw), dtype=bool)
+    f = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed])
+    return _near(candidates_xy_yaw, f, radius_m, yaw_tolerance_rad).any(axis=1)
 
 
 def distinct_untried(candidates_xy_yaw: np.ndarray, count: int, failed: Sequence[Grasp], *,
@@ -113,6 +121,8 @@ def policy_identity(policy: Policy) -> dict:
             settings[key] = value
     if isinstance(policy, PlannerPolicy):  # its weights' checksum, grid, features, gripper, and what proposes
         settings = {"planner": policy.planner.metadata, "proposals": policy.proposals}
+        if policy.descent_check:  # only when on: the keys of runs made before it existed stay as they were
+            settings["descent_check"] = True
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -274,9 +284,15 @@ class PlannerPolicy:
     index's N best distinct ones (:class:`GraspabilityPolicy`, :func:`distinct_untried`), each
     scored through the whole CNN (the planner's ``score``): a sampler proposes, the network
     ranks, as in learned grasp planners that rank a sampler's grasps.
+
+    With ``descent_check`` the candidates are taken most probable first, skipping any whose
+    descent the depth image shows blocked (:func:`~warpick.grasps.descent_blockage_m` > 0 by the
+    planner's ``descent`` rule: a finger, or the palm, would land on a surface it sees before the
+    tips reach their target); when every untried one is, the most probable untried one.
     """
 
-    def __init__(self, path: str | Path, *, name: str | None = None, proposals: int = 0):
+    def __init__(self, path: str | Path, *, name: str | None = None, proposals: int = 0,
+                 descent_check: bool = False):
         from .planner import Planner
 
         if int(proposals) < 0:
@@ -284,15 +300,19 @@ class PlannerPolicy:
         self.path = Path(path)
         self.planner = Planner.load(self.path)
         self.proposals = int(proposals)
-        self.name = name or f"cnn:{self.path.stem}" + (f"+g{self.proposals}" if self.proposals else "")
+        self.descent_check = bool(descent_check)
+        self.name = name or (f"cnn:{self.path.stem}" + (f"+g{self.proposals}" if self.proposals else "")
+                             + ("+dc" if self.descent_check else ""))
         self.opening_m = float(self.planner.metadata["opening_m"])
         self.sampler = GraspabilityPolicy() if self.proposals else None
 
     def __getstate__(self) -> dict:  # a TorchScript module does not pickle: a worker process loads the file again
-        return {"path": str(self.path), "name": self.name, "proposals": self.proposals}
+        return {"path": str(self.path), "name": self.name, "proposals": self.proposals,
+                "descent_check": self.descent_check}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0))
+        self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0),
+                      descent_check=state.get("descent_check", False))
 
     def check(self, *, gripper, camera) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, or another image."""
@@ -332,8 +352,27 @@ class PlannerPolicy:
 
     def __call__(self, view: View) -> Grasp:
         candidates, p = self.ranked(view)
-        k = first_untried(candidates, np.argsort(-p, kind="stable"), view.failed)
-        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
+        order = np.argsort(-p, kind="stable")
+        k = first_untried(candidates, order, view.failed)
+        if self.descent_check:
+            k = self._first_clear(view, candidates, order, default=k)
+        return self._grasp(candidates[k])
+
+    def _grasp(self, xy_yaw) -> Grasp:
+        return Grasp(float(xy_yaw[0]), float(xy_yaw[1]), float(xy_yaw[2]), self.opening_m)
+
+    def _first_clear(self, view: View, candidates: np.ndarray, order: np.ndarray, *, default: int) -> int:
+        """The first untried candidate in ``order`` whose descent the depth does not show blocked;
+        ``default`` when there is none. Checked one by one: most often the first one is clear."""
+        from .export import descent_rule
+        from .grasps import descent_blockage_m
+
+        rule = self.planner.metadata.get("descent") or descent_rule()  # planners exported before it was recorded
+        tried = _tried(candidates, view.failed)
+        for k in order:
+            if not tried[k] and descent_blockage_m(view.points_m, self._grasp(candidates[k]), view.scene, **rule) <= 0.0:
+                return int(k)
+        return default
 
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy}

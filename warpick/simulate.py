@@ -363,17 +363,15 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     )
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
+    from .policies import PlannerPolicy, policy_from_spec
+
     policy = planner_sha256 = None
     if config.policy is not None:
-        from .policies import PlannerPolicy, policy_from_spec
-
         policy = policy_from_spec(config.policy, threads=1, proposals=config.policy_proposals)  # one core per worker
         if isinstance(policy, PlannerPolicy):
             planner_sha256 = policy.planner.metadata.get("weights_sha256")
     prepick = None
     if config.prepicks:
-        from .policies import policy_from_spec
-
         prepick = (policy_from_spec(config.prepick_policy, threads=1, proposals=config.policy_proposals),
                    TrialRunner(scene, replace(config.trial, near_margin_m=None)))
     renderer = scene.depth_renderer(camera)
@@ -415,7 +413,7 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
                 prepicked: list[dict | None] = [None] * worlds
                 if prepick is not None:
                     tick = time.perf_counter()
-                    piles, prepicked = _prepick(*prepick, piles, batch, scene, renderer, config)
+                    piles, prepicked = _prepick(*prepick, piles, batch, renderer, config)
                     report.timings_s["prepick"] += time.perf_counter() - tick
                 points, grasps = [], []
                 sources: dict[int, list[str]] = {}
@@ -486,13 +484,13 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     return report
 
 
-def _prepick(policy, runner, piles, batch, scene, renderer, config: SimulateConfig) -> tuple[list, list]:
+def _prepick(policy, runner, piles, batch, renderer, config: SimulateConfig) -> tuple[list, list]:
     """The piles of ``batch`` (the worlds after them idle) each picked by ``policy`` a seeded number
     of times, 0 to ``config.prepicks``, as the closed loop picks; per world what was done
     (``attempts``, ``picked``, parts ``removed``; ``None`` for an idle world)."""
     from .policies import pick_round
 
-    n = scene.world_count
+    n = len(piles)
     counts = [int(np.random.default_rng([config.seed, i, 3]).integers(0, config.prepicks + 1)) for i in batch]
     rngs = [np.random.default_rng([config.seed, i, 4]) for i in batch] + [None] * (n - len(batch))
     done: list[dict | None] = [{"attempts": 0, "picked": 0, "removed": 0} for _ in batch] + [None] * (n - len(batch))
