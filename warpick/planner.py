@@ -69,6 +69,12 @@ class Planner:
     def __init__(self, module, metadata: dict):
         self.module, self.metadata = module, metadata
 
+    @property
+    def descent_rule(self) -> dict:
+        """The finger-tip target rule the planner was exported with (:func:`warpick.export.descent_rule`);
+        the simulator's for planners exported before it was recorded."""
+        return self.metadata.get("descent") or descent_rule()
+
     @classmethod
     def load(cls, path: str | Path) -> Planner:
         path = Path(path)
@@ -215,7 +221,7 @@ class Planner:
         simulator's descent rule (:func:`warpick.grasps.plan_descent`), yaw, opening, p and the share
         of its fingers' footprints the camera did not see; the best is the most probable of those
         whose share is at most ``max_unseen_under_fingers``."""
-        rule = self.metadata.get("descent") or descent_rule()  # planners exported before it was recorded
+        rule = self.descent_rule
         grasps = out["grasps"].numpy().astype(np.float64)
         floor = grid.position_m[2]
         surface = floor - np.where(np.isnan(height_map), floor, height_map)  # heights above the floor [m]

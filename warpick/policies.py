@@ -85,8 +85,7 @@ def distinct_untried(candidates_xy_yaw: np.ndarray, count: int, failed: Sequence
     """Indices of up to ``count`` candidates ([N, 3], best first) taken in order, each no repeat
     (:func:`first_untried`'s rule) of a failed grasp or of one taken before it; none left: the first."""
     taken: list[int] = []
-    blocked = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed]).reshape(-1, 3)
-    free = ~_near(candidates_xy_yaw, blocked, radius_m, yaw_tolerance_rad).any(axis=1)
+    free = ~_tried(candidates_xy_yaw, failed, radius_m=radius_m, yaw_tolerance_rad=yaw_tolerance_rad)
     for i in np.flatnonzero(free):
         if taken and _near(candidates_xy_yaw[i:i + 1], candidates_xy_yaw[taken], radius_m, yaw_tolerance_rad).any():
             continue
@@ -364,10 +363,9 @@ class PlannerPolicy:
     def _first_clear(self, view: View, candidates: np.ndarray, order: np.ndarray, *, default: int) -> int:
         """The first untried candidate in ``order`` whose descent the depth does not show blocked;
         ``default`` when there is none. Checked one by one: most often the first one is clear."""
-        from .export import descent_rule
         from .grasps import descent_blockage_m
 
-        rule = self.planner.metadata.get("descent") or descent_rule()  # planners exported before it was recorded
+        rule = self.planner.descent_rule
         tried = _tried(candidates, view.failed)
         for k in order:
             if not tried[k] and descent_blockage_m(view.points_m, self._grasp(candidates[k]), view.scene, **rule) <= 0.0:
