@@ -1,7 +1,7 @@
 """The closed-loop benchmark: policies picking default stacked bins until empty, with intervals.
 
 Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--trays 50] [--attempts 10] [--workers 2]
-          [--planner NAME=planner.pt ...] [--baselines random top_most graspability] [--part-set heldout]
+          [--planner NAME=planner.pt ...] [--baselines random top_most graspability graspability+dc] [--part-set heldout]
 
 Every policy faces the same ``--trays`` seeded default bins of the four demo parts (77 parts:
 about 47 % of them resting on others, 70 % of the floor covered), or with ``--part-set heldout``

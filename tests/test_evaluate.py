@@ -138,7 +138,7 @@ def test_a_tray_run_ends_after_three_failures_in_a_row_and_a_non_policy_is_refus
 def test_bad_evaluation_input_is_named(tmp_path, capsys):
     part = str(parts_named("hex_prism")[0].source)
     assert main(["evaluate", "--parts", part, "--baselines", "oracle", "--quiet"]) == 2
-    assert "unknown baseline 'oracle'; use any of random, top_most, graspability" in capsys.readouterr().err
+    assert "unknown baseline 'oracle'; use any of random, top_most, graspability, graspability+dc" in capsys.readouterr().err
     assert main(["evaluate", "--parts", part, "--baselines", "--planner", str(tmp_path / "none.pt")]) == 2
     assert "none.pt: file not found" in capsys.readouterr().err
     assert main(["evaluate", "--parts", part, "--baselines", "graspability", "--proposals", "4", "--quiet"]) == 2

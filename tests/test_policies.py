@@ -1,4 +1,4 @@
-"""The graspability index: against explicit geometry, and on a lone block."""
+"""The graspability index: against explicit geometry, on a lone block, and with the descent check."""
 
 from __future__ import annotations
 
@@ -71,3 +71,41 @@ def test_graspability_picks_a_lone_block_across_its_narrow_side():
     grasp = GraspabilityPolicy()(View(depth, camera, points, None, _Scene(), np.random.default_rng(0)))
     assert abs(grasp.x_m) <= 0.025 and abs(grasp.y_m) <= 0.004
     assert abs(math.sin(grasp.yaw_rad)) == pytest.approx(1.0, abs=0.1)  # closing along world y
+
+
+def test_the_index_with_the_descent_check_skips_a_grasp_whose_palm_lands_on_a_taller_neighbour():
+    """graspability+dc: the index's best candidate whose descent by the simulator's rule the depth does
+    not show blocked; the plain index's best, on a block beside a 70 mm shelf, puts the palm on it."""
+    from warpick.export import descent_rule
+    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.policies import POLICIES, policy_identity
+
+    camera = OrthoCamera(250, 250, 0.001)
+    depth = np.full((250, 250), 0.5, np.float32)
+    depth[115:135, 95:155] = 0.48  # the 20 mm block of the test above
+    depth[162:, :] = 0.43  # a 70 mm shelf 27 mm beyond its side: higher than the palm above the tips' target
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), 0.05
+
+    def view(failed=()):
+        return View(depth, camera, points, None, _Scene(), np.random.default_rng(0), list(failed))
+
+    def blockage(xy_yaw):
+        return descent_blockage_m(points, Grasp(*map(float, xy_yaw), 0.05), _Scene(), **descent_rule())
+
+    plain, checked = GraspabilityPolicy(), POLICIES["graspability+dc"]()
+    candidates, _, _ = plain.ranked(view())
+    g = plain(view())
+    assert blockage([g.x_m, g.y_m, g.yaw_rad]) > 0.0  # the index alone: blocked
+    first = next(k for k in range(len(candidates)) if blockage(candidates[k]) <= 0.0)  # brute force, best first
+    g = checked(view())
+    assert [g.x_m, g.y_m, g.yaw_rad] == pytest.approx(candidates[first].tolist())
+    failed = Grasp(*map(float, candidates[first]), 0.05)
+    g = checked(view([failed]))  # that one failed: the next clear one that repeats no failure
+    assert blockage([g.x_m, g.y_m, g.yaw_rad]) <= 0.0
+    assert math.hypot(g.x_m - failed.x_m, g.y_m - failed.y_m) > 0.01 or abs(g.yaw_rad - failed.yaw_rad) > math.pi / 16
+    assert checked.name == "graspability+dc" and plain.name == "graspability"
+    assert policy_identity(checked)["settings"]["descent_check"] is True
+    assert "descent_check" not in policy_identity(plain)["settings"]

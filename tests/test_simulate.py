@@ -389,7 +389,7 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert (trials[1]["u_px"], trials[1]["v_px"], trials[1]["yaw_rad"]) == pytest.approx(tuple(distinct[0][:3]), abs=0.6)
     # Bad policies: one line naming the problem, nothing written.
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "nonsense"]) == 2
-    assert "policy 'nonsense' is neither a baseline (random, top_most, graspability) nor a planner file" in (
+    assert "policy 'nonsense' is neither a baseline (random, top_most, graspability, graspability+dc) nor a planner file" in (
         capsys.readouterr().err)
     assert main([*args[:-3], "--image-px", "32", "--quiet", "--out", str(tmp_path / "x.mcap"),
                  "--policy", str(planner_path)]) == 2

@@ -213,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="on: each planner skips candidates whose descent the depth image shows blocked (a finger "
                      "or the palm would land on a surface it sees); both values evaluate each planner once each")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
-                     help="baseline policies (random top_most graspability)")
+                     help="baseline policies (random top_most graspability graspability+dc)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",
                      help="collision geometry of the evaluation (reference)")
     evl.add_argument("--seed", type=non_negative_int, default=1000, help="tray seed (1000; unlike training's)")

@@ -295,7 +295,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise WarpickError(f"--proposals {' '.join(map(str, args.proposals))} is for planners to rank the graspability "
                            "index's candidates; give --planner NAME=planner.pt")
     if "on" in args.descent_check and not args.planner:
-        raise WarpickError("--descent-check on is for planners; give --planner NAME=planner.pt")
+        raise WarpickError("--descent-check on is for planners; give --planner NAME=planner.pt (the index with the "
+                           "check is the baseline graspability+dc)")
     policies = []
     for name in args.baselines:
         if name not in POLICIES:

@@ -115,6 +115,8 @@ def policy_identity(policy: Policy) -> dict:
     loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
     settings = {}
     for key, value in sorted(getattr(policy, "__dict__", {}).items()):
+        if key == "name":
+            continue
         if isinstance(value, (bool, int, float, str)) or (
                 isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
             settings[key] = value
@@ -122,6 +124,8 @@ def policy_identity(policy: Policy) -> dict:
         settings = {"planner": policy.planner.metadata, "proposals": policy.proposals}
         if policy.descent_check:  # only when on: the keys of runs made before it existed stay as they were
             settings["descent_check"] = True
+    elif not settings.get("descent_check", True):
+        del settings["descent_check"]  # as for a planner
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -179,14 +183,20 @@ class GraspabilityPolicy(_Baseline):
 
     The highest graspability over levels, yaws and positions is the grasp. The fingers' sizes and
     opening are the simulated gripper's (``view.scene.gripper``, ``view.scene.opening_m``).
+
+    With ``descent_check`` (``graspability+dc``) the candidates are taken best first, skipping any
+    whose descent the depth image shows blocked by the simulator's descent rule (:func:`first_clear`,
+    as :class:`PlannerPolicy`'s check): the index's own collision test is at its level, not at
+    the tips' target that the gripper descends to.
     """
 
-    name = "graspability"
-
     def __init__(self, *, yaws: int = 8, grasp_depth_m: float = 0.015, cell_m: float = 0.002,
-                 level_step_m: float = 0.005, levels: int = 12, sigma_m: float = 0.003):
+                 level_step_m: float = 0.005, levels: int = 12, sigma_m: float = 0.003,
+                 descent_check: bool = False):
         self.yaws, self.grasp_depth_m = yaws, grasp_depth_m
         self.cell_m, self.level_step_m, self.levels, self.sigma_m = cell_m, level_step_m, levels, sigma_m
+        self.descent_check = bool(descent_check)
+        self.name = "graspability+dc" if self.descent_check else "graspability"
 
     def templates(self, gripper, opening_m: float):
         """(contact, collision) templates [yaws, 1, K, K] (torch, float32) on ``cell_m`` cells for
@@ -272,7 +282,12 @@ class GraspabilityPolicy(_Baseline):
 
     def __call__(self, view: View) -> Grasp:
         candidates, _, _ = self.ranked(view)
-        k = first_untried(candidates, np.arange(len(candidates)), view.failed)
+        order = np.arange(len(candidates))
+        k = first_untried(candidates, order, view.failed)
+        if self.descent_check:
+            from .export import descent_rule
+
+            k = first_clear(view, candidates, order, opening_m=view.scene.opening_m, rule=descent_rule(), default=k)
         return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), view.scene.opening_m)
 
 
@@ -354,27 +369,33 @@ class PlannerPolicy:
         order = np.argsort(-p, kind="stable")
         k = first_untried(candidates, order, view.failed)
         if self.descent_check:
-            k = self._first_clear(view, candidates, order, default=k)
-        return self._grasp(candidates[k])
-
-    def _grasp(self, xy_yaw) -> Grasp:
-        return Grasp(float(xy_yaw[0]), float(xy_yaw[1]), float(xy_yaw[2]), self.opening_m)
-
-    def _first_clear(self, view: View, candidates: np.ndarray, order: np.ndarray, *, default: int) -> int:
-        """The first untried candidate in ``order`` whose descent the depth does not show blocked;
-        ``default`` when there is none. Checked one by one: most often the first one is clear."""
-        from .grasps import descent_blockage_m
-
-        rule = self.planner.descent_rule
-        tried = _tried(candidates, view.failed)
-        for k in order:
-            if not tried[k] and descent_blockage_m(view.points_m, self._grasp(candidates[k]), view.scene, **rule) <= 0.0:
-                return int(k)
-        return default
+            k = first_clear(view, candidates, order, opening_m=self.opening_m, rule=self.planner.descent_rule,
+                            default=k)
+        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
 
 
-POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy}
-"""The baselines by name (each built with its defaults)."""
+def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
+                default: int) -> int:
+    """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
+    (:func:`first_untried`'s rule) and whose descent the depth does not show blocked
+    (:func:`~warpick.grasps.descent_blockage_m` <= 0 by ``rule``, fingers opened to ``opening_m``
+    [m]); ``default`` when there is none. Checked one by one: most often an early one is clear."""
+    from .grasps import descent_blockage_m
+
+    tried = _tried(candidates_xy_yaw, view.failed)
+    for k in order:
+        if tried[k]:
+            continue
+        grasp = Grasp(float(candidates_xy_yaw[k, 0]), float(candidates_xy_yaw[k, 1]), float(candidates_xy_yaw[k, 2]),
+                      opening_m)
+        if descent_blockage_m(view.points_m, grasp, view.scene, **rule) <= 0.0:
+            return int(k)
+    return default
+
+
+POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy,
+            "graspability+dc": lambda: GraspabilityPolicy(descent_check=True)}
+"""The baselines by name (each built with its defaults; ``+dc``: with the descent check)."""
 
 
 def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0) -> Policy:
