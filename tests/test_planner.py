@@ -291,6 +291,66 @@ def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_lan
     assert "descent_check" not in policy_identity(plain)["settings"]  # the keys of earlier runs stay as they were
 
 
+def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(tmp_path, monkeypatch, capsys):
+    """Planner.plan(descent_check=True): each candidate's descent_blockage_m on the height map (the
+    map's edges the bin's walls), the most probable clear one the best; none clear: ``blocked``."""
+    from warpick.camera import heights_from_depth
+    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    depth = np.full((96, 96), 0.5, np.float32)
+    depth[:30] = 0.43  # a 70 mm shelf over the map's top rows: a candidate over it lands its fingers on it
+    depth[60:68, 44:52] = 0.48  # a 20 mm part on the floor
+
+    class _Scene:  # the reference: the map's world points, a bin as large as the map with 80 mm walls
+        tray, gripper, opening_m = Tray(inner_x_m=0.192, inner_y_m=0.192, wall_height_m=0.08), Gripper(), 0.03
+
+    grid = planner.grid_camera()
+    points = heights_from_depth(depth, grid)
+    expected = {}  # by the module's own candidates (unrounded: a footprint's edge may pass through pixel centres)
+    for u, v, yaw, _ in planner(torch.from_numpy(depth))["grasps"].double().tolist():
+        x, y, _ = grid.pixel_to_world(u, v, grid.position_m[2])
+        expected[(u, v, round(yaw, 6))] = descent_blockage_m(points, Grasp(float(x), float(y), yaw, 0.03), _Scene(),
+                                                             **planner.descent_rule)
+    blocked = [k for k, b in expected.items() if b > 0.0]
+    clear = [k for k, b in expected.items() if b <= 0.0]
+    assert blocked and clear
+    favoured = {blocked[0]: 0.9, clear[-1]: 0.7}  # fixed scores: a blocked candidate the most probable
+
+    real = Planner.__call__
+
+    def scored(self, depth_m, **kwargs):
+        out = real(self, depth_m, **kwargs)
+        g = out["grasps"].clone()
+        for i, (u, v, yaw) in enumerate(g[:, :3].double().tolist()):
+            g[i, 3] = favoured.get((u, v, round(yaw, 6)), 0.5)
+        return {**out, "grasps": g}
+
+    monkeypatch.setattr(Planner, "__call__", scored)
+    plain, checked = planner.plan(depth), planner.plan(depth, descent_check=True)
+    assert (plain.best["u_px"], plain.best["v_px"]) == blocked[0][:2] and "descent_blockage_m" not in plain.best
+    assert (checked.best["u_px"], checked.best["v_px"], checked.best["yaw_rad"]) == pytest.approx(clear[-1])
+    assert checked.status == "grasp" and checked.best["descent_blockage_m"] <= 0.0
+    for c in checked.ranked:
+        assert c["descent_blockage_m"] == pytest.approx(expected[(c["u_px"], c["v_px"], c["yaw_rad"])], abs=1e-6)
+    shown = [c["descent_blockage_m"] > 0.0 for c in checked.ranked]
+    assert shown == sorted(shown)  # the clear ones first
+    monkeypatch.setattr(Planner, "__call__", real)
+
+    shelf = np.full((96, 96), 0.43, np.float32)  # a flat 70 mm top: every descent lands on it
+    assert planner.plan(shelf).status == "grasp" and planner.plan(shelf, descent_check=True).status == "blocked"
+    np.save(tmp_path / "shelf.npy", shelf)
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "shelf.npy"), "--descent-check"]) == 0
+    assert "nothing to pick: every candidate's descent" in capsys.readouterr().out
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "shelf.npy"), "--descent-check", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["status"] == "blocked"
+    with pytest.raises(WarpickError, match="wall_height_m must be a height >= 0 m"):
+        planner.plan(shelf, descent_check=True, wall_height_m=-0.01)
+
+
 def test_snapped_positions_stay_near_the_cell_centres(tmp_path):
     planner, _ = build_planner(_save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES), image_hw=(96, 96))
     assert planner.lattice_px == 8

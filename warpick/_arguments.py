@@ -167,8 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Print the best grasp in the world (with --camera, the robot's frame), or "
                          "'nothing to pick' when the tray is empty (no surface the planner's empty height above the "
                          "floor), the best p(success) is below --min-p, or every candidate's fingers would land where "
-                         "the camera saw nothing; with --json the answer's status is grasp, empty, below_min_p or "
-                         "unseen, beside every candidate ranked.")
+                         "the camera saw nothing (with --descent-check, or whose descent the map shows blocked); with --json the "
+                         "answer's status is grasp, empty, below_min_p, unseen or blocked, beside every candidate ranked.")
     pln.add_argument("planner", type=Path, help="planner.pt from warpick export")
     pln.add_argument("depth", type=Path, help=".npy (float metres) or 16-bit .png (sensor units; 0: no depth)")
     pln.add_argument("--depth-scale", type=float, metavar="M", help="metres per PNG unit (default: the pinhole "
@@ -186,6 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
                      "whose fingers would land on more than a quarter unseen cells is never the best")
     pln.add_argument("--min-p", type=float, default=0.0, metavar="P",
                      help="below this best p(success) answer 'nothing to pick' (0-1; default 0: always a grasp)")
+    pln.add_argument("--descent-check", action="store_true",
+                     help="never answer a candidate whose descent the height map shows blocked (a finger or the palm "
+                     "would land on a surface it shows before the tips reach their target); all blocked: 'nothing "
+                     "to pick'")
+    pln.add_argument("--wall-height-m", type=float, default=0.08, metavar="M",
+                     help="with --descent-check: the bin's walls around the map, their height above the floor (0.08)")
 
     evl = sub.add_parser(
         "evaluate", help="closed-loop picking: policies empty simulated trays, metrics per policy",

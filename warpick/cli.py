@@ -241,7 +241,8 @@ def _plan(args: argparse.Namespace) -> int:
         raw = metres_from_units(raw, 0.001 if args.depth_scale is None else args.depth_scale)
     tick = time.perf_counter()
     plan = planner.plan(raw, camera=camera, bin_pose=bin_pose, min_p=args.min_p,
-                        max_filled_share=args.max_filled_share)
+                        max_filled_share=args.max_filled_share, descent_check=args.descent_check,
+                        wall_height_m=args.wall_height_m)
     ms = (time.perf_counter() - tick) * 1000
     best = plan.best
     result = {**plan.to_dict(candidates=args.json), "ms": round(ms, 1)}
@@ -258,6 +259,9 @@ def _plan(args: argparse.Namespace) -> int:
         elif plan.status == "unseen":
             print(f"nothing to pick: every candidate's fingers would land where the camera saw nothing  "
                   f"[{ms:.0f} ms{filled}]")
+        elif plan.status == "blocked":
+            print(f"nothing to pick: every candidate's descent would land a finger or the palm on a surface the map "
+                  f"shows (or over unseen cells)  [{ms:.0f} ms{filled}]")
         elif plan.status == "below_min_p":
             print(f"nothing to pick: the best grasp's p(success) {best['p_success']:.3f} is below --min-p "
                   f"{args.min_p:g} (x {best['x_m']:+.4f} m, y {best['y_m']:+.4f} m, yaw {best['yaw_rad']:.3f} rad)"

@@ -24,8 +24,9 @@ from .camera_file import read_camera
 from .errors import WarpickError
 from .export import METADATA_FILE, STATUS, descent_rule, planner_camera, weights_sha256
 
-PLAN_STATUS = STATUS + ("unseen",)
-""":meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see."""
+PLAN_STATUS = STATUS + ("unseen", "blocked")
+""":meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see,
+and, with its descent check, ``blocked``: every other candidate's descent lands on a surface the map shows."""
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,8 @@ class Planner:
 
     def plan(self, depth, *, camera: Camera | dict | str | Path | None = None, bin_pose: BinPose | None = None,
              min_p: float = 0.0, max_filled_share: float = 0.75, min_view_share: float = 0.95,
-             max_unseen_under_fingers: float = 0.25) -> GraspPlan:
+             max_unseen_under_fingers: float = 0.25, descent_check: bool = False,
+             wall_height_m: float = 0.08) -> GraspPlan:
         """The best grasp and every candidate, ranked, in the world [m, rad].
 
         Args:
@@ -176,6 +178,14 @@ class Planner:
             max_unseen_under_fingers: a candidate whose open fingers would descend onto more
                 unseen (filled) cells than this share is never the best; when every candidate is
                 such, ``status`` is ``unseen``: nothing to pick from this view.
+            descent_check: a candidate whose descent the height map shows blocked (a finger, or
+                the palm less its height above the tips, would land on a surface it shows before
+                the tips reach their target by the planner's descent rule:
+                :func:`warpick.grasps.descent_blockage_m` > 0, each candidate's
+                ``descent_blockage_m``) is never the best; when every candidate is such or
+                unseen, ``status`` is ``blocked``.
+            wall_height_m: for the descent check, the bin's walls around the map's edges (the
+                map covers the bin's interior): their height above the floor [m].
         """
         from .camera import PinholeCamera
         from .sensor import bin_view_share, fill_holes, reproject, sensor_depth_m
@@ -184,6 +194,8 @@ class Planner:
                             ("max_unseen_under_fingers", max_unseen_under_fingers)):
             if not 0.0 <= share <= 1.0:
                 raise WarpickError(f"{name} must be a share in [0, 1], got {share}")
+        if not (math.isfinite(wall_height_m) and wall_height_m >= 0.0):
+            raise WarpickError(f"wall_height_m must be a height >= 0 m, got {wall_height_m}")
         camera, bin_pose = self.resolve_camera(camera, bin_pose=bin_pose)
         grid = self.grid_camera()
         filled_share, view_share, filled_mask = None, None, None
@@ -212,15 +224,17 @@ class Planner:
                 depth = torch.from_numpy(fill_holes(heights.numpy(), seen))
         out = self(depth, min_p=min_p)
         return self._grasps(out, torch.as_tensor(depth).numpy(), grid, bin_pose, filled_share, view_share,
-                            filled_mask, max_unseen_under_fingers, min_p)
+                            filled_mask, max_unseen_under_fingers, min_p,
+                            wall_height_m if descent_check else None)
 
     def _grasps(self, out: dict, height_map: np.ndarray, grid: OrthoCamera, bin_pose: BinPose,
                 filled_share: float | None, view_share: float | None, filled_mask: np.ndarray | None,
-                max_unseen_under_fingers: float, min_p: float) -> GraspPlan:
+                max_unseen_under_fingers: float, min_p: float, wall_height_m: float | None = None) -> GraspPlan:
         """The module's answer in the world: each candidate's position, finger-tip height by the
         simulator's descent rule (:func:`warpick.grasps.plan_descent`), yaw, opening, p and the share
         of its fingers' footprints the camera did not see; the best is the most probable of those
-        whose share is at most ``max_unseen_under_fingers``."""
+        whose share is at most ``max_unseen_under_fingers`` (and, with ``wall_height_m`` [m] for
+        the descent check, whose descent the map does not show blocked)."""
         rule = self.descent_rule
         grasps = out["grasps"].numpy().astype(np.float64)
         floor = grid.position_m[2]
@@ -242,23 +256,50 @@ class Planner:
         opening = float(self.metadata["opening_m"])
         unseen = (np.zeros(len(grasps)) if filled_mask is None
                   else self._unseen_under_fingers(grasps, filled_mask, opening, grid.pixel_size_m))
-        eligible = unseen <= max_unseen_under_fingers
+        seen = unseen <= max_unseen_under_fingers
+        blockage = (None if wall_height_m is None
+                    else self._descent_blockage(grasps, height_map, grid, opening, wall_height_m))
+        eligible = seen if blockage is None else seen & (blockage <= 0.0)
         order = np.lexsort((-grasps[:, 3], ~eligible))  # the eligible first, each part by p
         ranked = [{"x_m": round(float(world[k, 0]), 6), "y_m": round(float(world[k, 1]), 6),
                    "z_m": round(float(world[k, 2]), 6), "yaw_rad": round(float(yaw[k]), 6), "opening_m": opening,
                    "p_success": round(float(grasps[k, 3]), 6), "u_px": float(grasps[k, 0]), "v_px": float(grasps[k, 1]),
-                   "unseen_share": round(float(unseen[k]), 4)}
+                   "unseen_share": round(float(unseen[k]), 4),
+                   **({} if blockage is None else {"descent_blockage_m": round(float(blockage[k]), 6)})}
                   for k in order]
         top_height = float(out["top_height_m"])
         status = STATUS[int(out["status"])]
-        if status == "grasp" and not eligible.any():
+        if status == "grasp" and not seen.any():
             status = "unseen"
+        elif status == "grasp" and not eligible.any():
+            status = "blocked"
         elif status == "grasp" and ranked[0]["p_success"] < min_p:
             status = "below_min_p"
         return GraspPlan(status=status, best=ranked[0], ranked=ranked,
                          top_height_m=None if math.isnan(top_height) else top_height, height_map=height_map,
                          filled_share=filled_share, view_share=view_share, bin_pose=bin_pose, raw=out,
                          filled_mask=filled_mask, best_index=int(order[0]))
+
+    def _descent_blockage(self, grasps: np.ndarray, height_map: np.ndarray, grid: OrthoCamera, opening_m: float,
+                          wall_height_m: float) -> np.ndarray:
+        """Each candidate's :func:`~warpick.grasps.descent_blockage_m` [N] [m] on the height map (its
+        depth [m] from ``grid``, in the bin frame), by the planner's descent rule and trained gripper,
+        the map's edges the walls of a bin ``wall_height_m`` high."""
+        from types import SimpleNamespace
+
+        from .camera import heights_from_depth
+        from .grasps import Grasp, descent_blockage_m
+        from .gripper import Gripper
+        from .tray import Tray
+
+        h, w = height_map.shape
+        tray = Tray(inner_x_m=w * grid.pixel_size_m, inner_y_m=h * grid.pixel_size_m, wall_height_m=wall_height_m)
+        scene = SimpleNamespace(tray=tray, gripper=Gripper.from_dict(self.metadata["gripper"]), opening_m=opening_m)
+        points = heights_from_depth(height_map, grid)
+        centres = grid.pixel_to_world(grasps[:, 0], grasps[:, 1], grid.position_m[2])
+        rule = self.descent_rule
+        return np.array([descent_blockage_m(points, Grasp(float(x), float(y), float(yaw), opening_m), scene, **rule)
+                         for (x, y), yaw in zip(centres[:, :2], grasps[:, 2])])
 
     def _unseen_under_fingers(self, grasps: np.ndarray, filled: np.ndarray, opening_m: float,
                               pixel_m: float) -> np.ndarray:
