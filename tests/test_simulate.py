@@ -402,4 +402,17 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert "--prepick-policy top_most picks before the trials only with --prepicks N" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--prepicks", "2", "--prepick-policy", "nonsense"]) == 2
     assert "policy 'nonsense' is neither a baseline" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "graspability", "--policy-descent-check"]) == 2
+    assert "the baseline 'graspability' takes none (the index with the check is graspability+dc)" in (
+        capsys.readouterr().err)
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy-descent-check"]) == 2
+    assert "the policy descent check is for a planner as policy; no policy is given" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
+    # The checked planner aims the trials; a baseline picking before them takes no proposals.
+    from warpick.simulate import SimulateConfig, _policies
+
+    config = SimulateConfig(policy=str(planner_path), policy_proposals=4, policy_descent_check=True, prepicks=2)
+    policy, prepick = _policies(config)
+    assert (policy.name, policy.proposals, policy.descent_check) == ("cnn:p+g4+dc", 4, True)
+    assert prepick.name == "graspability" and config.to_dict()["policy_descent_check"] is True
+    assert "policy_descent_check" not in SimulateConfig().to_dict()  # the keys of earlier runs stay as they were

@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--policy-proposals", type=int_at_least(0), default=0, metavar="N",
                      help="with a planner as --policy: it scores the graspability index's N best distinct candidates "
                      "instead of its grid (0: the grid)")
+    sim.add_argument("--policy-descent-check", action="store_true",
+                     help="with a planner as --policy: skip its candidates whose descent the depth image shows blocked, "
+                     "as evaluate --descent-check on does (the index with the check: --policy graspability+dc)")
     sim.add_argument("--prepicks", type=non_negative_int, default=0, metavar="N",
                      help="before its trials, pick each pile a seeded number of times, 0 to N, with --prepick-policy "
                      "(lifted parts leave, the heap settles again): trials on bins being emptied, not only fresh "

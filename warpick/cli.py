@@ -102,7 +102,7 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
-        prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=_load_gripper(args),
+        policy_descent_check=args.policy_descent_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=_load_gripper(args),
         solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
         sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),

@@ -398,14 +398,18 @@ POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": G
 """The baselines by name (each built with its defaults; ``+dc``: with the descent check)."""
 
 
-def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0) -> Policy:
+def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0,
+                     descent_check: bool = False) -> Policy:
     """A baseline by name (:data:`POLICIES`) or, for anything else, the exported planner at that path
     (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core;
-    ``proposals``: :class:`PlannerPolicy`'s)."""
+    ``proposals``, ``descent_check``: :class:`PlannerPolicy`'s)."""
     if str(spec) in POLICIES:
         if proposals:
             raise WarpickError(f"proposals ({proposals}) are for a planner to rank; the baseline {str(spec)!r} "
                                "takes none")
+        if descent_check:
+            raise WarpickError(f"the descent check is for a planner; the baseline {str(spec)!r} takes none (the index "
+                               "with the check is graspability+dc)")
         return POLICIES[str(spec)]()
     path = Path(spec)
     if not path.is_file():
@@ -414,7 +418,7 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
         import torch
 
         torch.set_num_threads(int(threads))
-    return PlannerPolicy(path, proposals=proposals)
+    return PlannerPolicy(path, proposals=proposals, descent_check=descent_check)
 
 
 @dataclass

@@ -76,6 +76,10 @@ class SimulateConfig:
     policy_proposals: int = 0
     """With an exported planner as ``policy``: score the graspability index's best distinct candidates,
     this many, instead of the planner's grid (:class:`~warpick.policies.PlannerPolicy`); 0: the grid."""
+    policy_descent_check: bool = False
+    """With an exported planner as ``policy``: its candidates whose descent the depth image shows
+    blocked are skipped (:class:`~warpick.policies.PlannerPolicy`'s ``descent_check``), so the
+    trials are aimed where the checked planner acts (for the index, the baseline ``graspability+dc``)."""
     prepicks: int = 0
     """Before its trials, each pile is picked a seeded number of times, 0 to this many, by
     ``prepick_policy`` (every part simulated; what a pick lifts out leaves the tray, the heap settles
@@ -113,7 +117,10 @@ class SimulateConfig:
         return OrthoCamera(self.image_px, self.image_px, size / self.image_px, position_m=(0.0, 0.0, 0.5))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        doc = asdict(self)
+        if not doc["policy_descent_check"]:
+            del doc["policy_descent_check"]  # only when on: the keys of runs made before it existed stay as they were
+        return doc
 
 
 @dataclass
@@ -189,12 +196,11 @@ def simulate(
         raise WarpickError(f"policy proposals must be >= 0 (0: the planner's grid), got {config.policy_proposals}")
     if config.prepicks < 0:
         raise WarpickError(f"prepicks must be >= 0 (0: fresh heaps only), got {config.prepicks}")
-    from .policies import policy_from_spec
-
-    for spec in (config.policy, config.prepick_policy if config.prepicks else None):
-        if spec is not None:  # a planner made for another gripper or camera is refused before anything runs
-            policy_from_spec(spec, proposals=config.policy_proposals).check(gripper=config.gripper,
-                                                                            camera=config.camera())
+    if config.policy_descent_check and config.policy is None:
+        raise WarpickError("the policy descent check is for a planner as policy; no policy is given")
+    for policy in _policies(config):
+        if policy is not None:  # a planner made for another gripper or camera is refused before anything runs
+            policy.check(gripper=config.gripper, camera=config.camera())
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -363,17 +369,13 @@ def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> 
     )
     runner = TrialRunner(scene, config.trial)
     camera = config.camera()
-    from .policies import PlannerPolicy, policy_from_spec
+    from .policies import PlannerPolicy
 
-    policy = planner_sha256 = None
-    if config.policy is not None:
-        policy = policy_from_spec(config.policy, threads=1, proposals=config.policy_proposals)  # one core per worker
-        if isinstance(policy, PlannerPolicy):
-            planner_sha256 = policy.planner.metadata.get("weights_sha256")
+    policy, prepick_policy = _policies(config, threads=1)  # one core per worker
+    planner_sha256 = policy.planner.metadata.get("weights_sha256") if isinstance(policy, PlannerPolicy) else None
     prepick = None
-    if config.prepicks:
-        prepick = (policy_from_spec(config.prepick_policy, threads=1, proposals=config.policy_proposals),
-                   TrialRunner(scene, replace(config.trial, near_margin_m=None)))
+    if prepick_policy is not None:
+        prepick = (prepick_policy, TrialRunner(scene, replace(config.trial, near_margin_m=None)))
     renderer = scene.depth_renderer(camera)
     sensor_renderer = None if config.sensor is None else scene.depth_renderer(replace(config.sensor, distortion=()))
     statistics = PileStatistics(scene, config=config.pile)
@@ -552,6 +554,21 @@ def _pile_info(pile, scene, camera, config: SimulateConfig, stats: dict | None =
             for k, (t, pose) in enumerate(zip(pile.part_types, pile.poses))
         ],
     }
+
+
+def _policies(config: SimulateConfig, *, threads: int | None = None) -> tuple:
+    """The policy that aims trials and the one that picks before them (each ``None`` when unused),
+    as :func:`~warpick.policies.policy_from_spec` makes them from the config (``threads``: torch's).
+    A planner as prepick policy ranks as many proposals as the trials' policy, without the descent check."""
+    from .policies import POLICIES, policy_from_spec
+
+    policy = None if config.policy is None else policy_from_spec(
+        config.policy, threads=threads, proposals=config.policy_proposals, descent_check=config.policy_descent_check)
+    prepick = None
+    if config.prepicks:
+        proposals = 0 if config.prepick_policy in POLICIES else config.policy_proposals  # a baseline takes none
+        prepick = policy_from_spec(config.prepick_policy, threads=threads, proposals=proposals)
+    return policy, prepick
 
 
 def _policy_grasps(policy, config: SimulateConfig, depth, camera, points, pile, scene, rng) -> list:
