@@ -291,45 +291,92 @@ def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_lan
     assert "descent_check" not in policy_identity(plain)["settings"]  # the keys of earlier runs stay as they were
 
 
-def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(tmp_path, monkeypatch, capsys):
-    """Planner.plan(descent_check=True): each candidate's descent_blockage_m on the height map (the
-    map's edges the bin's walls), the most probable clear one the best; none clear: ``blocked``."""
+def _shelf_depth(size=96):
+    """A 70 mm shelf over a map's top rows, a 20 mm part on the floor and a few random blocks."""
+    rng = np.random.default_rng(0)
+    depth = np.full((size, size), 0.5, np.float32)
+    depth[: size * 5 // 16] = 0.43
+    depth[size * 5 // 8: size * 5 // 8 + 8, size // 2 - 4: size // 2 + 4] = 0.48
+    for _ in range(6):
+        r, c = rng.integers(0, size - 6, 2)
+        depth[r: r + rng.integers(3, 12), c: c + rng.integers(3, 12)] = rng.uniform(0.42, 0.49)
+    return depth
+
+
+def _reference_blockage(planner, depth, u_px, v_px, yaw_rad, wall_height_m=0.08):
+    """warpick.grasps.descent_blockage_m of each candidate on the despeckled map, the map a bin's interior."""
     from warpick.camera import heights_from_depth
+    from warpick.features import despeckled_m
     from warpick.grasps import Grasp, descent_blockage_m
     from warpick.tray import Tray
 
+    grid = planner.grid_camera()
+    h, w = depth.shape
+
+    class _Scene:
+        tray = Tray(inner_x_m=w * grid.pixel_size_m, inner_y_m=h * grid.pixel_size_m, wall_height_m=wall_height_m)
+        gripper, opening_m = Gripper(), float(planner.metadata["opening_m"])
+
+    points = heights_from_depth(despeckled_m(torch.from_numpy(depth)).numpy(), grid)
+    out = []
+    for u, v, yaw in zip(u_px, v_px, yaw_rad):
+        x, y, _ = grid.pixel_to_world(float(u), float(v), grid.position_m[2])
+        out.append(descent_blockage_m(points, Grasp(float(x), float(y), float(yaw), _Scene.opening_m), _Scene(),
+                                      **planner.descent_rule))
+    return np.array(out)
+
+
+def test_the_planners_descent_check_equals_the_simulators_rule(tmp_path):
+    """PlannerModule.descent_blockage_m (TorchScript, in the artefact) = warpick.grasps.descent_blockage_m
+    on the despeckled map, at random positions (some beyond the map: over the walls) and yaws."""
     path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
     export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
     planner = Planner.load(tmp_path / "p.pt")
-    depth = np.full((96, 96), 0.5, np.float32)
-    depth[:30] = 0.43  # a 70 mm shelf over the map's top rows: a candidate over it lands its fingers on it
-    depth[60:68, 44:52] = 0.48  # a 20 mm part on the floor
+    depth = _shelf_depth()
+    rng = np.random.default_rng(1)
+    u, v = (np.concatenate([rng.uniform(-4, 99, 40), rng.uniform(24, 72, 160)]).astype(np.float32) for _ in "uv")
+    yaw = rng.uniform(0, np.pi, 200).astype(np.float32)
+    found = planner.module.descent_blockage_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.08)
+    expected = _reference_blockage(planner, depth, u, v, yaw)
+    assert (expected > 0).sum() >= 20 and (expected <= 0).sum() >= 20  # both kinds among them
+    assert found.numpy() == pytest.approx(expected, abs=1e-6)
+    taller = planner.module.descent_blockage_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.5)
+    assert (taller.numpy() >= found.numpy() - 1e-7).all() and (taller.numpy() > found.numpy() + 1e-3).any()
 
-    class _Scene:  # the reference: the map's world points, a bin as large as the map with 80 mm walls
-        tray, gripper, opening_m = Tray(inner_x_m=0.192, inner_y_m=0.192, wall_height_m=0.08), Gripper(), 0.03
 
-    grid = planner.grid_camera()
-    points = heights_from_depth(depth, grid)
-    expected = {}  # by the module's own candidates (unrounded: a footprint's edge may pass through pixel centres)
-    for u, v, yaw, _ in planner(torch.from_numpy(depth))["grasps"].double().tolist():
-        x, y, _ = grid.pixel_to_world(u, v, grid.position_m[2])
-        expected[(u, v, round(yaw, 6))] = descent_blockage_m(points, Grasp(float(x), float(y), yaw, 0.03), _Scene(),
-                                                             **planner.descent_rule)
+def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(tmp_path, monkeypatch, capsys):
+    """Planner.plan(descent_check=True): each candidate's descent_blockage_m (the module's, as the
+    simulator's rule on the despeckled map), the most probable clear one the best; none clear: ``blocked``."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    depth = _shelf_depth()
+    raw = planner(torch.from_numpy(depth))["grasps"].double().numpy()
+    reference = _reference_blockage(planner, depth, raw[:, 0], raw[:, 1], raw[:, 2])
+    expected = {(u, v, round(yaw, 6)): b for (u, v, yaw, _), b in zip(raw.tolist(), reference)}
     blocked = [k for k, b in expected.items() if b > 0.0]
     clear = [k for k, b in expected.items() if b <= 0.0]
     assert blocked and clear
     favoured = {blocked[0]: 0.9, clear[-1]: 0.7}  # fixed scores: a blocked candidate the most probable
 
-    real = Planner.__call__
+    class _Scored(torch.nn.Module):  # the planner's module with fixed p
+        def __init__(self, module):
+            super().__init__()
+            self.inner = module
 
-    def scored(self, depth_m, **kwargs):
-        out = real(self, depth_m, **kwargs)
-        g = out["grasps"].clone()
-        for i, (u, v, yaw) in enumerate(g[:, :3].double().tolist()):
-            g[i, 3] = favoured.get((u, v, round(yaw, 6)), 0.5)
-        return {**out, "grasps": g}
+        def forward(self, depth_m, min_p: float = 0.0, descent_check: bool = False, wall_height_m: float = 0.08):
+            out = dict(self.inner(depth_m, min_p, descent_check, wall_height_m))
+            g = out["grasps"].clone()
+            for i, (u, v, yaw) in enumerate(g[:, :3].double().tolist()):
+                g[i, 3] = favoured.get((u, v, round(yaw, 6)), 0.5)
+            out["grasps"] = g
+            return out
 
-    monkeypatch.setattr(Planner, "__call__", scored)
+        def descent_blockage_m(self, *args):
+            return self.inner.descent_blockage_m(*args)
+
+    real = planner.module
+    monkeypatch.setattr(planner, "module", _Scored(real))
     plain, checked = planner.plan(depth), planner.plan(depth, descent_check=True)
     assert (plain.best["u_px"], plain.best["v_px"]) == blocked[0][:2] and "descent_blockage_m" not in plain.best
     assert (checked.best["u_px"], checked.best["v_px"], checked.best["yaw_rad"]) == pytest.approx(clear[-1])
@@ -338,10 +385,11 @@ def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(t
         assert c["descent_blockage_m"] == pytest.approx(expected[(c["u_px"], c["v_px"], c["yaw_rad"])], abs=1e-6)
     shown = [c["descent_blockage_m"] > 0.0 for c in checked.ranked]
     assert shown == sorted(shown)  # the clear ones first
-    monkeypatch.setattr(Planner, "__call__", real)
+    monkeypatch.setattr(planner, "module", real)
 
     shelf = np.full((96, 96), 0.43, np.float32)  # a flat 70 mm top: every descent lands on it
     assert planner.plan(shelf).status == "grasp" and planner.plan(shelf, descent_check=True).status == "blocked"
+    assert int(planner(torch.from_numpy(shelf), descent_check=True)["status"]) == STATUS.index("blocked")
     np.save(tmp_path / "shelf.npy", shelf)
     assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "shelf.npy"), "--descent-check"]) == 0
     assert "nothing to pick: every candidate's descent" in capsys.readouterr().out
@@ -457,6 +505,16 @@ def test_cpp_example_builds_and_agrees(checkpoint, tmp_path, cpp_example):
     corrupted = subprocess.run([str(cpp_example), str(tmp_path / "p.pt"), str(tmp_path / "d.npy")],
                                capture_output=True, text=True)
     assert corrupted.returncode == 1 and "the weights do not match their checksum" in corrupted.stderr
+    # With the descent check, the module's own answer: the best clear candidate, as Planner's.
+    checkpoint96 = _save_checkpoint(tmp_path / "m96.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(checkpoint96, tmp_path / "p96.pt", image_hw=(96, 96))
+    np.save(tmp_path / "shelf.npy", _shelf_depth())
+    result = subprocess.run([str(cpp_example), str(tmp_path / "p96.pt"), str(tmp_path / "shelf.npy"), "--descent-check"],
+                            check=True, capture_output=True, text=True)
+    cpp = json.loads(result.stdout.strip().splitlines()[-1])
+    out = Planner.load(tmp_path / "p96.pt")(torch.from_numpy(_shelf_depth()), descent_check=True)
+    assert [cpp["u_px"], cpp["v_px"], cpp["yaw_rad"]] == pytest.approx(out["best"][:3].tolist(), abs=1e-5)
+    assert cpp["status"] == STATUS[int(out["status"])] and float(out["descent_blockage_m"].min()) <= 0.0
 
 
 def test_a_checkpoint_without_its_gripper_is_refused(tmp_path):

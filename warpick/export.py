@@ -6,12 +6,17 @@ and gripper image (:mod:`warpick.features`, the code training used) go through t
 best p(success) is the grasp.
 
 :class:`PlannerModule` is an ``nn.Module`` that scripts to a self-contained TorchScript
-artefact: ``forward(depth [H, W] float32 metres, min_p=0.0) -> Dict[str, Tensor]`` with ``best``
-``[u_px, v_px, yaw_rad, p_success]``, ``scores`` ``[yaws, rows, cols]``, ``grasps``
-``[yaws * rows * cols, 4]`` (u, v, yaw, p), ``status`` (0: pick ``best``; 1: nothing to pick,
-the tray is empty: no surface ``empty_height_m`` above the floor; 2: nothing to pick, the best
-p is below the caller's ``min_p``; :data:`STATUS`) and ``top_height_m`` (the highest surface
-above the floor [m], NaN when the floor's depth is unknown). ``score(depth, u_px, v_px, yaw_rad)
+artefact: ``forward(depth [H, W] float32 metres, min_p=0.0, descent_check=False,
+wall_height_m=0.08) -> Dict[str, Tensor]`` with ``best`` ``[u_px, v_px, yaw_rad, p_success]``,
+``scores`` ``[yaws, rows, cols]``, ``grasps`` ``[yaws * rows * cols, 4]`` (u, v, yaw, p),
+``status`` (0: pick ``best``; 1: nothing to pick, the tray is empty: no surface
+``empty_height_m`` above the floor; 2: nothing to pick, the best p is below the caller's
+``min_p``; 3: nothing to pick, every candidate's descent is blocked; :data:`STATUS`),
+``top_height_m`` (the highest surface above the floor [m], NaN when the floor's depth is
+unknown) and ``descent_blockage_m``: with ``descent_check``, each candidate's
+(:meth:`PlannerModule.descent_blockage_m`, as :func:`warpick.grasps.descent_blockage_m` on the
+despeckled image, the image's edges the bin's walls ``wall_height_m`` high), and ``best`` is
+the most probable candidate whose descent is not blocked (<= 0). ``score(depth, u_px, v_px, yaw_rad)
 -> p [N]`` scores candidates of the caller's own (another sampler's), each through the whole CNN.
 It refuses input it was not made for. :func:`export_planner` builds it from a ``warpick-train``
 checkpoint (:func:`build_planner`) and saves it; :class:`warpick.planner.Planner` loads and runs
@@ -103,8 +108,9 @@ def checkpoint_weights(state_dict: dict) -> list:
     return [state_dict[k] for k in sorted(state_dict) if k.startswith("net.")]
 FORMAT = "warpick.planner"
 FORMAT_VERSION = 1
-STATUS = ("grasp", "empty", "below_min_p")
-"""The planner's ``status`` codes, in order: pick ``best``; the tray is empty; the best p is below ``min_p``."""
+STATUS = ("grasp", "empty", "below_min_p", "blocked")
+"""The planner's ``status`` codes, in order: pick ``best``; the tray is empty; the best p is below ``min_p``;
+with the descent check, every candidate's descent lands on a surface the image shows."""
 
 
 @dataclass(frozen=True)
@@ -156,12 +162,19 @@ class PlannerModule(nn.Module):
         symmetries: how many of the frame's symmetries (``FeatureConfig.symmetries``, identity
             first) each candidate's p is averaged over: the crop as it is and turned or flipped as
             training augmented it (test-time augmentation; grasp frame only, 1 to 4; 1: none).
+        gripper: the trained gripper's fields (:meth:`warpick.gripper.Gripper.to_dict`), for the
+            descent check (:meth:`descent_blockage_m`); the default gripper when not given.
+        descent: the finger-tip target rule (:func:`descent_rule`, the simulator's when not given).
     """
 
     def __init__(self, net: GraspCNN | GraspEnsemble, features: FeatureConfig, grid: CandidateGrid, image_hw: tuple[int, int],
                  opening_m: float, depth_range_m: tuple[float, float], max_invalid_share: float = 0.05,
-                 empty_height_m: float = 0.005, symmetries: int = 1):
+                 empty_height_m: float = 0.005, symmetries: int = 1, gripper: Optional[dict] = None,
+                 descent: Optional[dict] = None):
         super().__init__()
+        from .grasps import gripper_rects
+        from .gripper import Gripper
+
         self.net = net.eval()
         if symmetries != 1 and features.frame != "grasp":
             raise WarpickError(f"averaging over {symmetries} symmetries needs a grasp-frame network; this network's "
@@ -187,6 +200,17 @@ class PlannerModule(nn.Module):
         self.floor_depth_m = float(features.floor_depth_m) if features.floor_depth_m is not None else 0.0
         self.empty_height_m = float(empty_height_m)
         self.yaws, self.rows, self.cols = grid.yaws, grid.rows, grid.cols
+        # The descent check (warpick.grasps.descent_blockage_m): footprints in the gripper frame [m].
+        g = Gripper() if gripper is None else Gripper.from_dict(dict(gripper), source="the planner's gripper")
+        finger_rects, palm_rect = gripper_rects(g, self.opening_m)
+        self.footprints: List[List[float]] = [[float(x) for x in r] for r in finger_rects + [palm_rect]]
+        self.palm_underside_m = float(g.palm_underside_m)
+        rule = descent_rule() if descent is None else descent
+        self.centre_radius_m, self.grasp_depth_m = float(rule["centre_radius_m"]), float(rule["grasp_depth_m"])
+        self.min_tip_height_m = float(rule["min_tip_height_m"])
+        self.pixel_size_m = float(features.pixel_size_m)
+        reach = max(math.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in self.footprints)
+        self.footprint_half_px = int(math.ceil((reach + self.centre_radius_m) / self.pixel_size_m)) + 1
         # The whole-image path: crops on the lattice are slices of one run over the image.
         self.resize = features.crop_px // features.input_px
         lattice = net.branch_lattice_px() * self.resize
@@ -277,7 +301,80 @@ class PlannerModule(nn.Module):
                 p = p / len(self.sym_turns)
         return p
 
-    def forward(self, depth: torch.Tensor, min_p: float = 0.0) -> Dict[str, torch.Tensor]:
+    @torch.jit.export
+    def descent_blockage_m(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, yaw_rad: torch.Tensor,
+                           wall_height_m: float = 0.08) -> torch.Tensor:
+        """How far [m] the surface the (checked, despeckled) image shows under each grasp's open
+        fingers, or under its palm less the palm's height above the tips, rises above the tips'
+        target by the descent rule [N]; > 0: the descent lands on it (blocked). The image's edges
+        are the bin's walls, ``wall_height_m`` [m] high. As :func:`warpick.grasps.descent_blockage_m`."""
+        depth, _ = self.checked_depth(depth)
+        return self.blockage(depth, u_px, v_px, yaw_rad, wall_height_m)
+
+    def blockage(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, yaw_rad: torch.Tensor,
+                 wall_height_m: float) -> torch.Tensor:
+        """:meth:`descent_blockage_m` of a checked image, a few candidates at a time (bounded memory)."""
+        px = self.pixel_size_m
+        half = self.footprint_half_px
+        floor = self.floor_depth_m if self.floor_known else 0.5  # as Planner.grid_camera: 0.5 m when unrecorded
+        height = floor - depth.double()
+        height = torch.where(torch.isnan(height), torch.zeros_like(height), height)  # no depth: the floor
+        padded = F.pad(height[None, None], [half, half, half, half], value=float("-inf"))[0, 0]
+        offsets = torch.arange(-half, half + 1, dtype=torch.long, device=depth.device)
+        cx, cy = (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+        out: List[torch.Tensor] = []
+        n = u_px.shape[0]
+        for start in range(0, n, 16):
+            u = u_px[start:start + 16].double()
+            v = v_px[start:start + 16].double()
+            yaw = yaw_rad[start:start + 16].double()
+            cols = torch.round(u).long()[:, None, None] + offsets[None, None, :]  # [K, 1, S]
+            rows = torch.round(v).long()[:, None, None] + offsets[None, :, None]  # [K, S, 1]
+            z = padded[torch.clamp(rows + half, 0, padded.shape[0] - 1),
+                       torch.clamp(cols + half, 0, padded.shape[1] - 1)]  # [K, S, S]; -inf outside the image
+            # As warpick.camera.OrthoCamera: world x along u, y against v, from the image centre.
+            dx = (cols.double() - cx) * px - ((u - cx) * px)[:, None, None]
+            dy = -(rows.double() - cy) * px + ((v - cy) * px)[:, None, None]
+            c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
+            along, across = dx * c + dy * s, -dx * s + dy * c
+            inside: List[torch.Tensor] = []
+            for r in self.footprints:
+                inside.append((along >= r[0]) & (along <= r[1]) & (across >= r[2]) & (across <= r[3]))
+            fingers = inside[0] | inside[1]
+            centre = dx * dx + dy * dy <= self.centre_radius_m ** 2
+            h_centre = self._highest(z, centre)
+            h_fingers = self._highest(z, fingers)
+            h_palm = self._highest(z, inside[2])
+            # A footprint leaving the image stands over a wall.
+            h_fingers = torch.where(self._leaves(u, v, yaw, [0, 1]), torch.clamp(h_fingers, min=wall_height_m), h_fingers)
+            h_palm = torch.where(self._leaves(u, v, yaw, [2]), torch.clamp(h_palm, min=wall_height_m), h_palm)
+            target = torch.clamp(h_centre - self.grasp_depth_m, min=self.min_tip_height_m)
+            out.append(torch.maximum(h_fingers, h_palm - self.palm_underside_m) - target)
+        return torch.cat(out).float() if out else torch.zeros(0)
+
+    def _highest(self, z: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Per candidate, the highest ``z`` [K, S, S] where ``mask`` holds and the pixel is in the image; 0 if none."""
+        m = mask & torch.isfinite(z)
+        top = torch.where(m, z, torch.full_like(z, float("-inf"))).amax(dim=(1, 2))
+        return torch.where(m.any(dim=2).any(dim=1), top, torch.zeros_like(top))
+
+    def _leaves(self, u: torch.Tensor, v: torch.Tensor, yaw: torch.Tensor, which: List[int]) -> torch.Tensor:
+        """Whether a corner of any of the footprints ``which`` lies outside the image's extent [K]."""
+        px = self.pixel_size_m
+        cx, cy = (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+        x, y = (u - cx) * px, -(v - cy) * px
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        half_x, half_y = self.width_px * px / 2.0, self.height_px * px / 2.0
+        out = torch.zeros(u.shape[0], dtype=torch.bool, device=u.device)
+        for i in which:
+            r = self.footprints[i]
+            for a in [r[0], r[1]]:
+                for b in [r[2], r[3]]:
+                    out = out | ((x + a * c - b * s).abs() > half_x) | ((y + a * s + b * c).abs() > half_y)
+        return out
+
+    def forward(self, depth: torch.Tensor, min_p: float = 0.0, descent_check: bool = False,
+                wall_height_m: float = 0.08) -> Dict[str, torch.Tensor]:
         depth, top_height = self.checked_depth(depth)
         with torch.no_grad():
             if self.grasp_frame:
@@ -294,14 +391,23 @@ class PlannerModule(nn.Module):
         scores = p.reshape(self.yaws, self.rows, self.cols)
         grasps = torch.stack([self.u_px.repeat(self.yaws), self.v_px.repeat(self.yaws),
                               self.yaw_rad.repeat_interleave(positions), p], dim=1)
+        blockage = torch.zeros(0)
+        clear = torch.ones_like(p, dtype=torch.bool)
+        if descent_check:
+            blockage = self.blockage(depth, grasps[:, 0], grasps[:, 1], grasps[:, 2], wall_height_m)
+            clear = blockage <= 0.0
         best = grasps[int(torch.argmax(p))]
+        if bool(clear.any()):  # the most probable candidate whose descent is not seen blocked
+            best = grasps[int(torch.argmax(torch.where(clear, p, torch.full_like(p, -1.0))))]
         status = 0
         if self.floor_known and float(top_height) < self.empty_height_m:
             status = 1
+        elif not bool(clear.any()):
+            status = 3
         elif float(best[3]) < min_p:
             status = 2
         return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
-                "top_height_m": top_height}
+                "top_height_m": top_height, "descent_blockage_m": blockage}
 
     def p_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
         """p(success) [Y * P] (yaw-major) of every candidate from its grasp-frame crop, one yaw's
@@ -373,7 +479,7 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
     if not empty_height_m > 0:
         raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
     planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m,
-                            symmetries=symmetries)
+                            symmetries=symmetries, gripper=gripper["gripper"], descent=descent_rule())
     metadata = {
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
         "pixel_size_m": features.pixel_size_m, "camera": planner_camera(image_hw, features.pixel_size_m),
@@ -386,7 +492,9 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
         "symmetries": [[k, f] for k, f in zip(planner.sym_turns, planner.sym_flips)],
         "outputs": {"best": "[u_px, v_px, yaw_rad, p_success]", "scores": "[yaws, rows, cols]",
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
-                    "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown"},
+                    "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown",
+                    "descent_blockage_m": "with descent_check: [N] how far a surface the image shows rises into "
+                                          "each candidate's descent [m] (> 0: blocked); else empty"},
         "checkpoint": paths[0].name if len(paths) == 1 else [p.name for p in paths],
         "ensemble": len(paths),
         "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,

@@ -24,9 +24,9 @@ from .camera_file import read_camera
 from .errors import WarpickError
 from .export import METADATA_FILE, STATUS, descent_rule, planner_camera, weights_sha256
 
-PLAN_STATUS = STATUS + ("unseen", "blocked")
-""":meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see,
-and, with its descent check, ``blocked``: every other candidate's descent lands on a surface the map shows."""
+PLAN_STATUS = STATUS + ("unseen",)
+""":meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see
+(with the descent check, ``blocked`` also when every candidate not over unseen cells is blocked)."""
 
 
 @dataclass(frozen=True)
@@ -103,16 +103,26 @@ class Planner:
             raise WarpickError(f"{path}: the weights do not match the metadata's weights_sha256: the file is corrupted")
         return cls(module, metadata)
 
-    def __call__(self, depth_m, *, min_p: float = 0.0, camera: dict | str | Path | None = None) -> Dict[str, torch.Tensor]:
+    def __call__(self, depth_m, *, min_p: float = 0.0, camera: dict | str | Path | None = None,
+                 descent_check: bool = False, wall_height_m: float = 0.08) -> Dict[str, torch.Tensor]:
         """The planner's answer for a depth image [m] (module docstring); ``status`` says whether to
         pick ``best`` (:data:`STATUS`); below ``min_p`` (0-1) there is nothing to pick. ``camera``:
         the image's camera description (a dict, or a JSON / YAML file; :meth:`check_camera`),
-        refused unless it is the camera the planner reads."""
+        refused unless it is the camera the planner reads. ``descent_check``: ``best`` is the most
+        probable candidate whose descent the image does not show blocked (``descent_blockage_m``
+        [N] <= 0; the image's edges the bin's walls, ``wall_height_m`` high); none: ``blocked``."""
         if not 0.0 <= float(min_p) <= 1.0:
             raise WarpickError(f"min_p must be a probability in [0, 1], got {min_p}")
         if camera is not None:
             self.check_camera(camera)
-        return _answer(self.module, torch.as_tensor(depth_m), float(min_p))
+        if not descent_check:
+            return _answer(self.module, torch.as_tensor(depth_m), float(min_p))
+        if not (math.isfinite(wall_height_m) and wall_height_m >= 0.0):
+            raise WarpickError(f"wall_height_m must be a height >= 0 m, got {wall_height_m}")
+        if not hasattr(self.module, "descent_blockage_m"):
+            raise WarpickError("this planner was exported before the descent check; export it again (warpick export) "
+                               "to check descents")
+        return _answer(self.module, torch.as_tensor(depth_m), float(min_p), True, float(wall_height_m))
 
     def score(self, depth_m, u_px, v_px, yaw_rad) -> np.ndarray:
         """p(success) [N] of the caller's own candidates: grasps centred on pixels (``u_px``,
@@ -194,8 +204,6 @@ class Planner:
                             ("max_unseen_under_fingers", max_unseen_under_fingers)):
             if not 0.0 <= share <= 1.0:
                 raise WarpickError(f"{name} must be a share in [0, 1], got {share}")
-        if not (math.isfinite(wall_height_m) and wall_height_m >= 0.0):
-            raise WarpickError(f"wall_height_m must be a height >= 0 m, got {wall_height_m}")
         camera, bin_pose = self.resolve_camera(camera, bin_pose=bin_pose)
         grid = self.grid_camera()
         filled_share, view_share, filled_mask = None, None, None
@@ -222,19 +230,18 @@ class Planner:
                     raise WarpickError(f"{filled_share:.0%} of the height map has no depth and would be filled; at "
                                        f"most {max_filled_share:.0%} may be")
                 depth = torch.from_numpy(fill_holes(heights.numpy(), seen))
-        out = self(depth, min_p=min_p)
+        out = self(depth, min_p=min_p, descent_check=descent_check, wall_height_m=wall_height_m)
         return self._grasps(out, torch.as_tensor(depth).numpy(), grid, bin_pose, filled_share, view_share,
-                            filled_mask, max_unseen_under_fingers, min_p,
-                            wall_height_m if descent_check else None)
+                            filled_mask, max_unseen_under_fingers, min_p)
 
     def _grasps(self, out: dict, height_map: np.ndarray, grid: OrthoCamera, bin_pose: BinPose,
                 filled_share: float | None, view_share: float | None, filled_mask: np.ndarray | None,
-                max_unseen_under_fingers: float, min_p: float, wall_height_m: float | None = None) -> GraspPlan:
+                max_unseen_under_fingers: float, min_p: float) -> GraspPlan:
         """The module's answer in the world: each candidate's position, finger-tip height by the
         simulator's descent rule (:func:`warpick.grasps.plan_descent`), yaw, opening, p and the share
         of its fingers' footprints the camera did not see; the best is the most probable of those
-        whose share is at most ``max_unseen_under_fingers`` (and, with ``wall_height_m`` [m] for
-        the descent check, whose descent the map does not show blocked)."""
+        whose share is at most ``max_unseen_under_fingers`` (and, when the module checked descents,
+        whose descent it does not show blocked)."""
         rule = self.descent_rule
         grasps = out["grasps"].numpy().astype(np.float64)
         floor = grid.position_m[2]
@@ -257,8 +264,8 @@ class Planner:
         unseen = (np.zeros(len(grasps)) if filled_mask is None
                   else self._unseen_under_fingers(grasps, filled_mask, opening, grid.pixel_size_m))
         seen = unseen <= max_unseen_under_fingers
-        blockage = (None if wall_height_m is None
-                    else self._descent_blockage(grasps, height_map, grid, opening, wall_height_m))
+        checked = out.get("descent_blockage_m")
+        blockage = None if checked is None or checked.numel() == 0 else checked.numpy().astype(np.float64)
         eligible = seen if blockage is None else seen & (blockage <= 0.0)
         order = np.lexsort((-grasps[:, 3], ~eligible))  # the eligible first, each part by p
         ranked = [{"x_m": round(float(world[k, 0]), 6), "y_m": round(float(world[k, 1]), 6),
@@ -269,37 +276,16 @@ class Planner:
                   for k in order]
         top_height = float(out["top_height_m"])
         status = STATUS[int(out["status"])]
-        if status == "grasp" and not seen.any():
+        if status in ("grasp", "blocked") and not seen.any():
             status = "unseen"
         elif status == "grasp" and not eligible.any():
-            status = "blocked"
+            status = "blocked"  # the clear ones are over unseen cells
         elif status == "grasp" and ranked[0]["p_success"] < min_p:
             status = "below_min_p"
         return GraspPlan(status=status, best=ranked[0], ranked=ranked,
                          top_height_m=None if math.isnan(top_height) else top_height, height_map=height_map,
                          filled_share=filled_share, view_share=view_share, bin_pose=bin_pose, raw=out,
                          filled_mask=filled_mask, best_index=int(order[0]))
-
-    def _descent_blockage(self, grasps: np.ndarray, height_map: np.ndarray, grid: OrthoCamera, opening_m: float,
-                          wall_height_m: float) -> np.ndarray:
-        """Each candidate's :func:`~warpick.grasps.descent_blockage_m` [N] [m] on the height map (its
-        depth [m] from ``grid``, in the bin frame), by the planner's descent rule and trained gripper,
-        the map's edges the walls of a bin ``wall_height_m`` high."""
-        from types import SimpleNamespace
-
-        from .camera import heights_from_depth
-        from .grasps import Grasp, descent_blockage_m
-        from .gripper import Gripper
-        from .tray import Tray
-
-        h, w = height_map.shape
-        tray = Tray(inner_x_m=w * grid.pixel_size_m, inner_y_m=h * grid.pixel_size_m, wall_height_m=wall_height_m)
-        scene = SimpleNamespace(tray=tray, gripper=Gripper.from_dict(self.metadata["gripper"]), opening_m=opening_m)
-        points = heights_from_depth(height_map, grid)
-        centres = grid.pixel_to_world(grasps[:, 0], grasps[:, 1], grid.position_m[2])
-        rule = self.descent_rule
-        return np.array([descent_blockage_m(points, Grasp(float(x), float(y), float(yaw), opening_m), scene, **rule)
-                         for (x, y), yaw in zip(centres[:, :2], grasps[:, 2])])
 
     def _unseen_under_fingers(self, grasps: np.ndarray, filled: np.ndarray, opening_m: float,
                               pixel_m: float) -> np.ndarray:

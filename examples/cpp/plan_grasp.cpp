@@ -1,6 +1,6 @@
 // Plan a grasp with a warpick planner from C++ (libtorch only; warpick is not needed).
 //
-//   plan_grasp planner.pt depth.npy [min_p] [--camera camera.json]
+//   plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M]]
 //
 // Without --camera, depth.npy is the planner's height map: float32 metres, shape [H, W], C order
 // (numpy.save of a float32 array); prints the best grasp in the map's pixels. With --camera, it is
@@ -11,6 +11,9 @@
 // printed in the world, in metres and radians. One JSON line, with the planner's status: "grasp"
 // (pick it), "empty" (nothing stands above the tray floor), "below_min_p" (no candidate scores
 // min_p) or, with a camera, "unseen" (every candidate's fingers land where the camera saw nothing).
+// With --descent-check the module skips candidates whose descent the map shows blocked (a finger,
+// or the palm, would land on a surface it shows; the map's edges are the bin's walls, 0.08 m high
+// unless given): "blocked" when none is left.
 #include <torch/script.h>
 
 #include <algorithm>
@@ -518,16 +521,20 @@ HeightMap reproject(const torch::Tensor& depth_m, const Camera& cam, const Grid&
 int main(int argc, char** argv) {
   std::vector<std::string> positional;
   std::string camera_path;
+  bool descent_check = false;
+  double wall_height = 0.08;
   for (int i = 1; i < argc; ++i) {
     std::string arg = argv[i];
     if (arg == "--camera" && i + 1 < argc) camera_path = argv[++i];
+    else if (arg == "--descent-check") descent_check = true;
+    else if (arg == "--wall-height-m" && i + 1 < argc) wall_height = std::stod(argv[++i]);
     else positional.push_back(arg);
   }
   if (positional.size() != 2 && positional.size() != 3) {
-    std::cerr << "usage: plan_grasp planner.pt depth.npy [min_p] [--camera camera.json]\n";
+    std::cerr << "usage: plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M]]\n";
     return 2;
   }
-  static const char* kStatus[] = {"grasp", "empty", "below_min_p"};
+  static const char* kStatus[] = {"grasp", "empty", "below_min_p", "blocked"};
   try {
     torch::jit::ExtraFilesMap extra{{"warpick.json", ""}};
     torch::jit::script::Module planner = torch::jit::load(positional[0], torch::kCPU, extra);
@@ -538,7 +545,8 @@ int main(int argc, char** argv) {
     torch::NoGradGuard no_grad;
     if (camera_path.empty()) {
       if (integer) throw std::runtime_error(positional[1] + ": a height map is float32 metres");
-      auto out = planner.forward({depth, min_p}).toGenericDict();
+      auto out = (descent_check ? planner.forward({depth, min_p, true, wall_height}) : planner.forward({depth, min_p}))
+                     .toGenericDict();
       torch::Tensor best = out.at("best").toTensor();
       int64_t status = out.at("status").toTensor().item<int64_t>();
       std::cout << std::setprecision(9) << "{\"status\": \"" << kStatus[status] << "\", \"u_px\": " << best[0].item<float>()
@@ -585,9 +593,11 @@ int main(int argc, char** argv) {
     if (filled_share > 0.75)
       throw std::runtime_error(std::to_string(static_cast<int>(filled_share * 100 + 0.5)) +
                                " % of the bin was not seen by the camera; at most 75 % may be");
-    auto out = planner.forward({map.depth, min_p}).toGenericDict();
+    auto out = (descent_check ? planner.forward({map.depth, min_p, true, wall_height}) : planner.forward({map.depth, min_p}))
+                   .toGenericDict();
     int64_t status = out.at("status").toTensor().item<int64_t>();
     torch::Tensor grasps = out.at("grasps").toTensor();  // [N, 4] u, v, yaw, p
+    torch::Tensor blockage = descent_check ? out.at("descent_blockage_m").toTensor() : torch::Tensor();
     // Each candidate: the share of its open fingers' footprints over filled cells (planner.py's rule).
     const Json& gripper = meta.at("gripper", "warpick.json");
     double opening = meta.at("opening_m", "warpick.json").num("opening_m");
@@ -598,6 +608,7 @@ int main(int argc, char** argv) {
     double grasp_depth = rule.at("grasp_depth_m", "descent").num("grasp_depth_m");
     double min_tip = rule.at("min_tip_height_m", "descent").num("min_tip_height_m");
     int64_t count = grasps.size(0), best = -1;
+    bool any_seen = false;
     std::vector<double> unseen(count);
     for (int64_t k = 0; k < count; ++k) {
       double u = grasps[k][0].item<float>(), v = grasps[k][1].item<float>(), yaw = grasps[k][2].item<float>();
@@ -612,10 +623,13 @@ int main(int argc, char** argv) {
             if (col >= 0 && col < grid.width && row >= 0 && row < grid.height && !map.measured[row * grid.width + col]) ++hits;
           }
       unseen[k] = static_cast<double>(hits) / total;
-      if (unseen[k] <= 0.25 && (best < 0 || grasps[k][3].item<float>() > grasps[best][3].item<float>())) best = k;
+      if (unseen[k] <= 0.25) any_seen = true;
+      bool clear = !descent_check || blockage[k].item<float>() <= 0.0f;
+      if (unseen[k] <= 0.25 && clear && (best < 0 || grasps[k][3].item<float>() > grasps[best][3].item<float>())) best = k;
     }
     std::string state = kStatus[status];
-    if (state == "grasp" && best < 0) state = "unseen";
+    if ((state == "grasp" || state == "blocked") && !any_seen) state = "unseen";
+    else if (state == "grasp" && best < 0) state = "blocked";  // the clear ones are over unseen cells
     if (best < 0) best = grasps.select(1, 3).argmax().item<int64_t>();
     float u = grasps[best][0].item<float>(), v = grasps[best][1].item<float>();
     float yaw = grasps[best][2].item<float>(), p = grasps[best][3].item<float>();
