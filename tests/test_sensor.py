@@ -380,6 +380,17 @@ def test_the_cpp_example_reprojects_and_plans_as_warpick_does(bin_scene, planner
     assert (cpp["x_m"], cpp["y_m"], cpp["z_m"]) == pytest.approx((best["x_m"], best["y_m"], best["z_m"]), abs=1e-5)
     assert cpp["p_success"] == pytest.approx(best["p_success"], abs=1e-4)
     assert cpp["filled_share"] == pytest.approx(plan.filled_share, abs=0.002)
+    # With the descent check: the best candidate over seen cells whose descent is clear, as Planner.plan's.
+    checked = subprocess.run([str(cpp_example), str(planner_file), str(tmp_path / "sensor.npy"), "--camera", camera_file,
+                              "--descent-check", "--wall-height-m", "0.05"], capture_output=True, text=True)
+    assert checked.returncode == 0, checked.stderr
+    cpp = json.loads(checked.stdout.strip().splitlines()[-1])
+    plan = Planner.load(planner_file).plan(image, camera=camera_file, descent_check=True, wall_height_m=0.05)
+    assert cpp["status"] == plan.status
+    assert (cpp["u_px"], cpp["v_px"], cpp["yaw_rad"]) == pytest.approx(
+        (plan.best["u_px"], plan.best["v_px"], plan.best["yaw_rad"]), abs=1e-5)
+    assert plan.status == "grasp" and plan.best["descent_blockage_m"] <= 0.0
+    assert (plan.best["v_px"], plan.best["u_px"]) != (best["v_px"], best["u_px"])  # the unchecked best is blocked
     bad = _write(tmp_path / "bad.json", {**camera.to_dict(), "camera_to_world": {"matrix": (np.eye(4) * 2).tolist()}})
     refused = subprocess.run([str(cpp_example), str(planner_file), str(tmp_path / "sensor.npy"), "--camera", bad],
                              capture_output=True, text=True)
