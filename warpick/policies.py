@@ -115,7 +115,7 @@ def policy_identity(policy: Policy) -> dict:
     loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
     settings = {}
     for key, value in sorted(getattr(policy, "__dict__", {}).items()):
-        if key == "name":
+        if key == "name" or (key == "descent_check" and not value):  # off: the keys of earlier runs stay as they were
             continue
         if isinstance(value, (bool, int, float, str)) or (
                 isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
@@ -124,8 +124,6 @@ def policy_identity(policy: Policy) -> dict:
         settings = {"planner": policy.planner.metadata, "proposals": policy.proposals}
         if policy.descent_check:  # only when on: the keys of runs made before it existed stay as they were
             settings["descent_check"] = True
-    elif not settings.get("descent_check", True):
-        del settings["descent_check"]  # as for a planner
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -288,7 +286,7 @@ class GraspabilityPolicy(_Baseline):
             from .export import descent_rule
 
             k = first_clear(view, candidates, order, opening_m=view.scene.opening_m, rule=descent_rule(), default=k)
-        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), view.scene.opening_m)
+        return _grasp(candidates[k], view.scene.opening_m)
 
 
 class PlannerPolicy:
@@ -371,7 +369,12 @@ class PlannerPolicy:
         if self.descent_check:
             k = first_clear(view, candidates, order, opening_m=self.opening_m, rule=self.planner.descent_rule,
                             default=k)
-        return Grasp(float(candidates[k, 0]), float(candidates[k, 1]), float(candidates[k, 2]), self.opening_m)
+        return _grasp(candidates[k], self.opening_m)
+
+
+def _grasp(xy_yaw, opening_m: float) -> Grasp:
+    """A candidate row (x [m], y [m], yaw [rad]) as a grasp opened to ``opening_m`` [m]."""
+    return Grasp(float(xy_yaw[0]), float(xy_yaw[1]), float(xy_yaw[2]), opening_m)
 
 
 def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
@@ -386,9 +389,7 @@ def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *,
     for k in order:
         if tried[k]:
             continue
-        grasp = Grasp(float(candidates_xy_yaw[k, 0]), float(candidates_xy_yaw[k, 1]), float(candidates_xy_yaw[k, 2]),
-                      opening_m)
-        if descent_blockage_m(view.points_m, grasp, view.scene, **rule) <= 0.0:
+        if descent_blockage_m(view.points_m, _grasp(candidates_xy_yaw[k], opening_m), view.scene, **rule) <= 0.0:
             return int(k)
     return default
 
