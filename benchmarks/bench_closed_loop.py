@@ -82,6 +82,7 @@ def main() -> None:
                             "settle_retries": m["settle_retries"], "decision_s_per_attempt": m["decision_s_per_attempt"],
                             "picked_by_type": m["picked_by_type"], "success_by_aimed_type": m["success_by_aimed_type"],
                             "success_by_attempt": m.get("success_by_attempt"),
+                            "success_by_score": m.get("success_by_score"),
                             "core_s": m["wall_s"]}
                      for name, m in metrics["policies"].items()},
         "paired": metrics["paired"],

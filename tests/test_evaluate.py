@@ -21,7 +21,7 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     """A tray of 2 parts, 3 attempts, the top-most policy: the CLI path, with its files."""
     out, depth = tmp_path / "loop.json", tmp_path / "first.npy"
     assert main(["evaluate", "--parts", *[str(p.source) for p in parts_named("hex_prism", "l_bracket")], "--part-count", "2",
-                 "--trays", "1", "--attempts", "3", "--baselines", "top_most", "--proxy", "boxes", "--seed", "3",
+                 "--trays", "1", "--attempts", "3", "--baselines", "top_most", "graspability", "--proxy", "boxes", "--seed", "3",
                  "--out", str(out), "--save-depth", str(depth), "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "top_most" in printed and "first-attempt" in printed
@@ -57,6 +57,11 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     assert 0.0 <= lo <= m["successes_per_attempt"] <= hi <= 1.0
     first = np.load(depth)
     assert first.shape == (500, 500) and np.isfinite(first).all()
+    # The index scores its choices: each attempt's graspability kept and binned, and printed.
+    (scored,) = doc["policies"]["graspability"]["trays"]
+    assert len(scored["scores"]) == len(scored["kinds"]) and all(0.0 <= s <= 1.0 for s in scored["scores"])
+    assert doc["policies"]["graspability"]["success_by_score"]["attempts"] == len(scored["kinds"])
+    assert "graspability: successes / attempts by its own score for them: " in printed
 
 
 def test_policies_face_the_same_trays_and_names_must_differ():
@@ -114,12 +119,36 @@ class _MissEveryTime:
         return Grasp(float(-0.06 * np.sign(xy[0])), float(-0.06 * np.sign(xy[1])), 0.0, view.scene.opening_m)
 
 
+class _ScoredMiss(_MissEveryTime):
+    """The floor, each grasp a little further round and scored by the policy: what it answered is kept."""
+
+    name = "scored floor"
+
+    def __init__(self):
+        self.answers = []
+
+    def __call__(self, view: View):
+        grasp = replace(super().__call__(view), yaw_rad=0.3 * len(self.answers))
+        view.score = 0.9 - 0.2 * len(self.answers)
+        self.answers.append((grasp, view.score))
+        return grasp
+
+
 def test_a_tray_run_ends_after_three_failures_in_a_row_and_a_non_policy_is_refused():
     config = ClosedLoopConfig(piles=1, part_count=1, max_attempts=6, proxy="boxes", seed=5)
     parts = parts_named("hex_prism")
-    m = closed_loop(parts, [_MissEveryTime()], config, progress=False).metrics["policies"]["floor"]
+    scored = _ScoredMiss()
+    report = closed_loop(parts, [_MissEveryTime(), scored], config, progress=False).metrics["policies"]
+    m = report["floor"]
     (tray,) = m["trays"]
     assert tray["kinds"] == ["miss"] * 3 and tray["ended"] == "failures"
+    # Each attempt's grasp and the policy's own score for it are kept; a policy that scores nothing keeps None.
+    assert tray["scores"] == [None] * 3 and m["success_by_score"] is None and len(tray["grasps"]) == 3
+    (kept,) = report["scored floor"]["trays"]
+    assert kept["scores"] == [s for _, s in scored.answers] and len(scored.answers) == 3
+    assert kept["grasps"] == [[g.x_m, g.y_m, g.yaw_rad, g.opening_m] for g, _ in scored.answers]
+    by_score = report["scored floor"]["success_by_score"]
+    assert by_score["attempts"] == 3 and by_score["auc"] is None and [b["successes"] for b in by_score["bins"]] == [0] * 3
     assert m["ended"] == {"failures": 1} and m["failures"] == {"miss": 3}
     assert m["intervals"]["successes_per_attempt"] == {"value": 0.0, "ci95": [0.0, round(wilson_interval(0, 3)[1], 3)],
                                                        "n": 3, "ci95_trays": [0.0, 0.0]}

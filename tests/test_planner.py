@@ -275,8 +275,11 @@ def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_lan
 
     def chosen(policy, p, failed=()):
         policy.ranked = lambda v: (candidates, np.array(p))  # the network's scores, fixed
-        g = policy(view(failed))
-        return int(np.flatnonzero((np.abs(candidates - [g.x_m, g.y_m, g.yaw_rad]) < 1e-9).all(axis=1))[0])
+        seen = view(failed)
+        g = policy(seen)
+        k = int(np.flatnonzero((np.abs(candidates - [g.x_m, g.y_m, g.yaw_rad]) < 1e-9).all(axis=1))[0])
+        assert seen.score == p[k]  # its own p for the grasp it answered, kept by the closed loop
+        return k
 
     checked, plain = PlannerPolicy(tmp_path / "p.pt", descent_check=True), PlannerPolicy(tmp_path / "p.pt")
     assert chosen(plain, [0.9, 0.6, 0.1]) == 0 and chosen(checked, [0.9, 0.6, 0.1]) == 1

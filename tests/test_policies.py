@@ -100,8 +100,10 @@ def test_the_index_with_the_descent_check_skips_a_grasp_whose_palm_lands_on_a_ta
     g = plain(view())
     assert blockage([g.x_m, g.y_m, g.yaw_rad]) > 0.0  # the index alone: blocked
     first = next(k for k in range(len(candidates)) if blockage(candidates[k]) <= 0.0)  # brute force, best first
-    g = checked(view())
+    seen = view()
+    g = checked(seen)
     assert [g.x_m, g.y_m, g.yaw_rad] == pytest.approx(candidates[first].tolist())
+    assert seen.score == plain.ranked(view())[1][first]  # its graspability, kept by the closed loop
     failed = Grasp(*map(float, candidates[first]), 0.05)
     g = checked(view([failed]))  # that one failed: the next clear one that repeats no failure
     assert blockage([g.x_m, g.y_m, g.yaw_rad]) <= 0.0

@@ -169,6 +169,40 @@ def test_success_by_attempt_counts_the_trays_that_reached_each_attempt():
     assert tray_metrics(runs, ["gear"])["success_by_attempt"] == rows and success_by_attempt([]) == []
 
 
+def test_success_by_score_bins_the_attempts_by_the_policys_own_score_and_ranks_them_as_a_pair_count():
+    from warpick.evaluate import TrayRun
+    from warpick.metrics import describe_success_by_score, success_by_score, tray_metrics
+
+    rng = np.random.default_rng(4)
+    runs = []
+    for t in range(12):
+        scores = rng.uniform(0, 1, size=int(rng.integers(1, 9))).round(3).tolist()
+        kinds = ["success" if rng.uniform() < s else "miss" for s in scores]
+        runs.append(TrayRun(t, 9, kinds=kinds, picked=kinds.count("success"), scores=scores))
+    runs.append(TrayRun(12, 9, kinds=["miss"], scores=[None]))  # a policy's attempt it gave no score
+    by = success_by_score(runs, bins=3)
+    flat = sorted([(s, k == "success") for r in runs for s, k in zip(r.scores, r.kinds) if s is not None],
+                  key=lambda t: t[0])  # ties (3 decimals) in the order given, as a stable sort
+    assert by["attempts"] == len(flat) == sum(b["n"] for b in by["bins"])
+    edges = np.cumsum([0] + [b["n"] for b in by["bins"]])
+    for b, lo, hi in zip(by["bins"], edges[:-1], edges[1:]):  # equal counts, lowest scores first
+        chunk = flat[lo:hi]
+        assert abs(b["n"] - len(flat) / 3) < 1 and b["successes"] == sum(ok for _, ok in chunk)
+        assert b["score_range"] == [round(chunk[0][0], 4), round(chunk[-1][0], 4)]
+        assert b["ci95"] == [round(x, 3) for x in wilson_interval(b["successes"], b["n"])]
+    good = [s for s, ok in flat if ok]
+    bad = [s for s, ok in flat if not ok]
+    pairs = sum(1.0 if g > f else 0.5 if g == f else 0.0 for g in good for f in bad)  # brute force
+    assert by["auc"] == round(pairs / (len(good) * len(bad)), 3)
+    lo, hi = by["auc_ci95_trays"]
+    assert lo <= by["auc"] <= hi
+    assert describe_success_by_score(by).endswith(f"AUC {by['auc']:.2f} ({lo:.2f}-{hi:.2f})")
+    assert tray_metrics(runs, ["gear"])["success_by_score"] == success_by_score(runs)
+    # Results stored before the scores were kept, and a policy that scores nothing: no breakdown.
+    assert success_by_score(runs + [TrayRun(13, 9, kinds=["miss"])]) is None
+    assert success_by_score([TrayRun(0, 9, kinds=["miss"], scores=[None])]) is None
+
+
 def test_tray_bootstrap_leaves_out_resamples_without_a_trial():
     """A type tried on 2 of 60 trays and always with success: the interval is 1-1, not pulled to 0
     by the resamples that drew neither tray."""

@@ -288,7 +288,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from .evaluate import ClosedLoopConfig, closed_loop
     from .metrics import (describe_comparison, describe_picked_by_type, describe_success_by_aimed_type,
-                          describe_success_by_attempt, headline, headline_intervals)
+                          describe_success_by_attempt, describe_success_by_score, headline, headline_intervals)
     from .policies import POLICIES, PlannerPolicy
 
     parts = _load_parts(args)
@@ -350,6 +350,9 @@ def _evaluate(args: argparse.Namespace) -> int:
                   f"{describe_success_by_aimed_type(m['success_by_aimed_type'])}")
         if m.get("success_by_attempt"):
             print(f"{name}: successes / trays at each attempt: {describe_success_by_attempt(m['success_by_attempt'])}")
+        if m.get("success_by_score"):
+            print(f"{name}: successes / attempts by its own score for them: "
+                  f"{describe_success_by_score(m['success_by_score'])}")
     for pair, comparison in metrics["paired"].items():
         print(describe_comparison(pair, comparison))
     if args.out is not None:

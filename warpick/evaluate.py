@@ -104,6 +104,13 @@ class TrayRun:
     aimed_types: list[int] = field(default_factory=list)
     """Per attempt, in order: the type of the part seen at the grasp point in the depth image the
     policy was given (-1: none, the floor or the tray; empty in results stored before it was kept)."""
+    grasps: list[list[float]] = field(default_factory=list)
+    """Per attempt, in order: the grasp tried, x [m], y [m], yaw [rad] and the fingers' opening [m]
+    (empty in results stored before it was kept)."""
+    scores: list[float | None] = field(default_factory=list)
+    """Per attempt, in order: the policy's own value for its grasp (:attr:`~warpick.policies.View.score`:
+    a planner's p(success), the index's graspability; None for a policy that scores nothing; empty
+    in results stored before it was kept)."""
 
 
 @dataclass
@@ -279,6 +286,8 @@ def _run_policy(policy, scene, runner, camera, renderer, trays, piles, config: C
                 first_depths[w] = picks.depths[w]
             k = part_at(picks.ids[w], camera, r.grasp, len(types))
             run.aimed_types.append(int(types[k]) if k >= 0 else -1)
+            run.grasps.append([float(r.grasp.x_m), float(r.grasp.y_m), float(r.grasp.yaw_rad), float(r.opening_m)])
+            run.scores.append(picks.scores[w])
             run.kinds.append(r.kind)
             if r.unstable_reason:
                 run.unstable_reasons.append(r.unstable_reason)

@@ -3,7 +3,8 @@
 Each share has its 95 % Wilson interval; successes per attempt and clearance also get an interval
 that resamples whole trays (a tray's attempts share its pile), and two policies are compared paired
 by tray (:func:`compare_policies`). The per-type breakdowns say which parts were picked and which
-were aimed at; the per-attempt one how the picks fare as a tray is emptied. Functions take
+were aimed at; the per-attempt one how the picks fare as a tray is emptied; the per-score one
+whether the policy's own score for its choices foretold their outcome. Functions take
 :class:`~warpick.evaluate.TrayRun` lists (or their dicts, as stored).
 """
 
@@ -155,6 +156,52 @@ def success_by_attempt(runs: Sequence[TrayRun]) -> list[dict]:
     return rows
 
 
+def success_by_score(runs: Sequence[TrayRun], *, bins: int = 4, resamples: int = 2000, seed: int = 0) -> dict | None:
+    """Whether the policy's own score for its grasps (:attr:`TrayRun.scores`) foretold their outcome
+    in the closed loop: the attempts split into ``bins`` of equal count by score, lowest first, each
+    with its score range, mean score and success share (Wilson interval), and the ROC AUC of the
+    scores for success with a 95 % interval resampling whole trays. On the policy's own choices
+    (the best it saw on each tray), not on a fixed test set. None when a run lacks the scores
+    (results stored before they were kept) or the policy scores nothing."""
+    from .stats import roc_auc
+
+    if not runs or any(len(r.scores) != len(r.kinds) for r in runs):
+        return None
+    tray = np.array([i for i, r in enumerate(runs) for s in r.scores if s is not None], dtype=int)
+    score = np.array([s for r in runs for s in r.scores if s is not None], dtype=float)
+    ok = np.array([k == "success" for r in runs for s, k in zip(r.scores, r.kinds) if s is not None])
+    if len(score) == 0:
+        return None
+    order = np.argsort(score, kind="stable")
+    rows = []
+    for part in np.array_split(order, min(int(bins), len(order))):
+        wins = int(ok[part].sum())
+        rows.append({"score_range": [round(float(score[part].min()), 4), round(float(score[part].max()), 4)],
+                     "mean_score": round(float(score[part].mean()), 4), "successes": wins, **_share(wins, len(part))})
+    rng = np.random.default_rng(seed)
+    members = [np.flatnonzero(tray == t) for t in np.unique(tray)]
+    draws = []
+    for _ in range(int(resamples)):
+        pick = np.concatenate([members[t] for t in rng.integers(len(members), size=len(members))])
+        draws.append(roc_auc(score[pick], ok[pick]))
+    draws = np.asarray(draws)
+    draws = draws[np.isfinite(draws)]
+    auc = roc_auc(score, ok)
+    return {"attempts": int(len(score)), "bins": rows,
+            "auc": round(auc, 3) if np.isfinite(auc) else None,
+            "auc_ci95_trays": _rounded(tuple(np.quantile(draws, [0.025, 0.975]))) if len(draws) else None}
+
+
+def describe_success_by_score(by_score: dict) -> str:
+    """A :func:`success_by_score` result as ``0.41-0.62: 30 / 50, ...; AUC 0.64 (0.55-0.72)``."""
+    bins = ", ".join(f"{b['score_range'][0]:.3g}-{b['score_range'][1]:.3g}: {b['successes']} / {b['n']}"
+                     for b in by_score["bins"])
+    if by_score["auc"] is None:
+        return bins + "; AUC undefined (one outcome only)"
+    lo, hi = by_score["auc_ci95_trays"]
+    return f"{bins}; AUC {by_score['auc']:.2f} ({lo:.2f}-{hi:.2f})"
+
+
 def describe_success_by_attempt(rows: list[dict]) -> str:
     """A :func:`success_by_attempt` result as ``1: 9 / 10, 2: 7 / 10, ...`` (printed by ``warpick evaluate``)."""
     return ", ".join(f"{r['attempt']}: {r['successes']} / {r['n']}" for r in rows)
@@ -211,4 +258,5 @@ def tray_metrics(runs: Sequence[TrayRun], names: Sequence[str]) -> dict:
         "picked_by_type": picked_by_type(runs, names),
         "success_by_aimed_type": success_by_aimed_type(runs, names),
         "success_by_attempt": success_by_attempt(runs),
+        "success_by_score": success_by_score(runs),
     }

@@ -51,6 +51,9 @@ class View:
     ranked: dict = field(default_factory=dict)
     """Each deterministic policy's candidates on this view, best first (:meth:`GraspabilityPolicy.ranked`),
     by ``id(policy)``: the depth does not change while the view lives, so asking again reuses them."""
+    score: float | None = None
+    """The policy's own value for the grasp it last returned on this view, set by the policy: a
+    planner's p(success), the index's graspability (None: a policy that scores nothing)."""
 
 
 def _near(a_xy_yaw: np.ndarray, b_xy_yaw: np.ndarray, radius_m: float, yaw_tolerance_rad: float) -> np.ndarray:
@@ -279,13 +282,14 @@ class GraspabilityPolicy(_Baseline):
         return memo
 
     def __call__(self, view: View) -> Grasp:
-        candidates, _, _ = self.ranked(view)
+        candidates, values, _ = self.ranked(view)
         order = np.arange(len(candidates))
         k = first_untried(candidates, order, view.failed)
         if self.descent_check:
             from .export import descent_rule
 
             k = first_clear(view, candidates, order, opening_m=view.scene.opening_m, rule=descent_rule(), default=k)
+        view.score = float(values[k])
         return _grasp(candidates[k], view.scene.opening_m)
 
 
@@ -369,6 +373,7 @@ class PlannerPolicy:
         if self.descent_check:
             k = first_clear(view, candidates, order, opening_m=self.opening_m, rule=self.planner.descent_rule,
                             default=k)
+        view.score = float(p[k])
         return _grasp(candidates[k], self.opening_m)
 
 
@@ -441,6 +446,8 @@ class PickRound:
     """[W] bool: the worlds that settled a second time, every part awake."""
     thinking_s: float
     """Seconds the policy spent choosing, all worlds together."""
+    scores: list
+    """Each world's :attr:`View.score` of its grasp (None: the policy scores nothing)."""
 
 
 def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequence[int], rngs: Sequence,
@@ -458,17 +465,18 @@ def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequen
     scene, camera = runner.scene, renderer.camera
     n = scene.world_count
     grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
-    depths, ids = [None] * n, [None] * n
+    depths, ids, scores = [None] * n, [None] * n, [None] * n
     thinking_s = 0.0
     for w in worlds:
         depths[w], ids[w] = renderer.render(piles[w].poses, ids=True)
         points[w] = heights_from_depth(depths[w], camera)
         tick = time.perf_counter()
-        grasps[w] = policy(View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w]))
+        view = View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w])
+        grasps[w], scores[w] = policy(view), view.score
         thinking_s += time.perf_counter() - tick
     results = runner.run(piles, grasps, points)  # None for the worlds that did not pick
     for w, r in enumerate(results):
         if r is not None:
             failed[w] = [] if r.success else failed[w] + [r.grasp]
     settled, gone, retried = settle_after_picks(scene, piles, results, config=config)
-    return PickRound(settled, results, depths, ids, gone, retried, thinking_s)
+    return PickRound(settled, results, depths, ids, gone, retried, thinking_s, scores)
