@@ -1,0 +1,165 @@
+"""The planner's descent check: the policy's, the artefact's (TorchScript) and Planner.plan's, each
+against the simulator's rule (warpick.grasps.descent_blockage_m)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from warpick import WarpickError
+from warpick.cli import main
+from warpick.export import STATUS, export_planner
+from warpick.gripper import Gripper
+from warpick.planner import Planner
+
+from test_planner import LATTICE_FEATURES, LATTICE_NET, _save_checkpoint, _shelf_depth
+
+
+def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_land_on_what_it_sees(tmp_path):
+    """descent_check: the most probable candidate whose descent the depth does not show blocked
+    (descent_blockage_m, by the planner's recorded rule); all blocked: the most probable untried one."""
+    import pickle
+
+    from warpick.camera import OrthoCamera, heights_from_depth
+    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.policies import PlannerPolicy, View, policy_identity
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = np.full((96, 96), 0.5, np.float32)
+    depth[44:52, 44:52] = 0.48  # a 2 cm tall part at the image centre, 16 mm square
+    depth[40:56, 56:60] = 0.47  # a taller one beside it, under the +x finger of a grasp at yaw 0
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), 0.03
+
+    centre = points[48, 48, :2]
+    candidates = np.array([[centre[0], centre[1], 0.0], [centre[0], centre[1], np.pi / 2], [-0.03, -0.03, 0.0]])
+    rule = Planner.load(tmp_path / "p.pt").metadata["descent"]
+    blockage = [descent_blockage_m(points, Grasp(*c, 0.03), _Scene(), **rule) for c in candidates]
+    assert blockage[0] > 0.0 >= max(blockage[1:])  # yaw 0 lands on the neighbour; across it, clear; the floor, clear
+
+    def view(failed=()):
+        return View(depth, camera, points, None, _Scene(), np.random.default_rng(0), list(failed))
+
+    def chosen(policy, p, failed=()):
+        policy.ranked = lambda v: (candidates, np.array(p))  # the network's scores, fixed
+        seen = view(failed)
+        g = policy(seen)
+        k = int(np.flatnonzero((np.abs(candidates - [g.x_m, g.y_m, g.yaw_rad]) < 1e-9).all(axis=1))[0])
+        assert seen.score == p[k]  # its own p for the grasp it answered, kept by the closed loop
+        return k
+
+    checked, plain = PlannerPolicy(tmp_path / "p.pt", descent_check=True), PlannerPolicy(tmp_path / "p.pt")
+    assert chosen(plain, [0.9, 0.6, 0.1]) == 0 and chosen(checked, [0.9, 0.6, 0.1]) == 1
+    assert chosen(checked, [0.9, 0.6, 0.95]) == 2  # the most probable clear one
+    tried = [Grasp(*candidates[1], 0.03)]
+    assert chosen(checked, [0.9, 0.6, 0.1], tried) == 2  # the clear one failed already: the next clear one
+    everything = [Grasp(*candidates[k], 0.03) for k in (1, 2)]
+    assert chosen(checked, [0.9, 0.6, 0.1], everything) == 0  # nothing clear untried: the most probable untried
+    assert checked.name == "cnn:p+dc" and plain.name == "cnn:p"
+    assert pickle.loads(pickle.dumps(checked)).descent_check  # a worker process checks too
+    assert policy_identity(checked)["settings"]["descent_check"] is True
+    assert "descent_check" not in policy_identity(plain)["settings"]  # the keys of earlier runs stay as they were
+
+
+def _reference_blockage(planner, depth, u_px, v_px, yaw_rad, wall_height_m=0.08):
+    """warpick.grasps.descent_blockage_m of each candidate on the despeckled map, the map a bin's interior."""
+    from warpick.camera import heights_from_depth
+    from warpick.features import despeckled_m
+    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.tray import Tray
+
+    grid = planner.grid_camera()
+    h, w = depth.shape
+
+    class _Scene:
+        tray = Tray(inner_x_m=w * grid.pixel_size_m, inner_y_m=h * grid.pixel_size_m, wall_height_m=wall_height_m)
+        gripper, opening_m = Gripper(), float(planner.metadata["opening_m"])
+
+    points = heights_from_depth(despeckled_m(torch.from_numpy(depth)).numpy(), grid)
+    out = []
+    for u, v, yaw in zip(u_px, v_px, yaw_rad):
+        x, y, _ = grid.pixel_to_world(float(u), float(v), grid.position_m[2])
+        out.append(descent_blockage_m(points, Grasp(float(x), float(y), float(yaw), _Scene.opening_m), _Scene(),
+                                      **planner.descent_rule))
+    return np.array(out)
+
+
+def test_the_planners_descent_check_equals_the_simulators_rule(tmp_path):
+    """PlannerModule.descent_blockage_m (TorchScript, in the artefact) = warpick.grasps.descent_blockage_m
+    on the despeckled map, at random positions (some beyond the map: over the walls) and yaws."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    depth = _shelf_depth()
+    rng = np.random.default_rng(1)
+    u, v = (np.concatenate([rng.uniform(-4, 99, 40), rng.uniform(24, 72, 160)]).astype(np.float32) for _ in "uv")
+    yaw = rng.uniform(0, np.pi, 200).astype(np.float32)
+    found = planner.module.descent_blockage_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.08)
+    expected = _reference_blockage(planner, depth, u, v, yaw)
+    assert (expected > 0).sum() >= 20 and (expected <= 0).sum() >= 20  # both kinds among them
+    assert found.numpy() == pytest.approx(expected, abs=1e-6)
+    taller = planner.module.descent_blockage_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.5)
+    assert (taller.numpy() >= found.numpy() - 1e-7).all() and (taller.numpy() > found.numpy() + 1e-3).any()
+
+
+def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(tmp_path, monkeypatch, capsys):
+    """Planner.plan(descent_check=True): each candidate's descent_blockage_m (the module's, as the
+    simulator's rule on the despeckled map), the most probable clear one the best; none clear: ``blocked``."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    depth = _shelf_depth()
+    raw = planner(torch.from_numpy(depth))["grasps"].double().numpy()
+    reference = _reference_blockage(planner, depth, raw[:, 0], raw[:, 1], raw[:, 2])
+    expected = {(u, v, round(yaw, 6)): b for (u, v, yaw, _), b in zip(raw.tolist(), reference)}
+    blocked = [k for k, b in expected.items() if b > 0.0]
+    clear = [k for k, b in expected.items() if b <= 0.0]
+    assert blocked and clear
+    favoured = {blocked[0]: 0.9, clear[-1]: 0.7}  # fixed scores: a blocked candidate the most probable
+
+    class _Scored(torch.nn.Module):  # the planner's module with fixed p
+        def __init__(self, module):
+            super().__init__()
+            self.inner = module
+
+        def forward(self, depth_m, min_p: float = 0.0, descent_check: bool = False, wall_height_m: float = 0.08):
+            out = dict(self.inner(depth_m, min_p, descent_check, wall_height_m))
+            g = out["grasps"].clone()
+            for i, (u, v, yaw) in enumerate(g[:, :3].double().tolist()):
+                g[i, 3] = favoured.get((u, v, round(yaw, 6)), 0.5)
+            out["grasps"] = g
+            return out
+
+        def descent_blockage_m(self, *args):
+            return self.inner.descent_blockage_m(*args)
+
+    real = planner.module
+    monkeypatch.setattr(planner, "module", _Scored(real))
+    plain, checked = planner.plan(depth), planner.plan(depth, descent_check=True)
+    assert (plain.best["u_px"], plain.best["v_px"]) == blocked[0][:2] and "descent_blockage_m" not in plain.best
+    assert (checked.best["u_px"], checked.best["v_px"], checked.best["yaw_rad"]) == pytest.approx(clear[-1])
+    assert checked.status == "grasp" and checked.best["descent_blockage_m"] <= 0.0
+    for c in checked.ranked:
+        assert c["descent_blockage_m"] == pytest.approx(expected[(c["u_px"], c["v_px"], c["yaw_rad"])], abs=1e-6)
+    shown = [c["descent_blockage_m"] > 0.0 for c in checked.ranked]
+    assert shown == sorted(shown)  # the clear ones first
+    monkeypatch.setattr(planner, "module", real)
+
+    shelf = np.full((96, 96), 0.43, np.float32)  # a flat 70 mm top: every descent lands on it
+    assert planner.plan(shelf).status == "grasp" and planner.plan(shelf, descent_check=True).status == "blocked"
+    assert int(planner(torch.from_numpy(shelf), descent_check=True)["status"]) == STATUS.index("blocked")
+    np.save(tmp_path / "shelf.npy", shelf)
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "shelf.npy"), "--descent-check"]) == 0
+    assert "nothing to pick: every candidate's descent" in capsys.readouterr().out
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "shelf.npy"), "--descent-check", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["status"] == "blocked"
+    with pytest.raises(WarpickError, match="wall_height_m must be a height >= 0 m"):
+        planner.plan(shelf, descent_check=True, wall_height_m=-0.01)
