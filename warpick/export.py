@@ -396,13 +396,14 @@ class PlannerModule(nn.Module):
         if descent_check:
             blockage = self.blockage(depth, grasps[:, 0], grasps[:, 1], grasps[:, 2], wall_height_m)
             clear = blockage <= 0.0
-        best = grasps[int(torch.argmax(p))]
-        if bool(clear.any()):  # the most probable candidate whose descent is not seen blocked
-            best = grasps[int(torch.argmax(torch.where(clear, p, torch.full_like(p, -1.0))))]
+        any_clear = bool(clear.any())
+        # The most probable candidate whose descent is not seen blocked (unchecked: every one is clear);
+        # none clear: the most probable.
+        best = grasps[int(torch.argmax(torch.where(clear, p, torch.full_like(p, -1.0)) if any_clear else p))]
         status = 0
         if self.floor_known and float(top_height) < self.empty_height_m:
             status = 1
-        elif not bool(clear.any()):
+        elif not any_clear:
             status = 3
         elif float(best[3]) < min_p:
             status = 2
