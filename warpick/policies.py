@@ -108,7 +108,8 @@ class Policy(Protocol):
         """Raise :class:`~warpick.WarpickError` for a simulated gripper or camera it cannot work with."""
 
     def __call__(self, view: View) -> Grasp:
-        """The grasp to try on the tray ``view`` shows."""
+        """The grasp to try on the tray ``view`` shows (a policy that scores its candidates may set
+        :attr:`View.score` to its value for it; the closed loop keeps it)."""
 
 
 def policy_identity(policy: Policy) -> dict:
