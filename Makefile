@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo ranker results test parts random-parts clean
+.PHONY: demo ranker ranker-onpolicy results test parts random-parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -96,6 +96,36 @@ $(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done)
 		--data.paths '[$(subst $(space),$(comma),$(strip $(RANKER_SHARDS)))]'
 
 $(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
+	$(WARPICK) export $< --symmetries 4 --out $@
+
+# On-policy rounds for the ranker: bins being emptied by the ranker of `make ranker` itself (--prepicks 9 with it
+# as --prepick-policy), 80 % of each bin's 20 trials aimed by it (its 16 best distinct of the index's 16
+# proposals, the descent check on: the candidates it would pick), then the same training on `make ranker`'s
+# shards and these (about 23-25 min a round, 15 min training on 2 cores). RANKER_ONPOLICY (the folder) and
+# RANKER_ONPOLICY_SEEDS may be set; a finished round is kept (its .done file).
+RANKER_ONPOLICY       ?= out/ranker-onpolicy
+RANKER_ONPOLICY_SEEDS ?= 79 83
+
+ranker-onpolicy: $(RANKER_ONPOLICY)/planner.pt
+
+$(RANKER_ONPOLICY)/prepick%.done: $(RANKER)/planner.pt | $(VENV)/.installed
+	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
+		--random-share 0.2 --policy $(RANKER)/planner.pt --policy-proposals 16 --policy-descent-check \
+		--policy-share 0.8 --prepicks 9 --prepick-policy $(RANKER)/planner.pt --seed $* \
+		--out $(RANKER_ONPOLICY)/prepick$*.mcap --overwrite
+	touch $@
+
+RANKER_ONPOLICY_SHARDS := $(RANKER_SHARDS) $(foreach s,$(RANKER_ONPOLICY_SEEDS),$(RANKER_ONPOLICY)/prepick$(s)-w*.mcap)
+
+$(RANKER_ONPOLICY)/train/last.ckpt: $(foreach s,$(RANKER_ONPOLICY_SEEDS),$(RANKER_ONPOLICY)/prepick$(s).done) \
+		$(RANKER)/train/last.ckpt configs/ranker.yaml
+	rm -rf $(RANKER_ONPOLICY)/train
+	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(RANKER_ONPOLICY)/train \
+		--trainer.logger.init_args.save_dir $(RANKER_ONPOLICY)/train \
+		--trainer.callbacks.init_args.dirpath $(RANKER_ONPOLICY)/train \
+		--data.paths '[$(subst $(space),$(comma),$(strip $(RANKER_ONPOLICY_SHARDS)))]'
+
+$(RANKER_ONPOLICY)/planner.pt: $(RANKER_ONPOLICY)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
 
 # The experiments of docs/results.md (about three hours on 2 cores from scratch); reuses data and models in out/experiments.
