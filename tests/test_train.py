@@ -481,3 +481,31 @@ def test_make_ranker_trains_another_ranker_in_its_own_folder(tmp_path, monkeypat
     assert (folder / "train" / "last.ckpt").is_file()
     assert list((folder / "train" / "csv").rglob("metrics.csv"))
     assert not (tmp_path / "out" / "ranker").exists()
+
+
+def test_make_ranker_onpolicy_aims_its_rounds_with_the_ranker_and_trains_on_both_rounds(tmp_path):
+    """`make ranker-onpolicy`: from `make -n`, each round empties its bins with the ranker of `make
+    ranker` and aims with it, checked (the commands parse as `warpick simulate`'s); the training
+    takes `make ranker`'s shards and the rounds' and writes under its own folder."""
+    import shlex
+
+    from warpick._arguments import build_parser
+
+    ranker, onpolicy = tmp_path / "ranker", tmp_path / "onpolicy"
+    dry = subprocess.run(["make", "-n", "-C", str(ROOT), "ranker-onpolicy", f"RANKER={ranker}", "RANKER_SEEDS=5",
+                          "RANKER_PREPICK_SEEDS=6", f"RANKER_ONPOLICY={onpolicy}", "RANKER_ONPOLICY_SEEDS=7 8"],
+                         check=True, capture_output=True, text=True).stdout
+    lines = dry.replace("\\\n", " ").splitlines()
+    rounds = [shlex.split(line) for line in lines if "simulate" in line and str(onpolicy) in line]
+    assert len(rounds) == 2
+    for seed, argv in zip((7, 8), rounds):
+        args = build_parser().parse_args(argv[argv.index("simulate"):])
+        assert str(args.policy) == str(args.prepick_policy) == str(ranker / "planner.pt")
+        assert args.policy_descent_check and args.policy_proposals == 16 and args.prepicks == 9
+        assert args.seed == seed and str(args.out) == str(onpolicy / f"prepick{seed}.mcap")
+    (train,) = [shlex.split(line) for line in lines if "warpick-train fit" in line and str(onpolicy) in line]
+    assert train[train.index("--trainer.default_root_dir") + 1] == str(onpolicy / "train")
+    shards = train[train.index("--data.paths") + 1].strip("[]").split(",")
+    assert shards == [f"{ranker}/round5-w*.mcap", f"{ranker}/prepick6-w*.mcap", f"{onpolicy}/prepick7-w*.mcap",
+                      f"{onpolicy}/prepick8-w*.mcap"]
+    assert any(f"export {onpolicy}/train/last.ckpt --symmetries 4 --out {onpolicy}/planner.pt" in line for line in lines)
