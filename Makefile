@@ -74,6 +74,14 @@ space        := $(empty) $(empty)
 
 ranker: $(RANKER)/planner.pt
 
+# configs/ranker.yaml's training on the shards $(2) (globs), its checkpoint and logs in $(1)/train.
+define ranker_fit
+	rm -rf $(1)/train
+	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(1)/train \
+		--trainer.logger.init_args.save_dir $(1)/train --trainer.callbacks.init_args.dirpath $(1)/train \
+		--data.paths '[$(subst $(space),$(comma),$(strip $(2)))]'
+endef
+
 $(RANKER)/round%.done: | $(VENV)/.installed
 	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
 		--random-share 0.2 --policy graspability --policy-share 0.8 --seed $* --out $(RANKER)/round$*.mcap --overwrite
@@ -90,10 +98,7 @@ RANKER_SHARDS := $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s)-w*.mcap) \
 
 $(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) \
 		$(foreach s,$(RANKER_PREPICK_SEEDS),$(RANKER)/prepick$(s).done) configs/ranker.yaml
-	rm -rf $(RANKER)/train
-	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(RANKER)/train \
-		--trainer.logger.init_args.save_dir $(RANKER)/train --trainer.callbacks.init_args.dirpath $(RANKER)/train \
-		--data.paths '[$(subst $(space),$(comma),$(strip $(RANKER_SHARDS)))]'
+	$(call ranker_fit,$(RANKER),$(RANKER_SHARDS))
 
 $(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
@@ -119,11 +124,7 @@ RANKER_ONPOLICY_SHARDS := $(RANKER_SHARDS) $(foreach s,$(RANKER_ONPOLICY_SEEDS),
 
 $(RANKER_ONPOLICY)/train/last.ckpt: $(foreach s,$(RANKER_ONPOLICY_SEEDS),$(RANKER_ONPOLICY)/prepick$(s).done) \
 		$(RANKER)/train/last.ckpt configs/ranker.yaml
-	rm -rf $(RANKER_ONPOLICY)/train
-	$(VENV)/bin/warpick-train fit --config configs/ranker.yaml --trainer.default_root_dir $(RANKER_ONPOLICY)/train \
-		--trainer.logger.init_args.save_dir $(RANKER_ONPOLICY)/train \
-		--trainer.callbacks.init_args.dirpath $(RANKER_ONPOLICY)/train \
-		--data.paths '[$(subst $(space),$(comma),$(strip $(RANKER_ONPOLICY_SHARDS)))]'
+	$(call ranker_fit,$(RANKER_ONPOLICY),$(RANKER_ONPOLICY_SHARDS))
 
 $(RANKER_ONPOLICY)/planner.pt: $(RANKER_ONPOLICY)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
