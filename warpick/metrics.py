@@ -167,11 +167,10 @@ def success_by_score(runs: Sequence[TrayRun], *, bins: int = 4, resamples: int =
 
     if not runs or any(len(r.scores) != len(r.kinds) for r in runs):
         return None
-    tray = np.array([i for i, r in enumerate(runs) for s in r.scores if s is not None], dtype=int)
-    score = np.array([s for r in runs for s in r.scores if s is not None], dtype=float)
-    ok = np.array([k == "success" for r in runs for s, k in zip(r.scores, r.kinds) if s is not None])
-    if len(score) == 0:
+    scored = [(i, s, k == "success") for i, r in enumerate(runs) for s, k in zip(r.scores, r.kinds) if s is not None]
+    if not scored:
         return None
+    tray, score, ok = (np.array(column, dtype=kind) for column, kind in zip(zip(*scored), (int, float, bool)))
     order = np.argsort(score, kind="stable")
     rows = []
     for part in np.array_split(order, min(int(bins), len(order))):
