@@ -19,13 +19,16 @@ index's own first choice and a random proposal on the same half. Shares of trial
 95 % Wilson intervals; the per-pile figures a percentile bootstrap interval over piles. Usage::
 
     python benchmarks/bench_label_noise.py 'test-w*.mcap' [--piles 24] [--repeats 4] [--jitter-mm 1]
-        [--proxy reference] [--runs-out runs.json]
+        [--proxy reference] [--grasp-depth-mm 25] [--runs-out runs.json]
 
 ``--proxy`` runs the trials again with another collision geometry than the logged run's (say the
 reference geometry, the closed loop's, for trials logged with boxes; from the logged poses, so
 parts settled on boxes start up to the boxes' phantom gap above their supports): then ``exact``
 is how many logged labels carry over, printed apart for the logged successes and failures, with
-the index's first choice run again. ``--repeats 0`` runs only the exact grasps. ``--runs-out``
+the index's first choice run again. ``--grasp-depth-mm`` runs them again with the finger tips'
+target that far below the surface at the grasp point instead of the logged run's
+(``TrialConfig.grasp_depth_m``): which logged failures a deeper (or shallower) descent turns into
+successes, by the logged kind (``miss``: nothing lifted), and which successes it costs. ``--repeats 0`` runs only the exact grasps. ``--runs-out``
 writes every trial's labels (pile id, trial index, logged, run again) for analyses of their own.
 
 Last line: one JSON object with the figures.
@@ -34,6 +37,7 @@ Last line: one JSON object with the figures.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -61,14 +65,20 @@ def main() -> None:
     parser.add_argument("--proxy", choices=("boxes", "refined", "hulls", "reference"), default=None,
                         help="collision geometry of the runs again (default: the logged run's); another one measures "
                         "how the logged labels carry over to it")
+    parser.add_argument("--grasp-depth-mm", type=float, default=None,
+                        help="finger tips' target this far [mm] below the surface at the grasp point in the runs again "
+                        "(default: the logged run's); another depth measures how the logged labels carry over to it")
     parser.add_argument("--runs-out", type=Path, default=None, metavar="FILE.json",
                         help="also write every trial's runs: pile id, trial index, logged label, labels run again")
     args = parser.parse_args()
     if args.repeats < 0 or args.repeats % 2:
         parser.error(f"--repeats must be even and >= 0 (0: the exact runs only), got {args.repeats}")
+    if args.grasp_depth_mm is not None and not args.grasp_depth_mm >= 0.0:
+        parser.error(f"--grasp-depth-mm must be a depth >= 0 below the surface, got {args.grasp_depth_mm:g}")
 
     from warpick.errors import WarpickError
     from warpick.stats import wilson_interval
+    from warpick.gripper import Gripper
     from warpick.log import read_shards
     from warpick.mesh import load_part
     from warpick.pick import TrialConfig
@@ -95,9 +105,20 @@ def main() -> None:
 
     start = time.perf_counter()
     proxy = args.proxy or config["proxy"]
-    runs = replay_trials(args.shards, parts, proxy=proxy, worlds=args.worlds,
+    # The logged run's trial settings and gripper (shards without them: the defaults they were made with).
+    known = {f.name for f in dataclasses.fields(TrialConfig)}
+    trial = TrialConfig(**{k: v for k, v in config.get("trial", {}).items() if k in known})
+    if args.every_part:
+        trial = dataclasses.replace(trial, near_margin_m=None)
+    if args.grasp_depth_mm is not None:
+        trial = dataclasses.replace(trial, grasp_depth_m=args.grasp_depth_mm / 1000.0)
+    gripper = Gripper.from_dict(config["gripper"]) if "gripper" in config else Gripper()
+    if trial.grasp_depth_m >= gripper.finger_length_m:
+        raise WarpickError(f"--grasp-depth-mm {args.grasp_depth_mm:g} reaches past the fingers' length "
+                           f"({gripper.finger_length_m * 1000:g} mm): the palm would land first")
+    runs = replay_trials(args.shards, parts, proxy=proxy, worlds=args.worlds, gripper=gripper,
                          select=lambda t: t.get("grasp_source") == args.source and t["pile_id"] in keys,
-                         trial=TrialConfig(near_margin_m=None) if args.every_part else None, variants=variants)
+                         trial=trial, variants=variants)
     wall_s = time.perf_counter() - start
     k = 1 + args.repeats
     trials = [(runs[i][0], np.array([ok for _, ok in runs[i : i + k]])) for i in range(0, len(runs), k)]
@@ -121,12 +142,17 @@ def main() -> None:
         # how the logged labels carry over, by class
         "logged_successes_failing": share((logged & ~again).sum(), logged.sum()),
         "logged_failures_succeeding": share((~logged & again).sum(), (~logged).sum()),
+        "grasp_depth_m": trial.grasp_depth_m, "logged_grasp_depth_m": config.get("trial", {}).get("grasp_depth_m"),
         # the index's first choice on each pile, run again
         "first_choice_again": share(sum(bool(first_runs[0]) for (_, first_runs), *_ in by_pile.values()), len(by_pile)),
         "wall_s": round(wall_s, 1), "trials_run": len(runs),
     }
     names = ["logged_success", "exact", "again_success", "logged_successes_failing", "logged_failures_succeeding",
              "first_choice_again"]
+    kinds = np.array([t["kind"] for t, _ in trials])
+    figures["logged_kind_succeeding"] = {str(kind): share((again & (kinds == kind)).sum(), (kinds == kind).sum())
+                                         for kind in sorted(set(kinds)) if kind != "success"}
+    names += [f"logged {kind} succeeding" for kind in figures["logged_kind_succeeding"]]
     if args.repeats:
         jittered = [(t, r[1:]) for t, r in trials]
         figures["stable"] = share(sum(bool((r == bool(t["success"])).all()) for t, r in jittered), n)
@@ -147,10 +173,11 @@ def main() -> None:
         args.runs_out.write_text(json.dumps([{"pile_id": t["pile_id"], "trial_index": int(t["trial_index"]),
                                               "logged": bool(t["success"]), "again": [bool(x) for x in r]}
                                              for t, r in trials]))
-    print(f"{n} trials of {len(by_pile)} piles logged with {config['proxy']}, run again with {proxy}; "
+    print(f"{n} trials of {len(by_pile)} piles logged with {config['proxy']}, run again with {proxy}, "
+          f"finger tips {trial.grasp_depth_m * 1000:g} mm below the surface; "
           f"{args.repeats} jittered runs each ({args.jitter_mm:g} mm, {args.jitter_deg:g} deg), {len(runs)} runs in {wall_s:.0f} s")
     for name in names:
-        f = figures[name]
+        f = figures[name] if name in figures else figures["logged_kind_succeeding"][name.split()[1]]
         print(f"{name:28s} {f['k']:5d} / {f['n']:5d} = {f['share']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f})")
     for name, f in figures.get("second_half", {}).items():
         print(f"{name + ' pick':28s} {f['mean']:.3f} ({f['ci95'][0]:.2f}-{f['ci95'][1]:.2f}) per pile, jittered runs")

@@ -180,6 +180,14 @@ def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
     assert err[0].startswith(f"{script}: error: missing.") and "Traceback" not in result.stderr
 
 
+def test_label_noise_bench_refuses_a_negative_descent_depth():
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_label_noise.py"), "missing.mcap",
+                             "--grasp-depth-mm", "-5"], capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].endswith(
+        "error: --grasp-depth-mm must be a depth >= 0 below the surface, got -5")
+
+
 def test_the_summary_line_counts_the_parts_left_after_prepicks():
     """simulate's pile line names the parts dropped, or (after prepicks, part_count None) the median
     of what the piles have left."""
