@@ -80,7 +80,7 @@ def main() -> None:
     from warpick.stats import wilson_interval
     from warpick.gripper import Gripper
     from warpick.log import read_shards
-    from warpick.mesh import load_part
+    from warpick.mesh import DEFAULT_DENSITY_KG_M3, load_part
     from warpick.pick import TrialConfig
     from warpick.replay import jittered_grasps, replay_trials
 
@@ -93,7 +93,8 @@ def main() -> None:
     if meta is None:
         raise WarpickError(f"no shards in {args.shards}")
     config = json.loads(meta["config"])  # a shard's metadata values are JSON text
-    parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"])
+    parts = [load_part(p["source"] if Path(p["source"]).is_absolute() else ROOT / p["source"], name=p["name"],
+                       density_kg_m3=p.get("density_kg_m3", DEFAULT_DENSITY_KG_M3))  # as logged
              for p in json.loads(meta["parts"])]
 
     def variants(t: dict) -> list[dict]:

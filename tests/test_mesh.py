@@ -197,6 +197,31 @@ def test_user_catalog(tmp_path, box_mesh):
         warpick.load_part(tmp_path / "block.stl", units="mm", density_kg_m3=0)
 
 
+def test_a_mesh_file_takes_its_entry_in_the_catalogue_beside_it(tmp_path, box_mesh):
+    """load_part (what `warpick simulate --parts FILE ...` calls) gives a catalogued file its entry's
+    name, density, material and units, as load_catalog does; what is given wins; an unlisted file
+    or one without a catalogue is steel, named by its stem."""
+    for bundled in warpick.bundled_parts():
+        part = warpick.load_part(bundled.source)
+        assert (part.name, part.density_kg_m3, part.material) == (bundled.name, bundled.density_kg_m3, bundled.material)
+        np.testing.assert_allclose(part.mesh.vertices, bundled.mesh.vertices)
+    box_mesh.copy().apply_scale(1000.0).export(tmp_path / "block.stl")
+    box_mesh.export(tmp_path / "other.stl")
+    doc = {"format": "warpick.parts", "version": 1, "units": "mm",
+           "parts": [{"name": "blk", "file": "block.stl", "density_kg_m3": 2700, "material": "aluminium"}]}
+    (tmp_path / "parts.json").write_text(json.dumps(doc))
+    part = warpick.load_part(tmp_path / "block.stl")
+    assert (part.name, part.material) == ("blk", "aluminium")
+    np.testing.assert_allclose(part.mass_kg, box_mesh.volume * 2700, rtol=1e-5)  # millimetres, as the catalogue says
+    mine = warpick.load_part(tmp_path / "block.stl", name="mine", density_kg_m3=1000.0, units="mm")
+    assert (mine.name, mine.density_kg_m3, mine.material) == ("mine", 1000.0, "aluminium")
+    unlisted = warpick.load_part(tmp_path / "other.stl")
+    assert (unlisted.name, unlisted.density_kg_m3, unlisted.material) == ("other", 7850.0, "")
+    (tmp_path / "parts.json").write_text('{"format": "warpick.parts", "parts": [{"file": "block.stl"}]}')
+    with pytest.raises(MeshError, match=r"parts\.json: not a warpick parts catalogue"):
+        warpick.load_part(tmp_path / "block.stl")
+
+
 def test_random_parts_are_closed_seeded_and_sized_as_stated(tmp_path):
     """make_parts.py --set random: closed solids of the stated extent range, the same parts for the
     same seed, other parts for another."""

@@ -222,21 +222,60 @@ class Part:
         return mesh_sha256(self.mesh)
 
 
+CATALOG_NAME = "parts.json"
+"""A mesh file listed in a catalogue of this name in its own folder takes that entry's name,
+density, material and units (:func:`load_part`), as ``data/parts`` and ``make_parts.py``'s output."""
+
+
 def load_part(
     path: str | Path,
     *,
     name: str | None = None,
-    density_kg_m3: float = DEFAULT_DENSITY_KG_M3,
-    material: str = "",
+    density_kg_m3: float | None = None,
+    material: str | None = None,
     units: str | None = None,
     scale: float | None = None,
 ) -> Part:
-    """Load a part from a mesh file; ``name`` defaults to the file's stem, density to steel's."""
+    """Load a part from a mesh file. What is not given comes from the file's entry in the catalogue
+    beside it (:data:`CATALOG_NAME`, :func:`load_catalog`'s format; a file it does not list, or no
+    catalogue: ``name`` the file's stem, density steel's [kg/m^3], no material, units metres)."""
     path = Path(path)
+    entry = _catalog_entry(path) if density_kg_m3 is None or material is None or name is None else None
+    if entry is not None:
+        name = entry["name"] if name is None else name
+        density_kg_m3 = entry["density_kg_m3"] if density_kg_m3 is None else density_kg_m3
+        material = entry["material"] if material is None else material
+        units = entry["units"] if units is None and scale is None else units
+    density_kg_m3 = DEFAULT_DENSITY_KG_M3 if density_kg_m3 is None else density_kg_m3
     if not np.isfinite(density_kg_m3) or density_kg_m3 <= 0:
         raise MeshError(f"{path}: density must be a positive number of kg/m^3, got {density_kg_m3}")
     mesh = load_mesh(path, units=units, scale=scale)
-    return Part(name or path.stem, mesh, float(density_kg_m3), material, path)
+    return Part(name or path.stem, mesh, float(density_kg_m3), material or "", path)
+
+
+def _catalog_entry(path: Path) -> dict | None:
+    """The entry of ``path`` in the catalogue beside it (name, density_kg_m3, material, units), or None."""
+    catalog = path.parent / CATALOG_NAME
+    if not catalog.is_file():
+        return None
+    doc, entries = _read_catalog(catalog)
+    for name, file, density, material in entries:
+        if (catalog.parent / file).resolve() == path.resolve():
+            return {"name": name, "density_kg_m3": density, "material": material, "units": doc.get("units", "m")}
+    return None
+
+
+def _read_catalog(path: Path) -> tuple[dict, list[tuple[str, str, float, str]]]:
+    """A catalogue's document and its (name, file, density, material) entries; a clear error if it is not one."""
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("format") != "warpick.parts":
+            raise ValueError(f"format is {doc.get('format')!r}, expected 'warpick.parts'")
+        return doc, [(e["name"], e["file"], float(e["density_kg_m3"]), e.get("material", "")) for e in doc["parts"]]
+    except FileNotFoundError:
+        raise MeshError(f"{path}: file not found") from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise MeshError(f"{path}: not a warpick parts catalogue ({exc})") from None
 
 
 def load_catalog(path: str | Path) -> list[Part]:
@@ -247,16 +286,8 @@ def load_catalog(path: str | Path) -> list[Part]:
     "material"?, "description"?}``; ``units`` (m, cm, mm, in) applies to every file.
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-        if doc.get("format") != "warpick.parts":
-            raise ValueError(f"format is {doc.get('format')!r}, expected 'warpick.parts'")
-        entries = [(e["name"], e["file"], float(e["density_kg_m3"]), e.get("material", "")) for e in doc["parts"]]
-        units = doc.get("units", "m")
-    except FileNotFoundError:
-        raise MeshError(f"{path}: file not found") from None
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise MeshError(f"{path}: not a warpick parts catalogue ({exc})") from None
+    doc, entries = _read_catalog(path)
+    units = doc.get("units", "m")
     return [
         load_part(path.parent / file, name=name, density_kg_m3=density, material=material, units=units)
         for name, file, density, material in entries
