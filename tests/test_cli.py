@@ -171,7 +171,8 @@ def test_a_target_excess_without_the_refined_method_is_one_line_before_any_outpu
 
 
 @pytest.mark.parametrize("script, args", [("bench_top_pick.py", ["missing.pt", "missing.mcap"]),
-                                          ("bench_crop_frame.py", ["missing.mcap"])])
+                                          ("bench_crop_frame.py", ["missing.mcap"]),
+                                          ("bench_grip_rule.py", ["missing.mcap", "--source", "graspability"])])
 def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
                             cwd=tmp_path)
@@ -186,6 +187,48 @@ def test_label_noise_bench_refuses_a_negative_descent_depth():
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines()[-1].endswith(
         "error: --grasp-depth-mm must be a depth >= 0 below the surface, got -5")
+
+
+def test_grip_rule_bench_refuses_a_steepness_that_is_not_an_angle_of_a_slope():
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_grip_rule.py"), "missing.mcap",
+                             "--source", "graspability", "--min-steepness-deg", "95"], capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].endswith("error: --min-steepness-deg must be an angle in [0, 90], got 95")
+
+
+def test_grip_rule_bench_picks_per_pile_the_first_candidate_whose_contacts_are_steep(tmp_path):
+    """Two piles of one lying cylinder (r = 12 mm, tips under its axis: its sides, steep): on the
+    first, the source's first candidate closes on the bare floor (logged a miss) and its second on
+    the cylinder (a success), so the rule takes the second; on the other the first is on the cylinder."""
+    import json
+
+    from warpick.camera import OrthoCamera
+    from warpick.log import ShardWriter
+    from warpick.tray import Tray
+
+    from test_pick import _lying_cylinder_depth
+
+    camera = OrthoCamera(400, 400, 0.00025)
+    depth = _lying_cylinder_depth(camera, 0.012, 0.0)
+    info = {"camera": camera.to_dict(), "tray": Tray().to_dict(), "parts": []}
+    on_floor = {"x_m": -0.04, "y_m": 0.035, "kind": "miss", "success": False, "grip_opening_m": 0.0}
+    on_cylinder = {"x_m": 0.0, "y_m": 0.0, "kind": "success", "success": True, "grip_opening_m": 0.0235}
+    with ShardWriter(tmp_path / "s.mcap", metadata={"config": {}}) as writer:
+        for pile, trials in (("p0", [on_floor, on_cylinder]), ("p1", [on_cylinder, on_floor])):
+            writer.write_pile(pile, depth, info, time_ns=0)
+            for i, t in enumerate(trials):
+                writer.write_trial({"pile_id": pile, "trial_index": i, "yaw_rad": 0.0, "opening_m": 0.04,
+                                    "grasp_source": "policy", **t}, time_ns=0)
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_grip_rule.py"), str(tmp_path / "s.mcap"),
+                             "--source", "policy"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    first = figures["first_choice"]
+    assert (first["source"]["k"], first["rule"]["k"], first["better"], first["worse"]) == (1, 2, 1, 0)
+    assert figures["trials"] == 4 and figures["width_vs_grip"]["trials"] == 2
+    assert abs(figures["width_vs_grip"]["median_abs_diff_m"] - 0.0005) < 0.0008  # 24 mm seen, 23.5 mm logged
+    (steep,) = [b for b in figures["by_steepness_deg"] if b["range"][0] == 75]
+    assert steep["success"]["k"] == steep["success"]["n"] == 2
 
 
 def test_the_summary_line_counts_the_parts_left_after_prepicks():

@@ -137,6 +137,48 @@ def test_footprint_heights_are_the_highest_pixels_inside_the_rotated_footprints(
     assert signs == {True, False}  # blocked descents and clear ones among the grasps
 
 
+def _lying_cylinder_depth(camera, radius_m: float, yaw_rad: float) -> np.ndarray:
+    """Depth [m] of a cylinder lying on the floor (0.5 m from the camera), its axis at ``yaw_rad`` + pi/2
+    through the origin: across the axis, the visible top is ``r + sqrt(r^2 - d^2)``; a box 30 x 30 x
+    16 mm stands beside it, out of the fingers' strip."""
+    points = heights_from_depth(np.zeros((camera.height_px, camera.width_px), np.float32), camera)
+    x, y = points[..., 0], points[..., 1]
+    d = x * np.cos(yaw_rad) + y * np.sin(yaw_rad)  # distance across the cylinder's axis
+    height = np.where(np.abs(d) <= radius_m, radius_m + np.sqrt(np.clip(radius_m**2 - d**2, 0.0, None)), 0.0)
+    height = np.where((np.abs(x - 0.035) <= 0.015) & (np.abs(y + 0.03) <= 0.015), 0.016, height)
+    return (0.5 - height).astype(np.float32)
+
+
+@pytest.mark.parametrize("yaw_rad", [0.0, 0.7, np.pi / 2])
+def test_closing_contacts_find_the_grip_width_and_the_slope_the_fingers_meet(yaw_rad):
+    """Against the geometry of a lying cylinder (r = 12 mm), closing across its axis: tips below its
+    widest section meet its side, steep, at the full diameter; tips above it meet the dome where
+    r + sqrt(r^2 - x0^2) is the tips' height, and the surface climbs 5 mm over x0 - x1 inward."""
+    from types import SimpleNamespace
+
+    from warpick.grasps import closing_contacts
+    from warpick.gripper import Gripper
+    from warpick.tray import Tray
+
+    r, px = 0.012, 0.00025
+    camera = OrthoCamera(400, 400, px)
+    points = heights_from_depth(_lying_cylinder_depth(camera, r, yaw_rad), camera)
+    scene = SimpleNamespace(gripper=Gripper(), tray=Tray(), opening_m=0.04)
+    grasp = Grasp(0.0, 0.0, yaw_rad, 0.04)
+    rule = {"centre_radius_m": 0.003, "min_tip_height_m": 0.002}
+    # Tips at 24 - 15 = 9 mm, under the axis (12 mm): the fingers meet the side where it overhangs.
+    width, steep = closing_contacts(points, grasp, scene, grasp_depth_m=0.015, **rule)
+    assert width == pytest.approx(2 * r, abs=3 * px) and np.degrees(steep) > 80.0
+    # Tips at 24 - 8 = 16 mm, above it: the dome.
+    width, steep = closing_contacts(points, grasp, scene, grasp_depth_m=0.008, **rule)
+    x0, x1 = np.sqrt(r**2 - (0.016 - r) ** 2), np.sqrt(r**2 - (0.021 - r) ** 2)
+    assert width == pytest.approx(2 * x0, abs=3 * px)
+    assert np.degrees(steep) == pytest.approx(np.degrees(np.arctan2(0.005, x0 - x1)), abs=3.0)
+    # Nothing between the fingers above the tips: a floor, or a surface too low for the rule.
+    flat = heights_from_depth(np.full((400, 400), 0.5, np.float32), camera)
+    assert all(np.isnan(closing_contacts(flat, grasp, scene, grasp_depth_m=0.015, **rule)))
+
+
 def test_sampled_grasps_aim_at_the_top_part(lone):
     scene, piles, _, _ = lone
     rng = np.random.default_rng(0)

@@ -110,6 +110,47 @@ def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, gras
     return max(h_fingers, h_palm - scene.gripper.palm_underside_m) - z_target
 
 
+def closing_contacts(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_depth_m: float,
+                     centre_radius_m: float, min_tip_height_m: float, rise_m: float = 0.005,
+                     max_run_m: float = 0.03) -> tuple[float, float]:
+    """Where the fingers, closing at the tips' target height (the descent rule's three settings, as
+    :func:`descent_blockage_m`), first meet the visible surface, from the depth image alone:
+    ``(width_m, steepness_rad)``.
+
+    ``width_m`` [m]: between the outermost pixels above the tips within the fingers' width along the
+    closing line (the grip the fingers would stop at, if what they meet does not move); NaN when
+    nothing there rises above the tips (they would close on nothing). ``steepness_rad``: at each of
+    the two first contacts, ``atan(rise_m / run)`` where ``run`` [m] is how far inward the surface
+    takes to climb ``rise_m`` above the tips (at most ``max_run_m``); the gentler of the two. A wall
+    (a part's side) is steep, near pi / 2; a dome met above its widest section (a part lying on its
+    side, gripped near its top) is gentle, and force-limited fingers squeeze it out and ride over.
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+    """
+    opening = opening_of(grasp, scene)
+    h_centre, _, _ = footprint_heights(points_m, grasp, scene, opening, centre_radius_m=centre_radius_m)
+    tip = max(h_centre - grasp_depth_m, min_tip_height_m)
+    dx = points_m[..., 0].ravel() - grasp.x_m
+    dy = points_m[..., 1].ravel() - grasp.y_m
+    z = points_m[..., 2].ravel()
+    c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
+    along, across = dx * c + dy * s, -dx * s + dy * c
+    strip = (np.abs(across) <= scene.gripper.finger_width_m / 2) & (np.abs(along) <= opening / 2) & np.isfinite(z)
+    along, z = along[strip], z[strip]
+    met = z > tip
+    if not met.any():
+        return float("nan"), float("nan")
+    first = (float(along[met].min()), float(along[met].max()))  # the finger closing from -opening/2, from +opening/2
+    high = along[z >= tip + rise_m]
+    runs = []
+    for contact, inward in zip(first, (1.0, -1.0)):
+        ahead = (high - contact) * inward  # how far inward of the contact each high enough pixel lies
+        ahead = ahead[ahead >= 0.0]
+        runs.append(min(float(ahead.min()), max_run_m) if len(ahead) else max_run_m)
+    return first[1] - first[0], float(np.arctan2(rise_m, max(runs)))
+
+
 def gripper_rects(g, opening: float) -> tuple[list[tuple], tuple]:
     """The open fingers' footprints (two rectangles) and the palm's, in the gripper frame [m]:
     each ``(along lo, along hi, across lo, across hi)``."""
