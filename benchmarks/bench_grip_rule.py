@@ -23,7 +23,6 @@ Last line: one JSON object with the figures.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 from collections import defaultdict
@@ -51,18 +50,15 @@ def main() -> None:
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
     from warpick.grasps import Grasp, closing_contacts
-    from warpick.gripper import Gripper
     from warpick.log import read_shards
-    from warpick.pick import TrialConfig
+    from warpick.replay import logged_settings
     from warpick.stats import wilson_interval
     from warpick.tray import Tray
 
     rows, piles, config = [], defaultdict(list), None
     for shard in read_shards(args.shards):
         config = json.loads(shard.metadata["config"])
-        known = {f.name for f in dataclasses.fields(TrialConfig)}
-        trial = TrialConfig(**{k: v for k, v in config.get("trial", {}).items() if k in known})
-        gripper = Gripper.from_dict(config["gripper"]) if "gripper" in config else Gripper()
+        trial, gripper = logged_settings(config)
         rule = {"grasp_depth_m": trial.grasp_depth_m, "centre_radius_m": trial.centre_radius_m,
                 "min_tip_height_m": trial.min_tip_height_m}
         points = {}

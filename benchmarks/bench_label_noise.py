@@ -78,11 +78,9 @@ def main() -> None:
 
     from warpick.errors import WarpickError
     from warpick.stats import wilson_interval
-    from warpick.gripper import Gripper
     from warpick.log import read_shards
     from warpick.mesh import DEFAULT_DENSITY_KG_M3, load_part
-    from warpick.pick import TrialConfig
-    from warpick.replay import jittered_grasps, replay_trials
+    from warpick.replay import jittered_grasps, logged_settings, replay_trials
 
     meta, keys = None, set()  # the run's metadata; the ids of the first --piles piles with such trials
     for shard in read_shards(args.shards):
@@ -106,14 +104,11 @@ def main() -> None:
 
     start = time.perf_counter()
     proxy = args.proxy or config["proxy"]
-    # The logged run's trial settings and gripper (shards without them: the defaults they were made with).
-    known = {f.name for f in dataclasses.fields(TrialConfig)}
-    trial = TrialConfig(**{k: v for k, v in config.get("trial", {}).items() if k in known})
+    trial, gripper = logged_settings(config)  # the logged run's
     if args.every_part:
         trial = dataclasses.replace(trial, near_margin_m=None)
     if args.grasp_depth_mm is not None:
         trial = dataclasses.replace(trial, grasp_depth_m=args.grasp_depth_mm / 1000.0)
-    gripper = Gripper.from_dict(config["gripper"]) if "gripper" in config else Gripper()
     if trial.grasp_depth_m >= gripper.finger_length_m:
         raise WarpickError(f"--grasp-depth-mm {args.grasp_depth_mm:g} reaches past the fingers' length "
                            f"({gripper.finger_length_m * 1000:g} mm): the palm would land first")

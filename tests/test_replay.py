@@ -94,3 +94,21 @@ def test_jittered_grasps_move_position_and_yaw_by_the_given_spreads():
     np.testing.assert_allclose(offsets.std(axis=0), [0.002, 0.002, 0.05], rtol=0.05)
     assert np.all(np.abs(offsets.mean(axis=0)) < 3 * np.array([0.002, 0.002, 0.05]) / np.sqrt(4000))  # 3 standard errors
     assert all(g["opening_m"] == 0.04 and g["trial_index"] == 7 for g in moved) and record["x_m"] == 0.1
+
+
+def test_logged_settings_give_back_the_run_s_trial_settings_and_gripper():
+    """What a shard's config records (SimulateConfig.to_dict, as JSON) comes back as the objects;
+    a field the shard predates takes today's default, one this version lacks is dropped."""
+    import json
+
+    from warpick.gripper import Gripper
+    from warpick.replay import logged_settings
+    from warpick.simulate import SimulateConfig
+
+    trial, gripper = TrialConfig(grasp_depth_m=0.025, hold_s=0.2), Gripper(grip_force_n=35.0, palm_size_m=(0.09, 0.04, 0.03))
+    config = json.loads(json.dumps(SimulateConfig(trial=trial, gripper=gripper).to_dict()))
+    assert logged_settings(config) == (trial, gripper)
+    del config["trial"]["hold_s"], config["gripper"]["grip_force_n"]
+    config["trial"]["a_later_field"] = 1
+    assert logged_settings(config) == (TrialConfig(grasp_depth_m=0.025), Gripper(palm_size_m=(0.09, 0.04, 0.03)))
+    assert logged_settings({}) == (TrialConfig(), Gripper())

@@ -10,6 +10,23 @@ from __future__ import annotations
 import numpy as np
 
 
+def logged_settings(config: dict):
+    """The trial settings and gripper a shard's ``config`` metadata records, as
+    (:class:`~warpick.pick.TrialConfig`, :class:`~warpick.gripper.Gripper`): what trials run again
+    must use to give the logged labels back. A field the shard lacks (it predates the field) takes
+    today's default; one this version lacks is dropped."""
+    from dataclasses import fields
+
+    from .gripper import Gripper
+    from .pick import TrialConfig
+
+    def known(cls, values) -> dict:
+        names = {f.name for f in fields(cls)}
+        return {k: v for k, v in (values or {}).items() if k in names}
+
+    return TrialConfig(**known(TrialConfig, config.get("trial"))), Gripper(**known(Gripper, config.get("gripper")))
+
+
 def unrealistic_grips(shards, parts_by_name, *, tolerance_m: float = 0.002,
                       samples: int = 20000) -> list[tuple[dict, np.ndarray]]:
     """Successful trials whose fingers stopped wider than the exact part is along the closing line.
