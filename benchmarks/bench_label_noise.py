@@ -110,7 +110,7 @@ def main() -> None:
     if args.grasp_depth_mm is not None:
         trial = dataclasses.replace(trial, grasp_depth_m=args.grasp_depth_mm / 1000.0)
     if trial.grasp_depth_m >= gripper.finger_length_m:
-        raise WarpickError(f"--grasp-depth-mm {args.grasp_depth_mm:g} reaches past the fingers' length "
+        raise WarpickError(f"finger tips {trial.grasp_depth_m * 1000:g} mm below the surface reach past the fingers' length "
                            f"({gripper.finger_length_m * 1000:g} mm): the palm would land first")
     runs = replay_trials(args.shards, parts, proxy=proxy, worlds=args.worlds, gripper=gripper,
                          select=lambda t: t.get("grasp_source") == args.source and t["pile_id"] in keys,

@@ -131,9 +131,11 @@ def closing_contacts(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_
     opening = opening_of(grasp, scene)
     h_centre, _, _ = footprint_heights(points_m, grasp, scene, opening, centre_radius_m=centre_radius_m)
     tip = max(h_centre - grasp_depth_m, min_tip_height_m)
-    dx = points_m[..., 0].ravel() - grasp.x_m
-    dy = points_m[..., 1].ravel() - grasp.y_m
-    z = points_m[..., 2].ravel()
+    reach = np.hypot(opening / 2, scene.gripper.finger_width_m / 2)  # the strip's corners: pixels past it cannot count
+    dx = points_m[..., 0] - grasp.x_m
+    dy = points_m[..., 1] - grasp.y_m
+    near = (np.abs(dx) <= reach) & (np.abs(dy) <= reach)
+    dx, dy, z = dx[near], dy[near], points_m[..., 2][near]
     c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
     along, across = dx * c + dy * s, -dx * s + dy * c
     strip = (np.abs(across) <= scene.gripper.finger_width_m / 2) & (np.abs(along) <= opening / 2) & np.isfinite(z)
