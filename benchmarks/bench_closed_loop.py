@@ -2,6 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--trays 50] [--attempts 10] [--workers 2]
           [--planner NAME=planner.pt ...] [--baselines random top_most graspability graspability+dc] [--part-set heldout]
+          [--grasp-depth-mm 15]
 
 Every policy faces the same ``--trays`` seeded default bins of the four demo parts (77 parts:
 about 47 % of them resting on others, 70 % of the floor covered), or with ``--part-set heldout``
@@ -52,6 +53,8 @@ def main() -> None:
                         help="on: planners skip candidates whose descent the depth shows blocked; both: each once each")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--grasp-depth-mm", type=float, metavar="D",
+                        help="finger tips' target below the surface at the grasp point (15); the planners' must match")
     parser.add_argument("--part-set", choices=sorted(PART_SETS), default="demo",
                         help="the demo parts (data/parts) or the held-out ones (data/heldout)")
     args = parser.parse_args()
@@ -65,6 +68,8 @@ def main() -> None:
         argv = ["evaluate", "--parts", *parts, "--trays", str(args.trays), "--trays-per-run", str(args.trays_per_run),
                 "--workers", str(args.workers), "--attempts", str(args.attempts), "--seed", str(args.seed),
                 "--store", str(args.store), "--out", str(out), "--baselines", *args.baselines]
+        if args.grasp_depth_mm is not None:
+            argv += ["--grasp-depth-mm", str(args.grasp_depth_mm)]
         for spec in args.planner:
             argv += ["--planner", spec]
         if args.planner:
@@ -76,6 +81,7 @@ def main() -> None:
     figures = {
         "part_set": args.part_set, "parts": names, "trays": args.trays, "attempts_per_tray": args.attempts, "seed": args.seed,
         "proxy": metrics["config"]["proxy"], "part_count": metrics["config"]["part_count"],
+        "grasp_depth_m": metrics["config"]["trial"]["grasp_depth_m"],
         "policies": {name: {**{k: m["intervals"][k] for k in ("successes_per_attempt", "first_attempt_success",
                                                                "clearance")},
                             "attempts": m["attempts"], "failures": m["failures"], "ended": m["ended"],

@@ -77,6 +77,7 @@ def main() -> None:
         parser.error(f"--grasp-depth-mm must be a depth >= 0 below the surface, got {args.grasp_depth_mm:g}")
 
     from warpick.errors import WarpickError
+    from warpick.grasps import check_grasp_depth
     from warpick.stats import wilson_interval
     from warpick.log import read_shards
     from warpick.mesh import DEFAULT_DENSITY_KG_M3, load_part
@@ -109,9 +110,7 @@ def main() -> None:
         trial = dataclasses.replace(trial, near_margin_m=None)
     if args.grasp_depth_mm is not None:
         trial = dataclasses.replace(trial, grasp_depth_m=args.grasp_depth_mm / 1000.0)
-    if trial.grasp_depth_m >= gripper.finger_length_m:
-        raise WarpickError(f"finger tips {trial.grasp_depth_m * 1000:g} mm below the surface reach past the fingers' length "
-                           f"({gripper.finger_length_m * 1000:g} mm): the palm would land first")
+    check_grasp_depth(trial.grasp_depth_m, gripper)
     runs = replay_trials(args.shards, parts, proxy=proxy, worlds=args.worlds, gripper=gripper,
                          select=lambda t: t.get("grasp_source") == args.source and t["pile_id"] in keys,
                          trial=trial, variants=variants)

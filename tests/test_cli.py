@@ -275,3 +275,30 @@ def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, ca
     assert main(["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "graspability",
                  "--descent-check", "on", "--quiet"]) == 2
     assert "--descent-check on is for planners" in capsys.readouterr().err
+
+
+def test_grasp_depth_reaches_the_trials_of_simulate_and_evaluate(monkeypatch, tmp_path):
+    """--grasp-depth-mm [mm] is the trials' TrialConfig.grasp_depth_m [m] in both commands (the shards
+    log it: training and the planner read it back); the rest of the trial settings stay."""
+    import warpick.evaluate
+    import warpick.simulate
+
+    seen = []
+
+    class _Stop(Exception):
+        pass
+
+    def stop(parts, out_or_policies, config, **kwargs):
+        seen.append(config.trial)
+        raise _Stop
+
+    monkeypatch.setattr(warpick.simulate, "simulate", stop)
+    monkeypatch.setattr(warpick.evaluate, "closed_loop", stop)
+    part = str(PARTS / "l_bracket.obj")
+    with pytest.raises(_Stop):
+        main(["simulate", "--parts", part, "--piles", "1", "--grasp-depth-mm", "25", "--out", str(tmp_path / "s.mcap"),
+              "--quiet"])
+    with pytest.raises(_Stop):
+        main(["evaluate", "--parts", part, "--baselines", "graspability+dc", "--grasp-depth-mm", "25", "--quiet"])
+    assert [t.grasp_depth_m for t in seen] == [0.025, 0.025]
+    assert seen[0].near_margin_m is not None and seen[1].near_margin_m is None  # each command's own defaults kept

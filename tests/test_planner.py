@@ -31,12 +31,15 @@ LATTICE_NET = NetConfig(input_px=56, kernels=(2, 3, 3, 3), strides=(2, 1, 1, 1),
 LATTICE_FEATURES = FeatureConfig(crop_px=56, input_px=56, pixel_size_m=0.002)
 
 
-def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=(), opening_m=0.05, seed=0):
-    """A checkpoint as warpick-train writes it (random weights, the default gripper opened to ``opening_m``)."""
+def _save_checkpoint(path, net_config=NET, features=FEATURES, *, drop=(), opening_m=0.05, seed=0, descent=None):
+    """A checkpoint as warpick-train writes it (random weights, the default gripper opened to ``opening_m``;
+    ``descent``: the training trials' descent rule, None: none recorded, as before it was)."""
     torch.manual_seed(seed)
     net = GraspCNN(net_config)
     saved_features = {k: v for k, v in features.to_dict().items() if k not in drop}
     gripper = {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": opening_m}
+    if descent is not None:
+        gripper["descent"] = descent
     saved = {"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
              "warpick_features": saved_features, "warpick_net": net_config.to_dict(), "warpick_gripper": gripper}
     torch.save({k: v for k, v in saved.items() if k not in drop}, path)

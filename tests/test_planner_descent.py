@@ -15,6 +15,7 @@ from warpick.export import STATUS, export_planner
 from warpick.gripper import Gripper
 from warpick.planner import Planner
 
+from conftest import ROOT
 from test_planner import LATTICE_FEATURES, LATTICE_NET, _save_checkpoint, _shelf_depth
 
 
@@ -163,3 +164,65 @@ def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(t
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["status"] == "blocked"
     with pytest.raises(WarpickError, match="wall_height_m must be a height >= 0 m"):
         planner.plan(shelf, descent_check=True, wall_height_m=-0.01)
+
+
+def test_the_planner_descends_by_its_training_trials_rule_and_refuses_trials_of_another(tmp_path, capsys):
+    """The checkpoint's recorded descent rule (the training trials') goes into the metadata and the
+    artefact's check, as the simulator's rule at that depth; export can set another depth; a
+    planner policy refuses trials that aim the tips otherwise (its labels assumed its depth)."""
+    from warpick.camera import OrthoCamera
+    from warpick.grasps import descent_rule
+    from warpick.pick import TrialConfig
+    from warpick.policies import PlannerPolicy
+
+    deep = descent_rule(TrialConfig(grasp_depth_m=0.025))
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03, descent=deep)
+    export_planner(path, tmp_path / "deep.pt", image_hw=(96, 96))
+    export_planner(path, tmp_path / "shallow.pt", image_hw=(96, 96), grasp_depth_m=0.015)
+    planner, shallow = Planner.load(tmp_path / "deep.pt"), Planner.load(tmp_path / "shallow.pt")
+    assert planner.descent_rule == deep and shallow.descent_rule == descent_rule()
+    depth = _shelf_depth()
+    rng = np.random.default_rng(2)
+    u, v = (rng.uniform(24, 72, 120).astype(np.float32) for _ in "uv")
+    yaw = rng.uniform(0, np.pi, 120).astype(np.float32)
+    at = [torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.08]
+    found, found_shallow = planner.module.descent_blockage_m(*at).numpy(), shallow.module.descent_blockage_m(*at).numpy()
+    assert found == pytest.approx(_reference_blockage(planner, depth, u, v, yaw), abs=1e-6)
+    assert found_shallow == pytest.approx(_reference_blockage(shallow, depth, u, v, yaw), abs=1e-6)
+    assert (found >= found_shallow - 1e-7).all() and (found > found_shallow + 1e-3).any()  # deeper tips land sooner
+
+    camera, gripper = OrthoCamera(96, 96, 0.002), Gripper()
+    policy = PlannerPolicy(tmp_path / "deep.pt", descent_check=True)
+    policy.check(gripper=gripper, camera=camera, trial=TrialConfig(grasp_depth_m=0.025))
+    with pytest.raises(WarpickError, match=r"deep.pt: its descent rule differs from the trials' \(grasp_depth_m 25 mm "
+                                           r"against 15 mm.*--grasp-depth-mm"):
+        policy.check(gripper=gripper, camera=camera, trial=TrialConfig())
+    PlannerPolicy(tmp_path / "shallow.pt").check(gripper=gripper, camera=camera, trial=None)  # None: the defaults
+
+    assert main(["export", str(path), "--out", str(tmp_path / "p20.pt"), "--height-px", "96", "--width-px", "96",
+                 "--grasp-depth-mm", "20"]) == 0
+    assert "finger tips 20 mm below the surface" in capsys.readouterr().out
+    assert Planner.load(tmp_path / "p20.pt").descent_rule["grasp_depth_m"] == pytest.approx(0.02)
+    with pytest.raises(WarpickError, match="finger tips 60 mm below the surface reach past the fingers' length"):
+        export_planner(path, tmp_path / "p60.pt", image_hw=(96, 96), grasp_depth_m=0.06)
+    assert not (tmp_path / "p60.pt").exists()
+
+
+def test_evaluate_and_simulate_refuse_a_planner_whose_descent_is_not_the_trials(tmp_path, capsys):
+    """--grasp-depth-mm sets the trials' depth; a planner trained (or exported) for another is refused
+    before anything is simulated, with the fix in the message; a depth past the fingers, too."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))  # 15 mm: no rule recorded, the defaults
+    part = str(ROOT / "data" / "parts" / "l_bracket.obj")
+    assert main(["evaluate", "--parts", part, "--baselines", "--planner", f"r={tmp_path / 'p.pt'}",
+                 "--grasp-depth-mm", "25", "--quiet"]) == 2
+    assert "grasp_depth_m 15 mm against 25 mm" in capsys.readouterr().err
+    assert main(["simulate", "--parts", part, "--piles", "1", "--policy", str(tmp_path / "p.pt"),
+                 "--grasp-depth-mm", "25", "--out", str(tmp_path / "s.mcap"), "--quiet"]) == 2
+    assert "grasp_depth_m 15 mm against 25 mm" in capsys.readouterr().err
+    assert not list(tmp_path.glob("s*.mcap"))
+    assert main(["evaluate", "--parts", part, "--baselines", "graspability", "--grasp-depth-mm", "60", "--quiet"]) == 2
+    assert "reach past the fingers' length (60 mm)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--parts", part, "--baselines", "graspability", "--grasp-depth-mm", "-2"])
+    assert "--grasp-depth-mm: must be >= 0" in capsys.readouterr().err

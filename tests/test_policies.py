@@ -76,8 +76,8 @@ def test_graspability_picks_a_lone_block_across_its_narrow_side():
 def test_the_index_with_the_descent_check_skips_a_grasp_whose_palm_lands_on_a_taller_neighbour():
     """graspability+dc: the index's best candidate whose descent by the simulator's rule the depth does
     not show blocked; the plain index's best, on a block beside a 70 mm shelf, puts the palm on it."""
-    from warpick.export import descent_rule
-    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.grasps import Grasp, descent_blockage_m, descent_rule
+    from warpick.pick import TrialConfig
     from warpick.policies import POLICIES, policy_identity
 
     camera = OrthoCamera(250, 250, 0.001)
@@ -108,6 +108,15 @@ def test_the_index_with_the_descent_check_skips_a_grasp_whose_palm_lands_on_a_ta
     g = checked(view([failed]))  # that one failed: the next clear one that repeats no failure
     assert blockage([g.x_m, g.y_m, g.yaw_rad]) <= 0.0
     assert math.hypot(g.x_m - failed.x_m, g.y_m - failed.y_m) > 0.01 or abs(g.yaw_rad - failed.yaw_rad) > math.pi / 16
+    # Trials that aim the tips shallower (View.descent, the trial's rule): the first candidate clear by that rule.
+    shallow = descent_rule(TrialConfig(grasp_depth_m=0.004))
+    clear_shallow = [k for k in range(len(candidates)) if descent_blockage_m(
+        points, Grasp(*map(float, candidates[k]), 0.05), _Scene(), **shallow) <= 0.0]
+    seen = view()
+    seen.descent = shallow
+    g = checked(seen)
+    assert [g.x_m, g.y_m, g.yaw_rad] == pytest.approx(candidates[clear_shallow[0]].tolist())
+    assert clear_shallow[0] < first  # tips 4 mm into the block keep the palm above the shelf: an earlier one is clear
     assert checked.name == "graspability+dc" and plain.name == "graspability"
     assert policy_identity(checked)["settings"]["descent_check"] is True
     assert "descent_check" not in policy_identity(plain)["settings"]

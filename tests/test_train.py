@@ -15,8 +15,10 @@ from warpick import WarpickError
 from warpick.camera import DepthRenderer, OrthoCamera
 from warpick.data import GraspDataModule, balance, load_trials, split_by_pile
 from warpick.features import DIHEDRAL, GRASP_FRAME_SYMMETRIES, FeatureConfig, augment_images, depth_crops, despeckled_m, gripper_images, rotate_yaw
+from warpick.grasps import descent_rule
 from warpick.gripper import Gripper
 from warpick.log import ShardWriter
+from warpick.pick import TrialConfig
 from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
 from warpick.train import GraspModule, confusion_table, main
 
@@ -27,11 +29,13 @@ TINY = NetConfig(input_px=32, kernels=(5, 3, 3, 3), strides=(1, 1, 1, 1), paddin
 
 
 def write_shard(path, *, piles=6, trials=10, size=128, labels=None, schema_shift=0, prefix="p", gripper=Gripper(),
-                opening_m=0.04):
-    """A synthetic shard: random-box depth images, trials with alternating (or given) labels."""
+                opening_m=0.04, trial=None):
+    """A synthetic shard: random-box depth images, trials with alternating (or given) labels
+    (``trial``: the run's trial settings as logged, a dict; None: none logged)."""
     rng = np.random.default_rng(0)
     camera = OrthoCamera(size, size, 0.002).to_dict()
-    with ShardWriter(path, metadata={"config": {"gripper": gripper.to_dict()}}) as w:
+    config = {"gripper": gripper.to_dict()} if trial is None else {"gripper": gripper.to_dict(), "trial": trial}
+    with ShardWriter(path, metadata={"config": config}) as w:
         for p in range(piles):
             depth = np.full((size, size), 0.5, np.float32)
             for _ in range(5):
@@ -237,7 +241,28 @@ def test_shards_of_two_grippers_or_two_openings_are_refused(tmp_path):
         GraspDataModule([str(tmp_path / "a.mcap")], test_paths=[str(tmp_path / "b.mcap")]).setup("fit")
     dm = GraspDataModule([str(tmp_path / "a.mcap")], crop_px=64, input_px=32)
     dm.setup("fit")
-    assert dm.gripper == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
+    assert dm.gripper == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04,
+                          "descent": descent_rule()}  # a shard that logs no trial settings: the defaults
+
+
+def test_the_training_trials_descent_rule_is_recorded_and_shards_of_two_rules_are_refused(tmp_path):
+    """The trials' finger-tip target rule travels with the gripper record (the planner's descent
+    check and the closed loop read it); shards that aim the tips at other depths do not mix."""
+    from dataclasses import asdict
+
+    deep = asdict(TrialConfig(grasp_depth_m=0.025))
+    write_shard(tmp_path / "a.mcap", trial=deep)
+    write_shard(tmp_path / "b.mcap", prefix="q", trial={"grasp_depth_m": 0.025})  # fields it lacks: the defaults
+    dm = GraspDataModule([str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")], crop_px=64, input_px=32)
+    dm.setup("fit")
+    assert dm.gripper["descent"] == descent_rule(TrialConfig(grasp_depth_m=0.025))
+    assert dm.gripper["descent"]["grasp_depth_m"] == 0.025
+    write_shard(tmp_path / "c.mcap", prefix="r")  # logs no trial settings: 15 mm
+    with pytest.raises(WarpickError, match=r"c.mcap: its trials aim the finger tips otherwise than .*a.mcap's "
+                                           r"\(grasp_depth_m 25 mm against 15 mm.*one descent rule"):
+        GraspDataModule([str(tmp_path / "a.mcap"), str(tmp_path / "c.mcap")]).setup("fit")
+    with pytest.raises(WarpickError, match="test shards' trials aim the finger tips otherwise"):
+        GraspDataModule([str(tmp_path / "a.mcap")], test_paths=[str(tmp_path / "c.mcap")]).setup("fit")
 
 
 def test_held_out_test_set_of_fresh_piles(tmp_path):
@@ -289,7 +314,8 @@ def test_cli_fit_one_step(tmp_path):
     (ckpt,) = (tmp_path / "run" / "checkpoints").glob("last.ckpt")
     saved = torch.load(ckpt, weights_only=False)
     assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
-    assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04}
+    assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04,
+                                        "descent": descent_rule()}
     from warpick.export import checkpoint_weights, weights_sha256
 
     assert saved["warpick_weights_sha256"] == weights_sha256(checkpoint_weights(saved["state_dict"]))

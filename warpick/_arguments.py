@@ -37,6 +37,24 @@ def positive_float(text: str) -> float:
     return value
 
 
+def add_grasp_depth_argument(parser: argparse.ArgumentParser, default_text: str) -> None:
+    """``--grasp-depth-mm``: where the finger tips aim below the surface at the grasp point
+    (``TrialConfig.grasp_depth_m``), in millimetres; None when not given."""
+    parser.add_argument("--grasp-depth-mm", type=non_negative_float, metavar="D",
+                        help=f"finger tips' target this far [mm] below the surface at the grasp point ({default_text})")
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value >= 0.0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int | None) -> None:
     from .piles import DropMethod
 
@@ -133,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--depth-noise", choices=["stereo", "ideal"],
                      help="sensor noise of the depth images (stereo: noise growing with range, dropouts at edges, "
                      "holes; of the --camera image when given)")
+    add_grasp_depth_argument(sim, "15")
     sim.add_argument("--overwrite", action="store_true", help="replace existing shards")
     sim.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
                      help="run the shards as Ray tasks (on the cluster at ADDRESS, or a local one); --out is then "
@@ -162,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--depth-max-m", type=float, default=0.7, help="largest valid depth [m] (0.7)")
     exp.add_argument("--empty-height-m", type=float, default=0.005,
                      help="a tray with no surface this high above the floor is empty [m] (0.005)")
+    add_grasp_depth_argument(exp, "the training trials'")
     exp.add_argument("--symmetries", type=positive_int, default=1, metavar="N",
                      help="grasp-frame networks: average each candidate's p over the first N (1-4) of the crop's "
                      "training symmetries (1: none; N times the scoring cost)")
@@ -225,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="baseline policies (random top_most graspability graspability+dc)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",
                      help="collision geometry of the evaluation (reference)")
+    add_grasp_depth_argument(evl, "15; a planner must have been trained or exported with it")
     evl.add_argument("--seed", type=non_negative_int, default=1000, help="tray seed (1000; unlike training's)")
     evl.add_argument("--out", type=Path, metavar="FILE.json", help="write the metrics and every attempt")
     evl.add_argument("--png", type=Path, metavar="FILE.png", help="bar chart of the metrics")

@@ -93,6 +93,7 @@ def _simulate(args: argparse.Namespace) -> int:
         raise WarpickError(f"--prepick-policy {args.prepick_policy} picks before the trials only with --prepicks N "
                            "(N > 0); without it every pile is a fresh heap")
     parts = _load_parts(args)
+    gripper = _load_gripper(args)
     if args.ray is None:
         for path in shard_paths(args.out, args.workers):
             check_writable(path)
@@ -102,9 +103,10 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
-        policy_descent_check=args.policy_descent_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=_load_gripper(args),
+        policy_descent_check=args.policy_descent_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=gripper,
         solver=SolverConfig(contacts_per_body=args.contacts_per_body),
-        trial=TrialConfig() if args.contact_headroom is None else TrialConfig(contact_headroom=args.contact_headroom),
+        trial=_trial_config(args, gripper, TrialConfig() if args.contact_headroom is None
+                            else TrialConfig(contact_headroom=args.contact_headroom)),
         sensor=_load_sensor(args.camera), depth_noise=None if args.depth_noise is None else DepthNoise.preset(args.depth_noise),
     ).for_parts(parts)
     if args.ray is not None:
@@ -216,10 +218,12 @@ def _export(args: argparse.Namespace) -> int:
     checkpoints = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
     meta = export_planner(checkpoints, args.out, grid=grid, image_hw=(args.height_px, args.width_px),
                           depth_range_m=(args.depth_min_m, args.depth_max_m), empty_height_m=args.empty_height_m,
-                          symmetries=args.symmetries)
+                          symmetries=args.symmetries,
+                          grasp_depth_m=None if args.grasp_depth_mm is None else args.grasp_depth_mm / 1000.0)
     networks = f", an ensemble of {meta['ensemble']} networks" if meta["ensemble"] > 1 else ""
     print(f"wrote {args.out}: {grid.yaws * grid.rows * grid.cols} candidates on {args.height_px}x{args.width_px} px "
-          f"depth{networks}, config {meta['config_sha256'][:12]}")
+          f"depth{networks}, finger tips {meta['descent']['grasp_depth_m'] * 1000:g} mm below the surface, "
+          f"config {meta['config_sha256'][:12]}")
     return 0
 
 
@@ -301,6 +305,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if "on" in args.descent_check and not args.planner:
         raise WarpickError("--descent-check on is for planners; give --planner NAME=planner.pt (the index with the "
                            "check is the baseline graspability+dc)")
+    gripper = _load_gripper(args)
     policies = []
     for name in args.baselines:
         if name not in POLICIES:
@@ -326,7 +331,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                               max_failures_in_row=args.failures_in_row or None,
                               proxy=args.proxy, seed=args.seed, counts=tuple(args.counts) if args.counts else None,
                               trays_per_run=args.trays_per_run, pile=PileConfig(method=args.drop),
-                              gripper=_load_gripper(args))
+                              gripper=gripper, trial=_trial_config(args, gripper, ClosedLoopConfig().trial))
     report = closed_loop(parts, policies, config, workers=args.workers, store=args.store, progress=not args.quiet)
     metrics = report.metrics
     ci = lambda m, k: f"{m[k]:.3f} ({m['intervals'][k]['ci95'][0]:.2f}-{m['intervals'][k]['ci95'][1]:.2f})"  # noqa: E731
@@ -406,6 +411,19 @@ def _load_gripper(args: argparse.Namespace):
     from .gripper import Gripper
 
     return Gripper() if args.gripper is None else Gripper.from_file(args.gripper)
+
+
+def _trial_config(args: argparse.Namespace, gripper, trial):
+    """``trial`` (a :class:`~warpick.pick.TrialConfig`) with ``--grasp-depth-mm`` when given, checked
+    against the gripper's fingers."""
+    from dataclasses import replace
+
+    from .grasps import check_grasp_depth
+
+    if args.grasp_depth_mm is not None:
+        trial = replace(trial, grasp_depth_m=args.grasp_depth_mm / 1000.0)
+    check_grasp_depth(trial.grasp_depth_m, gripper)
+    return trial
 
 
 def _part_count(args: argparse.Namespace, parts, default: int) -> int | None:

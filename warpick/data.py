@@ -54,11 +54,18 @@ class TrialTable:
     """Each trial's index within its pile (the order it was tried in)."""
     grasp_source: np.ndarray | None = None
     """What aimed each trial (``sampled`` or the simulation's policy; ``""`` when not logged)."""
+    descent: dict | None = None
+    """The finger-tip target rule the trials descended by (:func:`warpick.grasps.descent_rule` of
+    the run's trial settings; a shard that predates a field takes its default)."""
 
 
 def load_trials(paths) -> TrialTable:
     """Read every trial with its pile's depth from the shards; errors name the file."""
+    from .grasps import descent_mismatch, descent_rule
+    from .replay import logged_settings
+
     depths, keys, rows, sources, pixel_size, floor_depth, gripper = [], [], [], [], None, None, None
+    descent, descent_from = None, None
     files = expand_paths(paths)
     for shard in read_shards(files):
         path = shard.path
@@ -71,6 +78,15 @@ def load_trials(paths) -> TrialTable:
 
             raise WarpickError(f"{path}: simulated with another gripper (sha256 {fields_sha256(shard_gripper)[:12]}) "
                                f"than the other shards (sha256 {fields_sha256(gripper)[:12]}); train on the shards of one gripper")
+        trial, _ = logged_settings(config)
+        if descent is None:
+            descent, descent_from = descent_rule(trial), path
+        else:
+            mismatch = descent_mismatch(descent, trial)
+            if mismatch:
+                raise WarpickError(f"{path}: its trials aim the finger tips otherwise than {descent_from}'s "
+                                   f"({mismatch}, that shard's against this one's); train on the shards of one "
+                                   "descent rule")
         index = {}
         for pile_id, pile in shard.piles.items():
             info = pile.get("info")
@@ -107,12 +123,14 @@ def load_trials(paths) -> TrialTable:
         only = "successes" if labels[0] else "failures"
         raise WarpickError(f"only {only} in {', '.join(map(str, files))}: training needs both classes")
     return TrialTable(depths, keys, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], labels,
-                      float(pixel_size), float(floor_depth), gripper or {}, arr[:, 6].astype(np.int64), np.array(sources))
+                      float(pixel_size), float(floor_depth), gripper or {}, arr[:, 6].astype(np.int64), np.array(sources),
+                      descent)
 
 
 def gripper_record(table: TrialTable) -> dict:
-    """What a trained network must know of the gripper: its fields, their hash and the one opening
-    the trials used (the planner draws that opening); mixed openings are refused."""
+    """What a trained network must know of the gripper: its fields, their hash, the one opening
+    the trials used (the planner draws that opening; mixed openings are refused) and the trials'
+    descent rule (``descent``: the planner's descent check and the closed loop use it)."""
     from .gripper import Gripper
 
     if not table.gripper:
@@ -122,7 +140,10 @@ def gripper_record(table: TrialTable) -> dict:
     if len(openings) != 1:
         raise WarpickError(f"the trials open the gripper {len(openings)} ways ({', '.join(f'{o:g}' for o in openings[:4])} m); "
                            "a planner draws one opening: simulate with one (opening_m in the gripper file)")
-    return {"gripper": gripper.to_dict(), "sha256": gripper.sha256(), "opening_m": float(openings[0])}
+    record = {"gripper": gripper.to_dict(), "sha256": gripper.sha256(), "opening_m": float(openings[0])}
+    if table.descent is not None:
+        record["descent"] = dict(table.descent)
+    return record
 
 
 def split_by_pile(table: TrialTable, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -275,8 +296,12 @@ class GraspDataModule(L.LightningDataModule):
         self.test_table, self.test_indices = self.table, val
         if h.test_paths:
             self.test_table = load_trials(h.test_paths)
-            if gripper_record(self.test_table)["sha256"] != self.gripper["sha256"]:
+            tested = gripper_record(self.test_table)
+            if tested["sha256"] != self.gripper["sha256"]:
                 raise WarpickError("the test shards were simulated with another gripper than the training shards")
+            if tested.get("descent") != self.gripper.get("descent"):
+                raise WarpickError(f"the test shards' trials aim the finger tips otherwise than the training shards' "
+                                   f"({tested.get('descent')} against {self.gripper.get('descent')})")
             everything = np.arange(len(self.test_table.label))
             self.test_indices = balance(everything, self.test_table.label, h.seed + 2) if h.balance == "subsample" else everything
             if h.test_per_class:

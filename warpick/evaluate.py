@@ -34,7 +34,7 @@ from .metrics import paired_comparisons, tray_metrics
 from .grasps import Grasp
 from .pick import TrialConfig
 from .piles import PileConfig, settle
-from .policies import Policy, pick_round, policy_identity
+from .policies import Policy, check_policy, pick_round, policy_identity
 
 
 @dataclass(frozen=True)
@@ -147,13 +147,13 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
         raise WarpickError(f"workers must be >= 1, got {workers}")
     for policy in policies:
         if not isinstance(policy, Policy):
-            raise WarpickError(f"{policy!r} is not a policy: it needs a name, check(gripper=, camera=) and "
+            raise WarpickError(f"{policy!r} is not a policy: it needs a name, check(gripper=, camera=, trial=) and "
                                "__call__(view) (warpick.policies.Policy)")
     if len({p.name for p in policies}) != len(policies):
         raise WarpickError(f"policy names must differ: {[p.name for p in policies]}")
     camera = OrthoCamera()
     for policy in policies:
-        policy.check(gripper=config.gripper, camera=camera)
+        check_policy(policy, gripper=config.gripper, camera=camera, trial=config.trial)
     task_store = TaskStore(store, parts, config) if store is not None else None
     runs = [list(range(i, min(i + config.trays_per_run, config.piles)))
             for i in range(0, config.piles, config.trays_per_run)]

@@ -62,6 +62,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .errors import WarpickError
+from .grasps import descent_rule
 from .features import (FeatureConfig, augment_images, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers,
                        heights, surface_m)
 from .model import GraspCNN, GraspEnsemble, NetConfig
@@ -452,7 +453,8 @@ class PlannerModule(nn.Module):
 
 def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: CandidateGrid = CandidateGrid(),
                   image_hw: tuple[int, int] = (500, 500), depth_range_m: tuple[float, float] = (0.3, 0.7),
-                  empty_height_m: float = 0.005, symmetries: int = 1) -> tuple[PlannerModule, dict]:
+                  empty_height_m: float = 0.005, symmetries: int = 1,
+                  grasp_depth_m: float | None = None) -> tuple[PlannerModule, dict]:
     """A :class:`PlannerModule` and its metadata from a ``warpick-train`` checkpoint, or from several
     trained with one input and network config: an ensemble whose p is the mean of theirs
     (:class:`~warpick.model.GraspEnsemble`, at that many times the cost).
@@ -460,6 +462,9 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
     The gripper image is drawn at the opening the training trials used, with the trained gripper's
     fingers (the checkpoint's ``warpick_gripper`` record, copied into the metadata). ``symmetries``:
     each p averaged over that many of a grasp-frame network's symmetries (:class:`PlannerModule`).
+    The descent rule (metadata ``descent``) is the training trials' (recorded in the checkpoint;
+    the defaults for a checkpoint that predates the record); ``grasp_depth_m`` [m] replaces its
+    depth, for a robot that aims its finger tips deeper or shallower than the trials did.
     """
     paths = [Path(checkpoint)] if isinstance(checkpoint, (str, Path)) else [Path(c) for c in checkpoint]
     if not paths:
@@ -477,17 +482,24 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
     if len(loaded) > 1:
         net = GraspEnsemble([n for n, _, _, _ in loaded])
     opening_m = float(gripper["opening_m"])
+    descent = dict(gripper.get("descent") or descent_rule())
+    if grasp_depth_m is not None:
+        from .grasps import check_grasp_depth
+        from .gripper import Gripper
+
+        check_grasp_depth(grasp_depth_m, Gripper.from_dict(gripper["gripper"], source="the checkpoint's gripper"))
+        descent["grasp_depth_m"] = float(grasp_depth_m)
     if not empty_height_m > 0:
         raise WarpickError(f"empty_height_m must be > 0 m, got {empty_height_m}")
     planner = PlannerModule(net, features, grid, image_hw, opening_m, depth_range_m, empty_height_m=empty_height_m,
-                            symmetries=symmetries, gripper=gripper["gripper"], descent=descent_rule())
+                            symmetries=symmetries, gripper=gripper["gripper"], descent=descent)
     metadata = {
         "format": FORMAT, "version": FORMAT_VERSION, "image_hw_px": list(image_hw),
         "pixel_size_m": features.pixel_size_m, "camera": planner_camera(image_hw, features.pixel_size_m),
         "floor_depth_m": features.floor_depth_m, "empty_height_m": empty_height_m, "despeckle": features.despeckle,
         "features": features.to_dict(), "net": net_config.to_dict(), "grid": asdict(grid), "opening_m": opening_m,
         "gripper": gripper["gripper"], "gripper_sha256": gripper["sha256"],
-        "depth_range_m": list(depth_range_m), "descent": descent_rule(), "reprojection": reprojection_rule(),
+        "depth_range_m": list(depth_range_m), "descent": descent, "reprojection": reprojection_rule(),
         "scoring": "grasp_frame" if planner.grasp_frame else "whole_image" if planner.whole_image else "per_position",
         "lattice_px": planner.lattice_px,
         "symmetries": [[k, f] for k, f in zip(planner.sym_turns, planner.sym_flips)],
@@ -528,17 +540,6 @@ def _load_checkpoint(path: Path) -> tuple[GraspCNN, FeatureConfig, NetConfig, di
                            "the file is corrupted")
     net.load_state_dict({k[len("net."):]: v for k, v in saved["state_dict"].items() if k.startswith("net.")})
     return net, features, net_config, gripper
-
-
-def descent_rule() -> dict:
-    """The simulator's finger-tip target rule (:func:`warpick.grasps.plan_descent`), for the metadata:
-    ``z = max(h - grasp_depth_m, min_tip_height_m)``, ``h`` the highest surface within
-    ``centre_radius_m`` of the grasp centre [m]."""
-    from .pick import TrialConfig
-
-    rule = TrialConfig()
-    return {"centre_radius_m": rule.centre_radius_m, "grasp_depth_m": rule.grasp_depth_m,
-            "min_tip_height_m": rule.min_tip_height_m}
 
 
 def reprojection_rule() -> dict:

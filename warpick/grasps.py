@@ -238,3 +238,38 @@ def sample_grasps(
             xy = top + rng.normal(0.0, position_noise_m, size=2)
         grasps.append(Grasp(float(xy[0]), float(xy[1]), float(rng.uniform(0.0, np.pi)), scene.opening_m))
     return grasps
+
+
+def descent_rule(trial=None) -> dict:
+    """The simulator's finger-tip target rule (:func:`warpick.grasps.plan_descent`) of the trial
+    settings ``trial`` (a :class:`~warpick.pick.TrialConfig`; None: the defaults), for the metadata:
+    ``z = max(h - grasp_depth_m, min_tip_height_m)``, ``h`` the highest surface within
+    ``centre_radius_m`` of the grasp centre [m]."""
+    from .pick import TrialConfig
+
+    rule = TrialConfig() if trial is None else trial
+    return {"centre_radius_m": float(rule.centre_radius_m), "grasp_depth_m": float(rule.grasp_depth_m),
+            "min_tip_height_m": float(rule.min_tip_height_m)}
+
+
+def descent_mismatch(planner_rule: dict, trial) -> str | None:
+    """Why a planner whose descent rule is ``planner_rule`` (its metadata's ``descent``) does not fit
+    trials run with ``trial`` (a :class:`~warpick.pick.TrialConfig`): its labels and its descent
+    check assume the fingers aim as deep as in its training trials. None when they agree (to 1 µm);
+    else the fields that differ, the planner's value against the trials'."""
+    run = descent_rule(trial)
+    differing = [k for k in run if abs(float(planner_rule.get(k, run[k])) - run[k]) > 1e-6]
+    if not differing:
+        return None
+    return ", ".join(f"{k} {float(planner_rule[k]) * 1000:g} mm against {run[k] * 1000:g} mm" for k in differing)
+
+
+def check_grasp_depth(grasp_depth_m: float, gripper) -> None:
+    """Refuse a finger-tip target ``grasp_depth_m`` [m] below the surface at the grasp point that is
+    not a number >= 0, or that reaches past the fingers' length (:class:`~warpick.gripper.Gripper`):
+    the palm would land before the tips."""
+    if not (isinstance(grasp_depth_m, (int, float)) and np.isfinite(grasp_depth_m) and grasp_depth_m >= 0):
+        raise WarpickError(f"grasp depth must be a number >= 0 mm, got {grasp_depth_m!r} m")
+    if grasp_depth_m >= gripper.finger_length_m:
+        raise WarpickError(f"finger tips {grasp_depth_m * 1000:g} mm below the surface reach past the fingers' length "
+                           f"({gripper.finger_length_m * 1000:g} mm): the palm would land first")

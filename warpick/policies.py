@@ -54,6 +54,9 @@ class View:
     score: float | None = None
     """The policy's own value for the grasp it last returned on this view, set by the policy: a
     planner's p(success), the index's graspability (None: a policy that scores nothing)."""
+    descent: dict | None = None
+    """The finger-tip target rule the trial will descend by (:func:`warpick.export.descent_rule` of
+    its :class:`~warpick.pick.TrialConfig`); None: the defaults."""
 
 
 def _near(a_xy_yaw: np.ndarray, b_xy_yaw: np.ndarray, radius_m: float, yaw_tolerance_rad: float) -> np.ndarray:
@@ -104,12 +107,29 @@ class Policy(Protocol):
 
     name: str
 
-    def check(self, *, gripper, camera) -> None:
-        """Raise :class:`~warpick.WarpickError` for a simulated gripper or camera it cannot work with."""
+    def check(self, *, gripper, camera, trial=None) -> None:
+        """Raise :class:`~warpick.WarpickError` for a simulated gripper, camera or trial settings
+        (:class:`~warpick.pick.TrialConfig`; None: the defaults) it cannot work with."""
 
     def __call__(self, view: View) -> Grasp:
         """The grasp to try on the tray ``view`` shows (a policy that scores its candidates may set
         :attr:`View.score` to its value for it; the closed loop keeps it)."""
+
+
+def check_policy(policy: Policy, *, gripper, camera, trial) -> None:
+    """``policy.check`` with the run's gripper, camera and trial settings; a policy written before
+    ``check`` took ``trial`` (one without that keyword) is asked about the gripper and camera only."""
+    import inspect
+
+    try:
+        parameters = list(inspect.signature(policy.check).parameters.values())
+        takes_trial = any(p.name == "trial" or p.kind is p.VAR_KEYWORD for p in parameters)
+    except (TypeError, ValueError):  # no signature to read: ask it everything
+        takes_trial = True
+    if takes_trial:
+        policy.check(gripper=gripper, camera=camera, trial=trial)
+    else:
+        policy.check(gripper=gripper, camera=camera)
 
 
 def policy_identity(policy: Policy) -> dict:
@@ -137,7 +157,7 @@ def policy_identity(policy: Policy) -> dict:
 class _Baseline:
     """A policy made for any gripper and camera (it reads both from the view)."""
 
-    def check(self, *, gripper, camera) -> None:
+    def check(self, *, gripper, camera, trial=None) -> None:
         return None
 
 
@@ -287,9 +307,10 @@ class GraspabilityPolicy(_Baseline):
         order = np.arange(len(candidates))
         k = first_untried(candidates, order, view.failed)
         if self.descent_check:
-            from .export import descent_rule
+            from .grasps import descent_rule
 
-            k = first_clear(view, candidates, order, opening_m=view.scene.opening_m, rule=descent_rule(), default=k)
+            k = first_clear(view, candidates, order, opening_m=view.scene.opening_m,
+                            rule=view.descent or descent_rule(), default=k)
         view.score = float(values[k])
         return _grasp(candidates[k], view.scene.opening_m)
 
@@ -331,12 +352,20 @@ class PlannerPolicy:
         self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0),
                       descent_check=state.get("descent_check", False))
 
-    def check(self, *, gripper, camera) -> None:
-        """Refuse a simulated gripper other than the one the planner was trained with, or another image."""
+    def check(self, *, gripper, camera, trial=None) -> None:
+        """Refuse a simulated gripper other than the one the planner was trained with, another
+        image, or trials that aim the finger tips otherwise than its descent rule."""
+        from .grasps import descent_mismatch
+
         trained = self.planner.metadata.get("gripper_sha256")
         if trained != gripper.sha256():
             raise WarpickError(f"{self.path}: trained with gripper {str(trained)[:12]}; this evaluation simulates "
                                f"gripper {gripper.sha256()[:12]} (give --gripper the file the training run used)")
+        mismatch = descent_mismatch(self.planner.descent_rule, trial)
+        if mismatch:
+            raise WarpickError(f"{self.path}: its descent rule differs from the trials' ({mismatch}, the planner's "
+                               "against the trials'): run the trials with its depth (--grasp-depth-mm) or export it "
+                               "with theirs (warpick export --grasp-depth-mm)")
         meta = self.planner.metadata
         hw = [camera.height_px, camera.width_px]
         if list(meta["image_hw_px"]) != hw or abs(float(meta["pixel_size_m"]) - camera.pixel_size_m) > 1e-12:
@@ -463,7 +492,10 @@ def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequen
     from .camera import heights_from_depth
     from .pick import settle_after_picks
 
+    from .grasps import descent_rule
+
     scene, camera = runner.scene, renderer.camera
+    descent = descent_rule(runner.config)
     n = scene.world_count
     grasps, points = [None] * n, [np.zeros((1, 1, 3))] * n
     depths, ids, scores = [None] * n, [None] * n, [None] * n
@@ -472,7 +504,7 @@ def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequen
         depths[w], ids[w] = renderer.render(piles[w].poses, ids=True)
         points[w] = heights_from_depth(depths[w], camera)
         tick = time.perf_counter()
-        view = View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w])
+        view = View(depths[w], camera, points[w], piles[w], scene, rngs[w], failed[w], descent=descent)
         grasps[w], scores[w] = policy(view), view.score
         thinking_s += time.perf_counter() - tick
     results = runner.run(piles, grasps, points)  # None for the worlds that did not pick

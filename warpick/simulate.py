@@ -198,9 +198,11 @@ def simulate(
         raise WarpickError(f"prepicks must be >= 0 (0: fresh heaps only), got {config.prepicks}")
     if config.policy_descent_check and config.policy is None:
         raise WarpickError("the policy descent check is for a planner as policy; no policy is given")
+    from .policies import check_policy
+
     for policy in _policies(config):
-        if policy is not None:  # a planner made for another gripper or camera is refused before anything runs
-            policy.check(gripper=config.gripper, camera=config.camera())
+        if policy is not None:  # a planner made for another gripper, camera or descent is refused before anything runs
+            check_policy(policy, gripper=config.gripper, camera=config.camera(), trial=config.trial)
     if config.workers > config.piles:
         raise WarpickError(f"{config.workers} workers for {config.piles} piles: a worker would simulate nothing; "
                            f"use at most {config.piles} workers")
@@ -576,9 +578,10 @@ def _policy_grasps(policy, config: SimulateConfig, depth, camera, points, pile, 
     ones before as failed, so a deterministic policy gives its best distinct candidates in order."""
     if policy is None:
         return []
+    from .grasps import descent_rule
     from .policies import View
 
-    view = View(depth, camera, points, pile, scene, rng)
+    view = View(depth, camera, points, pile, scene, rng, descent=descent_rule(config.trial))
     for _ in range(int(round(config.policy_share * config.trials_per_pile))):
         view.failed.append(policy(view))
     return view.failed
