@@ -68,6 +68,9 @@ RANKER_SEEDS ?= 43 47 53
 RANKER_PREPICK_SEEDS ?= 67 71
 RANKER_PREPICK_PILES ?= 40
 RANKER_PARTS ?= $(sort $(wildcard data/parts/*.obj))
+# Where the finger tips aim below the surface at the grasp point in every round's trials [mm]; the planner records
+# it, and the closed loop must run at the same depth (bench_closed_loop.py --grasp-depth-mm).
+RANKER_GRASP_DEPTH_MM ?= 15
 comma        := ,
 empty        :=
 space        := $(empty) $(empty)
@@ -84,12 +87,14 @@ endef
 
 $(RANKER)/round%.done: | $(VENV)/.installed
 	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
-		--random-share 0.2 --policy graspability --policy-share 0.8 --seed $* --out $(RANKER)/round$*.mcap --overwrite
+		--random-share 0.2 --policy graspability --policy-share 0.8 --grasp-depth-mm $(RANKER_GRASP_DEPTH_MM) --seed $* \
+		--out $(RANKER)/round$*.mcap --overwrite
 	touch $@
 
 $(RANKER)/prepick%.done: | $(VENV)/.installed
 	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles $(RANKER_PREPICK_PILES) --trials-per-pile 20 --workers 2 \
-		--worlds 20 --random-share 0.2 --policy graspability --policy-share 0.8 --prepicks 9 --seed $* \
+		--worlds 20 --random-share 0.2 --policy graspability --policy-share 0.8 --prepicks 9 \
+		--grasp-depth-mm $(RANKER_GRASP_DEPTH_MM) --seed $* \
 		--out $(RANKER)/prepick$*.mcap --overwrite
 	touch $@
 
@@ -116,7 +121,7 @@ ranker-onpolicy: $(RANKER_ONPOLICY)/planner.pt
 $(RANKER_ONPOLICY)/prepick%.done: $(RANKER)/planner.pt | $(VENV)/.installed
 	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
 		--random-share 0.2 --policy $(RANKER)/planner.pt --policy-proposals 16 --policy-descent-check \
-		--policy-share 0.8 --prepicks 9 --prepick-policy $(RANKER)/planner.pt --seed $* \
+		--policy-share 0.8 --prepicks 9 --prepick-policy $(RANKER)/planner.pt --grasp-depth-mm $(RANKER_GRASP_DEPTH_MM) --seed $* \
 		--out $(RANKER_ONPOLICY)/prepick$*.mcap --overwrite
 	touch $@
 

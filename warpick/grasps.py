@@ -57,9 +57,15 @@ def plan_descent(points_m: np.ndarray, grasp: Grasp, scene: Scene, config: Trial
     if pile is not None:
         f, p = proxy_tops(pile, grasp, opening, scene)
         h_fingers, h_palm = max(h_fingers, f), max(h_palm, p)
-    z_target = max(h_centre - config.grasp_depth_m, config.min_tip_height_m)
+    z_target = tip_target_m(h_centre, grasp_depth_m=config.grasp_depth_m, min_tip_height_m=config.min_tip_height_m)
     z_start = max(h_centre, h_fingers, h_palm - scene.gripper.palm_underside_m, z_target) + config.start_clearance_m
     return z_start, z_target, h_centre
+
+
+def tip_target_m(h_centre_m: float, *, grasp_depth_m: float, min_tip_height_m: float) -> float:
+    """The descent rule's finger-tip target [m]: ``grasp_depth_m`` below the surface at the grasp
+    point ``h_centre_m``, never lower than ``min_tip_height_m`` above the floor."""
+    return max(h_centre_m - grasp_depth_m, min_tip_height_m)
 
 
 def footprint_heights(points_m: np.ndarray, grasp: Grasp, scene: Scene, opening_m: float, *,
@@ -106,7 +112,7 @@ def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, gras
     """
     h_centre, h_fingers, h_palm = footprint_heights(points_m, grasp, scene, opening_of(grasp, scene),
                                                     centre_radius_m=centre_radius_m)
-    z_target = max(h_centre - grasp_depth_m, min_tip_height_m)
+    z_target = tip_target_m(h_centre, grasp_depth_m=grasp_depth_m, min_tip_height_m=min_tip_height_m)
     return max(h_fingers, h_palm - scene.gripper.palm_underside_m) - z_target
 
 
@@ -130,7 +136,7 @@ def closing_contacts(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_
     """
     opening = opening_of(grasp, scene)
     h_centre, _, _ = footprint_heights(points_m, grasp, scene, opening, centre_radius_m=centre_radius_m)
-    tip = max(h_centre - grasp_depth_m, min_tip_height_m)
+    tip = tip_target_m(h_centre, grasp_depth_m=grasp_depth_m, min_tip_height_m=min_tip_height_m)
     reach = np.hypot(opening / 2, scene.gripper.finger_width_m / 2)  # the strip's corners: pixels past it cannot count
     dx = points_m[..., 0] - grasp.x_m
     dy = points_m[..., 1] - grasp.y_m
