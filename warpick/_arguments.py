@@ -26,15 +26,25 @@ positive_int = int_at_least(1)
 non_negative_int = int_at_least(0)
 
 
-def positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0."""
+def _finite_float(text: str, *, zero_allowed: bool) -> float:
+    """``text`` as a finite number > 0 (>= 0 with ``zero_allowed``), else an argparse error."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (value > 0.0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not ((value >= 0.0 if zero_allowed else value > 0.0) and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be {'>=' if zero_allowed else '>'} 0, got {text}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    return _finite_float(text, zero_allowed=False)
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    return _finite_float(text, zero_allowed=True)
 
 
 def add_grasp_depth_argument(parser: argparse.ArgumentParser, default_text: str) -> None:
@@ -42,17 +52,6 @@ def add_grasp_depth_argument(parser: argparse.ArgumentParser, default_text: str)
     (``TrialConfig.grasp_depth_m``), in millimetres; None when not given."""
     parser.add_argument("--grasp-depth-mm", type=non_negative_float, metavar="D",
                         help=f"finger tips' target this far [mm] below the surface at the grasp point ({default_text})")
-
-
-def non_negative_float(text: str) -> float:
-    """An argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (value >= 0.0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
 
 
 def add_pile_arguments(parser: argparse.ArgumentParser, *, part_count: int | None) -> None:

@@ -82,7 +82,7 @@ def load_trials(paths) -> TrialTable:
         if descent is None:
             descent, descent_from = descent_rule(trial), path
         else:
-            mismatch = descent_mismatch(descent, trial)
+            mismatch = descent_mismatch(descent, descent_rule(trial))
             if mismatch:
                 raise WarpickError(f"{path}: its trials aim the finger tips otherwise than {descent_from}'s "
                                    f"({mismatch}, that shard's against this one's); train on the shards of one "
@@ -295,13 +295,17 @@ class GraspDataModule(L.LightningDataModule):
         self.train_indices, self.val_indices = train, val
         self.test_table, self.test_indices = self.table, val
         if h.test_paths:
+            from .grasps import descent_mismatch, descent_rule
+
             self.test_table = load_trials(h.test_paths)
             tested = gripper_record(self.test_table)
             if tested["sha256"] != self.gripper["sha256"]:
                 raise WarpickError("the test shards were simulated with another gripper than the training shards")
-            if tested.get("descent") != self.gripper.get("descent"):
+            mismatch = descent_mismatch(tested.get("descent") or descent_rule(),  # none recorded: the defaults
+                                        self.gripper.get("descent") or descent_rule())
+            if mismatch:
                 raise WarpickError(f"the test shards' trials aim the finger tips otherwise than the training shards' "
-                                   f"({tested.get('descent')} against {self.gripper.get('descent')})")
+                                   f"({mismatch}, the test shards' against the training shards')")
             everything = np.arange(len(self.test_table.label))
             self.test_indices = balance(everything, self.test_table.label, h.seed + 2) if h.balance == "subsample" else everything
             if h.test_per_class:

@@ -62,7 +62,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .errors import WarpickError
-from .grasps import descent_rule
+from .grasps import check_grasp_depth, descent_rule
 from .features import (FeatureConfig, augment_images, crop_and_normalise, crop_corners_px, despeckled_m, draw_grippers,
                        heights, surface_m)
 from .model import GraspCNN, GraspEnsemble, NetConfig
@@ -484,7 +484,6 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
     opening_m = float(gripper["opening_m"])
     descent = dict(gripper.get("descent") or descent_rule())
     if grasp_depth_m is not None:
-        from .grasps import check_grasp_depth
         from .gripper import Gripper
 
         check_grasp_depth(grasp_depth_m, Gripper.from_dict(gripper["gripper"], source="the checkpoint's gripper"))

@@ -258,16 +258,15 @@ def descent_rule(trial=None) -> dict:
             "min_tip_height_m": float(rule.min_tip_height_m)}
 
 
-def descent_mismatch(planner_rule: dict, trial) -> str | None:
-    """Why a planner whose descent rule is ``planner_rule`` (its metadata's ``descent``) does not fit
-    trials run with ``trial`` (a :class:`~warpick.pick.TrialConfig`): its labels and its descent
-    check assume the fingers aim as deep as in its training trials. None when they agree (to 1 µm);
-    else the fields that differ, the planner's value against the trials'."""
-    run = descent_rule(trial)
-    differing = [k for k in run if abs(float(planner_rule.get(k, run[k])) - run[k]) > 1e-6]
+def descent_mismatch(rule: dict, other: dict) -> str | None:
+    """How two descent rules (:func:`descent_rule` dicts: a planner's metadata ``descent``, a run's
+    trial settings, a shard's) differ: None when every field they both have agrees to 1 µm; else
+    the fields that differ, ``rule``'s value against ``other``'s. A planner's labels and its
+    descent check assume the fingers aim as deep as in its training trials."""
+    differing = [k for k in rule if k in other and abs(float(rule[k]) - float(other[k])) > 1e-6]
     if not differing:
         return None
-    return ", ".join(f"{k} {float(planner_rule[k]) * 1000:g} mm against {run[k] * 1000:g} mm" for k in differing)
+    return ", ".join(f"{k} {float(rule[k]) * 1000:g} mm against {float(other[k]) * 1000:g} mm" for k in differing)
 
 
 def check_grasp_depth(grasp_depth_m: float, gripper) -> None:

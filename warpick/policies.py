@@ -55,7 +55,7 @@ class View:
     """The policy's own value for the grasp it last returned on this view, set by the policy: a
     planner's p(success), the index's graspability (None: a policy that scores nothing)."""
     descent: dict | None = None
-    """The finger-tip target rule the trial will descend by (:func:`warpick.export.descent_rule` of
+    """The finger-tip target rule the trial will descend by (:func:`warpick.grasps.descent_rule` of
     its :class:`~warpick.pick.TrialConfig`); None: the defaults."""
 
 
@@ -355,13 +355,13 @@ class PlannerPolicy:
     def check(self, *, gripper, camera, trial=None) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, another
         image, or trials that aim the finger tips otherwise than its descent rule."""
-        from .grasps import descent_mismatch
+        from .grasps import descent_mismatch, descent_rule
 
         trained = self.planner.metadata.get("gripper_sha256")
         if trained != gripper.sha256():
             raise WarpickError(f"{self.path}: trained with gripper {str(trained)[:12]}; this evaluation simulates "
                                f"gripper {gripper.sha256()[:12]} (give --gripper the file the training run used)")
-        mismatch = descent_mismatch(self.planner.descent_rule, trial)
+        mismatch = descent_mismatch(self.planner.descent_rule, descent_rule(trial))
         if mismatch:
             raise WarpickError(f"{self.path}: its descent rule differs from the trials' ({mismatch}, the planner's "
                                "against the trials'): run the trials with its depth (--grasp-depth-mm) or export it "
@@ -490,9 +490,8 @@ def pick_round(policy: Policy, runner, renderer, piles: Sequence, worlds: Sequen
     its last success, is updated in place (emptied by a success). The closed loop and
     ``simulate --prepicks`` both pick this way."""
     from .camera import heights_from_depth
-    from .pick import settle_after_picks
-
     from .grasps import descent_rule
+    from .pick import settle_after_picks
 
     scene, camera = runner.scene, renderer.camera
     descent = descent_rule(runner.config)
