@@ -11,7 +11,7 @@ parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the 
 contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
 ``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
 ``--dt-ms`` and ``--iterations`` step the first run (not the reference, nor the settle) with
-another ``SolverConfig`` (default 2 ms, 30 XPBD iterations); ``--reference-iterations`` steps the
+another ``SolverConfig`` (default 2 ms, 60 XPBD iterations); ``--reference-iterations`` steps the
 reference with that many XPBD iterations (``--reference default --reference-iterations 120``: how
 far the default trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
 of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree

@@ -73,8 +73,7 @@ class PileConfig:
     """At the time cap, a part faster than this [m/s] means the pile never settled: discarded."""
     check_every_steps: int = 25
     solver_iterations: int = 30
-    """XPBD iterations per step while settling (trials use ``SolverConfig.iterations``, by default
-    the same): a heap's weight presses thin stacked boxes deeper than 1 mm into each other at 10
+    """XPBD iterations per step while settling (trials use ``SolverConfig.iterations``, 60): a heap's weight presses thin stacked boxes deeper than 1 mm into each other at 10
     (the retaining ring's, the hex nut's), and it settles no slower at 30."""
     explode_speed_m_s: float = 5.0
     penetration_m: float = 0.001

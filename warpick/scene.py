@@ -68,13 +68,16 @@ class SolverConfig:
     """Every setting of the physics engine, in one place."""
 
     dt_s: float = 0.002
-    iterations: int = 30
-    """XPBD iterations per trial step (piles settle with ``PileConfig.solver_iterations``, also 30).
+    iterations: int = 60
+    """XPBD iterations per trial step (piles settle with ``PileConfig.solver_iterations``, 30).
     XPBD caps each iteration's friction by that iteration's normal correction, so few iterations
     grip weakly and let the fingers sink into what they squeeze: at 10, on default bins, trials
-    succeed half as often as at 120 and 11 % end with more than 2 mm of overlap; at 30, 0.2 %, and
-    87 % of the success labels agree with 120's, for 14 % more wall time per simulated second
-    (README, "Trials step with 30 XPBD iterations")."""
+    succeed half as often as at 120 and 11 % end with more than 2 mm of overlap (README, "Trials
+    step with 60 XPBD iterations"). Light parts converge slowest: squeezed between 0.1 kg fingers,
+    the catalogue's 6 g PVC elbow and 8.5 g nylon bushing sink into them while lifted. On 256
+    trials of the nine-part catalogue's bins aimed as ``make ranker`` aims them
+    (``benchmarks/bench_trial_overlap.py``), 30 iterations ended 25 ``unstable`` and agreed with
+    120's success labels on 0.78; 60, 3 and 0.88, for 26 % more wall time; 120, none."""
     rigid_gap_m: float = 0.005
     """Speculative contact gap [m] (while settling; trials use ``TrialConfig.contact_gap_m``):
     Newton's 0.1 m default makes useless pairs at centimetre scale."""
