@@ -140,10 +140,11 @@ def test_a_gripper_file_missing_a_field_or_unreadable_is_refused(tmp_path):
 
 @pytest.mark.parametrize("palm_offset_m", [(0.0, 0.0, 0.0), (-0.03, 0.0, 0.0)])
 def test_the_palm_stops_a_descent_into_a_deep_pile(palm_offset_m):
-    """A post beside the grasp, under the palm but clear of the fingers, stops the descent; with
-    the palm moved 3 cm the other way it clears the post and the block is picked."""
-    g = Gripper(opening_m=0.05, palm_offset_m=palm_offset_m)  # the rule would open to the post's 8 cm
-    post_m = (0.02, 0.02, 0.08)
+    """A post beside the grasp, under the palm but clear of the fingers, stops the descent with the
+    finger tips 9 mm above the block (nothing to close on); with the palm moved 3 cm the other
+    way it clears the post and the block is picked."""
+    g = Gripper(opening_m=0.05, palm_offset_m=palm_offset_m)  # the rule would open to the post's 9 cm
+    post_m = (0.02, 0.02, 0.09)
     scene = Scene([_block(ALUMINIUM), Part("post", trimesh.creation.box(post_m), ALUMINIUM)], counts=[1, 1], gripper=g)
     post_x = g.opening_m / 2 + g.finger_thickness_m + 0.004 + post_m[0] / 2  # 4 mm beyond a finger
     poses = np.array([[[0.0, 0.0, BOX_M[2] / 2, 0, 0, 0, 1], [post_x, 0.0, post_m[2] / 2, 0, 0, 0, 1]]])
