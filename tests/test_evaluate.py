@@ -361,3 +361,62 @@ def test_a_killed_worker_is_named_and_its_finished_tasks_are_kept(tmp_path, monk
     monkeypatch.setattr(evaluate, "_run_task", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
     report = closed_loop(parts, [_DiesInAWorker(pile_seed(7, 1))], config, store=store, progress=False)
     assert calls == [[1]] and report.metrics["policies"]["dies"]["attempts"] == 2
+
+
+def _stored(folder, policy, trial, trays, runs):
+    """A store folder holding ``runs`` (TrayRuns of ``trays``) of ``policy`` under the trial settings ``trial``."""
+    from warpick.evaluate import TaskStore, _TaskResult
+
+    config = ClosedLoopConfig(piles=len(trays), part_count=3, trial=trial)
+    store = TaskStore(folder, parts_named("hex_prism", "l_bracket"), config)
+    for k in range(0, len(trays), 2):
+        store.save(policy, trays[k:k + 2], _TaskResult(runs[k:k + 2], [None] * len(runs[k:k + 2]), 1.0, 2, 3.0))
+    return store
+
+
+def test_runs_kept_under_other_trial_settings_are_paired_by_tray(tmp_path):
+    """Two stores of one policy at two descent depths (their keys differ, so one run cannot pair
+    them): the tool reads each folder's trays and pairs them as compare_policies does in memory."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+    from warpick.evaluate import TrayRun, stored_tray_runs
+    from warpick.metrics import compare_policies
+    from warpick.pick import TrialConfig
+
+    rng = np.random.default_rng(3)
+    kinds = [["success"] * int(k) + ["miss"] * int(3 - k) for k in rng.integers(0, 4, size=8)]
+    shallow = [TrayRun(pile_seed=100 + i, parts=3, kinds=k, picked=k.count("success")) for i, k in enumerate(kinds)]
+    deep = [TrayRun(pile_seed=100 + i, parts=3, kinds=k[::-1][:2] + ["blocked"], picked=k[::-1][:2].count("success"))
+            for i, k in enumerate(kinds)]
+    _stored(tmp_path / "a", TopMostPolicy(), TrialConfig(near_margin_m=None), list(range(8)), shallow)
+    _stored(tmp_path / "b", TopMostPolicy(), TrialConfig(near_margin_m=None, grasp_depth_m=0.025), list(range(2, 8)),
+            deep[2:])
+    got = stored_tray_runs(tmp_path / "a", "top_most")
+    assert list(got) == list(range(8)) and got[5] == shallow[5]
+    script = [sys.executable, str(ROOT / "benchmarks" / "compare_closed_loop.py")]
+    out = subprocess.run(script + [f"d15={tmp_path / 'a'}:top_most", f"d25={tmp_path / 'b'}:top_most"],
+                         capture_output=True, text=True, check=True).stdout
+    figures = json.loads(out.strip().splitlines()[-1])
+    assert figures["trays"] == 6  # trays 2-7, the ones both ran
+    assert figures["runs"]["d15"]["successes"] == sum(r.picked for r in shallow[2:])
+    assert figures["paired"]["d25 vs d15"] == json.loads(json.dumps(compare_policies(shallow[2:], deep[2:])))
+
+    # Another store's tray 4 was another bin: refused, naming the tray; an unknown name lists those kept.
+    other = [replace(r, pile_seed=r.pile_seed + (i == 2)) for i, r in enumerate(deep[2:])]
+    _stored(tmp_path / "c", TopMostPolicy(), TrialConfig(near_margin_m=None), list(range(2, 8)), other)
+    result = subprocess.run(script + [f"a={tmp_path / 'a'}:top_most", f"c={tmp_path / 'c'}:top_most"],
+                            capture_output=True, text=True)
+    assert result.returncode != 0 and "tray 4" in result.stderr and "Traceback" not in result.stderr
+    with pytest.raises(WarpickError, match="policies stored: top_most"):
+        stored_tray_runs(tmp_path / "a", "graspability")
+
+    # A damaged file is left out with a warning; the same tray kept twice (two builds) is refused.
+    damaged = sorted((tmp_path / "b").glob("*.json"))[0]
+    damaged.write_text("{cut")
+    with pytest.warns(UserWarning, match="not read"):
+        assert sorted(stored_tray_runs(tmp_path / "b", "top_most")) == [4, 5, 6, 7]
+    _stored(tmp_path / "a", TopMostPolicy(), TrialConfig(near_margin_m=None, hold_s=0.2), [0, 1], shallow[:2])
+    with pytest.raises(WarpickError, match="tray 0 .* stored twice"):
+        stored_tray_runs(tmp_path / "a", "top_most")

@@ -497,6 +497,44 @@ class TaskStore:
         except OSError as exc:
             raise WarpickError(f"{doc_path}: cannot write a finished task ({exc.strerror or exc})") from None
 
+def stored_tray_runs(folder: str | Path, policy_name: str) -> dict[int, TrayRun]:
+    """Every tray run a store (a :class:`TaskStore` folder) holds for the policy named ``policy_name``,
+    by tray index, whatever code and settings made it: for pairing runs made under other settings
+    (another descent depth, another build), whose store keys differ. A file that cannot be read is
+    skipped with a warning; a tray stored twice for the name (two builds in one folder) is refused,
+    naming both files, since which one to pair is not for this function to guess; a name with no
+    tray stored is refused, naming the policies the folder holds."""
+    import warnings
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise WarpickError(f"{folder}: no such closed-loop store folder")
+    runs: dict[int, TrayRun] = {}
+    where: dict[int, Path] = {}
+    names = set()
+    for path in sorted(folder.glob("*.json")):
+        try:
+            doc = json.loads(path.read_text())
+            if doc.get("format") != TaskStore.FORMAT:
+                continue
+            names.add(str(doc.get("policy")))
+            if doc.get("policy") != policy_name:
+                continue
+            found = [(int(i), TrayRun(**r)) for i, r in zip(doc["trays_index"], doc["trays"], strict=True)]
+        except Exception as exc:  # noqa: BLE001 - whatever a damaged file raises, it is left out
+            warnings.warn(f"{path}: not read ({type(exc).__name__}: {exc})", stacklevel=2)
+            continue
+        for i, run in found:
+            if i in runs:
+                raise WarpickError(f"{folder}: tray {i} of policy {policy_name!r} is stored twice ({where[i].name} and "
+                                   f"{path.name}); give a folder holding one run of it")
+            runs[i], where[i] = run, path
+    if not runs:
+        held = ", ".join(sorted(names)) or "none"
+        raise WarpickError(f"{folder}: no tray of policy {policy_name!r} is stored there (policies stored: {held})")
+    return dict(sorted(runs.items()))
+
+
 def part_at(ids: np.ndarray, camera, grasp: Grasp, part_count: int) -> int:
     """The part seen at the grasp point (x, y) in an instance image (``DepthRenderer.render(...,
     ids=True)``, instance ``k`` = part ``k``), or -1 where the pixel shows the floor or the tray."""
