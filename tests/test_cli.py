@@ -172,7 +172,8 @@ def test_a_target_excess_without_the_refined_method_is_one_line_before_any_outpu
 
 @pytest.mark.parametrize("script, args", [("bench_top_pick.py", ["missing.pt", "missing.mcap"]),
                                           ("bench_crop_frame.py", ["missing.mcap"]),
-                                          ("bench_grip_rule.py", ["missing.mcap", "--source", "graspability"])])
+                                          ("bench_grip_rule.py", ["missing.mcap", "--source", "graspability"]),
+                                          ("compare_closed_loop.py", ["a=missing.store:x", "b=missing.store:y"])])
 def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
                             cwd=tmp_path)
