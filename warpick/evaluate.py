@@ -497,6 +497,7 @@ class TaskStore:
         except OSError as exc:
             raise WarpickError(f"{doc_path}: cannot write a finished task ({exc.strerror or exc})") from None
 
+
 def stored_tray_runs(folder: str | Path, policy_name: str) -> dict[int, TrayRun]:
     """Every tray run a store (a :class:`TaskStore` folder) holds for the policy named ``policy_name``,
     by tray index, whatever code and settings made it: for pairing runs made under other settings
