@@ -5,8 +5,9 @@ Run:  .venv/bin/python benchmarks/bench_trial_overlap.py [--piles 16] [--trials-
 
 Settles default stacked bins of the bundled catalogue (all nine parts at their catalogue densities,
 as ``make ranker`` simulates them; ``--parts`` names a subset, ``--steel`` gives every part steel's
-density) once, aims each bin's trials as ``make ranker`` does (80 % the graspability index's best
-distinct candidates, 20 % uniformly random), then runs the same trials from the same settled state
+density) once, aims 80 % of each bin's trials as ``make ranker`` does (the graspability index's
+best distinct candidates; ``make ranker`` samples the other 20 % at the top part, a fifth of them
+random, where this takes them uniformly random), then runs the same trials from the same settled state
 at each ``--iterations`` and at ``--reference-iterations`` (XPBD iterations per trial step; the
 settle keeps ``PileConfig.solver_iterations``). A probe around each step records every contact
 whose shapes overlap deeper than ``TrialConfig.penetration_m`` (2 mm, the ``unstable`` rule): the
@@ -30,27 +31,26 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 
-PHASES = ("descend", "close", "squeeze", "lift", "hold", "done")
 RECORDS = 200_000
 """Deep contacts kept per setting (more are counted, not stored)."""
 
 
 def _aimed_grasps(piles, depths, points, scene, camera, trials: int, rng) -> list[list]:
-    """Each bin's trials: the graspability index's best distinct candidates, then random ones."""
-    from warpick.grasps import descent_rule, sample_grasps
-    from warpick.policies import View, policy_from_spec
+    """Each bin's trials: the graspability index's best distinct candidates (as ``warpick simulate
+    --policy graspability --policy-share 0.8`` aims them), then uniformly random ones."""
+    from warpick.grasps import sample_grasps
+    from warpick.policies import policy_from_spec
+    from warpick.simulate import SimulateConfig, _policy_grasps
 
-    policy = policy_from_spec("graspability")
-    aimed = int(round(0.8 * trials))
+    config = SimulateConfig(trials_per_pile=trials, policy="graspability", policy_share=0.8)
+    policy = policy_from_spec(config.policy)
     queues = []
     for pile, depth, pts in zip(piles, depths, points):
         if not pile.ok:
             queues.append([])
             continue
-        view = View(depth, camera, pts, pile, scene, rng, descent=descent_rule())
-        for _ in range(aimed):
-            view.failed.append(policy(view))
-        queues.append(list(view.failed) + sample_grasps(pile, scene, trials - aimed, rng, random_share=1.0))
+        aimed = _policy_grasps(policy, config, depth, camera, pts, pile, scene, rng)
+        queues.append(aimed + sample_grasps(pile, scene, trials - len(aimed), rng, random_share=1.0))
     return queues
 
 
@@ -86,6 +86,9 @@ class _OverlapProbe:
         self.scene._graphs.clear()
 
     def summary(self, owner) -> dict:
+        from warpick.kernels import gripper
+
+        names = {int(getattr(gripper, k)): k.removeprefix("PHASE_").lower() for k in dir(gripper) if k.startswith("PHASE_")}
         n = min(int(self.count.numpy()[0]), RECORDS)
         shapes, sep, phase = self.shapes.numpy()[:n], self.separation.numpy()[:n], self.phase.numpy()[:n]
         pairs, deepest, phases = Counter(), {}, Counter()
@@ -93,7 +96,7 @@ class _OverlapProbe:
             key = "|".join(sorted((owner(s0), owner(s1))))
             pairs[key] += 1
             deepest[key] = min(deepest.get(key, 0.0), float(d))
-            phases[PHASES[ph] if 0 <= ph < len(PHASES) else "?"] += 1
+            phases[names.get(int(ph), "?")] += 1
         return {"deep_contact_steps": int(self.count.numpy()[0]), "phases": dict(phases.most_common()),
                 "pairs": {k: {"steps": v, "deepest_mm": round(-1000 * deepest[k], 2)} for k, v in pairs.most_common(12)}}
 
