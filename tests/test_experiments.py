@@ -9,7 +9,6 @@ import pytest
 
 from warpick import WarpickError
 from warpick.cli import main
-from warpick.stats import wilson_interval
 
 from conftest import parts_named
 
@@ -37,18 +36,6 @@ def test_the_experiments_networks_come_from_the_bundled_configs(tmp_path):
         assert config["trainer"]["max_epochs"] == 2 and config["trainer"]["logger"] is False
     with pytest.raises(WarpickError, match="no training configuration 'tiny'; bundled: cpu-small, demo, paper"):
         training_config("tiny")
-
-
-def test_a_model_that_answers_one_class_is_not_learned():
-    from warpick.experiments import learned
-
-    constant = {"TP": 96, "FP": 96, "FN": 0, "TN": 0}  # calls everything a success: F 0.667, accuracy 0.5
-    assert learned(constant)["learned"] is False and learned(constant)["test_accuracy"] == 0.5
-    weak = {"TP": 55, "FP": 45, "FN": 45, "TN": 55}  # 0.55 on 200: its interval still reaches 0.5
-    assert wilson_interval(110, 200)[0] < 0.5 and learned(weak)["learned"] is False
-    good = {"TP": 70, "FP": 30, "FN": 30, "TN": 70}
-    assert learned(good) == {"test_accuracy": 0.7, "test_accuracy_ci95": [round(x, 3) for x in wilson_interval(140, 200)],
-                             "learned": True}
 
 
 def test_the_probe_search_runs_rounds_until_enough_box_only_grasps_and_keeps_their_replays(tmp_path, monkeypatch):
@@ -193,6 +180,19 @@ def test_the_share_section_marks_models_that_did_not_learn(tmp_path):
     assert ("Training data (3 rounds of 150 trays, grown until the exact shapes held 600 successes; each model trains "
             "on at most 1200 trials per class): 7200 box trials (2700 successes)") in text
     assert (tmp_path / "results" / "approximation-share.png").stat().st_size > 0
+
+
+def test_the_table_ii_section_says_when_the_model_did_not_learn():
+    from warpick.report import _table2_section
+
+    sim = {"train": {"trials": 100, "wall_s": 60.0}, "test": {"trials": 50}}
+    doc = {"train_wall_s": 60.0, "epochs": 1, "train_trials": 40, "test_trials": 192, "simulation": sim,
+           "paper": {k: 0 for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")}}
+    everything = {"TP": 96, "FP": 96, "FN": 0, "TN": 0, "precision": 0.5, "recall": 1.0, "F": 0.667}
+    section = "\n".join(_table2_section({**doc, "ours": everything}))
+    assert "| accuracy (95 %), against 0.50 for a constant answer | 0.500 (0.430–0.570) **not learned**: no result |" in section
+    good = {"TP": 80, "FP": 16, "FN": 16, "TN": 80, "precision": 0.833, "recall": 0.833, "F": 0.833}
+    assert "0.833 (0.774–0.879) | — |" in "\n".join(_table2_section({**doc, "ours": good}))
 
 
 def test_the_closed_loop_section_reads_results_written_before_the_paired_statistics_and_parts_by_type():

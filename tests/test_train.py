@@ -20,7 +20,8 @@ from warpick.gripper import Gripper
 from warpick.log import ShardWriter
 from warpick.pick import TrialConfig
 from warpick.model import CPU_SMALL, PAPER, GraspCNN, MaxPool2, NetConfig
-from warpick.train import GraspModule, confusion_table, main
+from warpick.stats import learned, wilson_interval
+from warpick.train import GraspModule, confusion_table, format_table_ii, main
 
 from conftest import ROOT
 
@@ -402,8 +403,29 @@ def test_ddp_on_two_cpu_processes(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in result.stderr + result.stdout
     assert (run / "checkpoints" / "last.ckpt").exists()
-    table = json.loads((run / "table_ii.json").read_text())["ours"]
+    written = json.loads((run / "table_ii.json").read_text())
+    table = written["ours"]
     assert table["TP"] + table["FP"] + table["FN"] + table["TN"] == 20  # the whole test set, summed over ranks
+    assert written["learned"] == learned(table)["learned"] and written["constant_accuracy"] == 0.5  # balanced
+
+
+def test_a_model_that_answers_one_class_is_not_learned():
+    """Against the constant answer's accuracy: 0.5 on a balanced test, the larger class's share otherwise."""
+    constant = {"TP": 96, "FP": 96, "FN": 0, "TN": 0}  # calls everything a success: F 0.667, accuracy 0.5
+    assert learned(constant)["learned"] is False and learned(constant)["test_accuracy"] == 0.5
+    assert learned(constant)["constant_F"] == 0.667
+    weak = {"TP": 55, "FP": 45, "FN": 45, "TN": 55}  # 0.55 on 200: its interval still reaches 0.5
+    assert wilson_interval(110, 200)[0] < 0.5 and learned(weak)["learned"] is False
+    good = {"TP": 70, "FP": 30, "FN": 30, "TN": 70}
+    assert learned(good) == {"test_accuracy": 0.7, "test_accuracy_ci95": [round(x, 3) for x in wilson_interval(140, 200)],
+                             "constant_accuracy": 0.5, "constant_F": 0.667, "learned": True}
+    # 160 of 200 fail: 0.82 is only 0.02 above calling every grasp a failure, within the interval
+    unbalanced = {"TP": 10, "FP": 6, "FN": 30, "TN": 154}
+    assert wilson_interval(164, 200)[0] > 0.5 and learned(unbalanced)["constant_accuracy"] == 0.8
+    assert learned(unbalanced)["learned"] is False
+    printed = format_table_ii({**constant, **confusion_table(torch.tensor([[0, 96], [0, 96]]))})
+    assert "NOT LEARNED" in printed and "against 0.500 for a constant answer" in printed
+    assert "NOT LEARNED" not in format_table_ii({**good, **confusion_table(torch.tensor([[70, 30], [30, 70]]))})
 
 
 def test_fit_without_a_best_checkpoint_tests_the_last_weights(tmp_path, monkeypatch, capsys):

@@ -317,13 +317,14 @@ def _table2_models(ctx: Context) -> tuple[dict, dict, list[Path]]:
 
 
 def table2(ctx: Context) -> dict:
+    from .stats import learned
     from .train import PAPER_TABLE_II, format_table_ii
     from .viz import save_confusion_picture
 
     trained, data, _ = _table2_models(ctx)
     save_confusion_picture(ctx.out / "table2.png", trained["table"], PAPER_TABLE_II)
     print(format_table_ii(trained["table"]))
-    return {"ours": trained["table"], "paper": PAPER_TABLE_II, "train_wall_s": trained["train_wall_s"],
+    return {"ours": trained["table"], **learned(trained["table"]), "paper": PAPER_TABLE_II, "train_wall_s": trained["train_wall_s"],
             "model": "cpu-small", "epochs": trained["epochs"], "train_trials": trained["train_trials"],
             "test_trials": trained["test_trials"], "simulation": data, "checkpoint": trained["checkpoint"]}
 
@@ -391,6 +392,7 @@ def approximation_share(ctx: Context) -> dict:
     interval over the probes, for that one trained model) and whether it learned at all: its
     accuracy on the balanced exact-shape test, whose interval must lie above chance (0.5)."""
     from .log import mix_shards
+    from .stats import learned
     from .train import GraspModule, cnn_scores
     from .viz import save_curve_picture
 
@@ -489,18 +491,6 @@ def _jittered_exact_successes(ctx: Context, part, probes: list) -> list[int]:
     counts = ok.sum(axis=1).tolist()
     path.write_text(json.dumps(counts))
     return counts
-
-
-def learned(table: dict) -> dict:
-    """Did a model learn? Its accuracy on a balanced test (``TP``, ``FP``, ``FN``, ``TN``) with a
-    95 % Wilson interval; ``learned`` when the interval lies above 0.5, where a constant answer sits."""
-    from .stats import wilson_interval
-
-    n = table["TP"] + table["FP"] + table["FN"] + table["TN"]
-    right = table["TP"] + table["TN"]
-    low, high = wilson_interval(right, n)
-    return {"test_accuracy": round(right / n, 3) if n else None, "test_accuracy_ci95": [round(low, 3), round(high, 3)],
-            "learned": bool(n and low > 0.5)}
 
 
 def _box_only_probes(ctx: Context, part, single: dict) -> tuple[list, dict]:

@@ -79,7 +79,19 @@ def _table2_section(doc: dict) -> list[str]:
             f"paper's grasps only ({sim['test']['trials']} simulated). Goal: the paper's F 0.745 after at most "
             "an hour of training here.", "",
             "| | ours | paper |", "|---|---|---|",
-            *[f"| {k} | {o[k]} | {p[k]} |" for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")]]
+            *[f"| {k} | {o[k]} | {p[k]} |" for k in ("TP", "FP", "FN", "TN", "precision", "recall", "F")],
+            _learned_row(o)]
+
+
+def _learned_row(table: dict) -> str:
+    """Table II's accuracy row: its 95 % interval against a constant answer's accuracy, and the verdict."""
+    from .stats import learned
+
+    v = learned(table)
+    low, high = v["test_accuracy_ci95"]
+    said = "" if v["learned"] else " **not learned**: no result"
+    return (f"| accuracy (95 %), against {v['constant_accuracy']:.2f} for a constant answer | "
+            f"{v['test_accuracy'] or 0.0:.3f} ({low:.3f}–{high:.3f}){said} | — |")
 
 
 def _approximation_section(doc: dict) -> list[str]:

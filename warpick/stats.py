@@ -69,3 +69,18 @@ def tray_bootstrap_interval(successes, trials, *, resamples: int = 10_000, seed:
     tail = (1 - level) / 2
     lo, hi = np.quantile(ratio, [tail, 1 - tail])
     return float(lo), float(hi)
+
+
+def learned(table: dict) -> dict:
+    """Did a model learn? Its accuracy on a test (``TP``, ``FP``, ``FN``, ``TN``) with a 95 % Wilson
+    interval, against what a constant answer scores there: the larger class's share (0.5 on a
+    balanced test), and the F of calling every trial a success. ``learned`` when the interval lies
+    above the constant answer's accuracy; a model that answers one class never does."""
+    positives, n = table["TP"] + table["FN"], table["TP"] + table["FP"] + table["FN"] + table["TN"]
+    right = table["TP"] + table["TN"]
+    low, high = wilson_interval(right, n)
+    constant = max(positives, n - positives) / n if n else 0.5
+    return {"test_accuracy": round(right / n, 3) if n else None, "test_accuracy_ci95": [round(low, 3), round(high, 3)],
+            "constant_accuracy": round(constant, 3),
+            "constant_F": round(2 * positives / (positives + n), 3) if n else None,
+            "learned": bool(n and low > constant)}

@@ -129,12 +129,13 @@ class GraspModule(L.LightningModule):
         out = Path(self.trainer.log_dir or self.trainer.default_root_dir)  # a broadcast: every rank asks
         if not self.trainer.is_global_zero:
             return
+        from .stats import learned
+        from .viz import save_confusion_picture
+
         table = confusion_table(cm)
         print(format_table_ii(table))
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II}, indent=1))
-        from .viz import save_confusion_picture
-
+        (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II, **learned(table)}, indent=1))
         save_confusion_picture(out / "table_ii.png", table, PAPER_TABLE_II)
         print(f"wrote {out / 'table_ii.png'}")
 
@@ -192,13 +193,22 @@ def confusion_table(cm: torch.Tensor) -> dict:
 
 
 def format_table_ii(ours: dict, paper: dict = PAPER_TABLE_II) -> str:
-    """The paper's Table II layout, ours beside the paper's."""
+    """The paper's Table II layout, ours beside the paper's, and whether the model learned
+    (:func:`warpick.stats.learned`): a model that calls every grasp a success has F 0.667 on a balanced test."""
+    from .stats import learned
+
+    verdict = learned(ours)
+    low, high = verdict["test_accuracy_ci95"]
+    said = ("learned" if verdict["learned"] else
+            "NOT LEARNED: the interval reaches a constant answer's accuracy; these figures are no result")
     rows = [
         "                      actual success   actual failure",
         f"predicted success     TP {ours['TP']:>6d}        FP {ours['FP']:>6d}     (paper: TP {paper['TP']}, FP {paper['FP']})",
         f"predicted failure     FN {ours['FN']:>6d}        TN {ours['TN']:>6d}     (paper: FN {paper['FN']}, TN {paper['TN']})",
         f"precision {ours['precision']:.3f}  recall {ours['recall']:.3f}  F {ours['F']:.3f}"
         f"     (paper: {paper['precision']:.3f}, {paper['recall']:.3f}, {paper['F']:.3f})",
+        f"accuracy {verdict['test_accuracy'] or 0.0:.3f} (95 % {low:.3f}-{high:.3f}) against {verdict['constant_accuracy']:.3f} "
+        f"for a constant answer (F {verdict['constant_F'] or 0.0:.3f} calling all a success): {said}",
     ]
     return "\n".join(rows)
 
