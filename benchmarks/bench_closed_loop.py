@@ -80,7 +80,7 @@ def main() -> None:
         metrics = json.loads(out.read_text())
     figures = {
         "part_set": args.part_set, "parts": names, "trays": args.trays, "attempts_per_tray": args.attempts, "seed": args.seed,
-        "proxy": metrics["config"]["proxy"], "part_count": metrics["config"]["part_count"],
+        "proxy": metrics["config"]["proxy"], "part_count": metrics["config"]["part_count"], "piles": metrics["piles"],
         "grasp_depth_m": metrics["config"]["trial"]["grasp_depth_m"],
         "policies": {name: {**{k: m["intervals"][k] for k in ("successes_per_attempt", "first_attempt_success",
                                                                "clearance")},

@@ -8,7 +8,8 @@ stores (``--store``), where one run cannot pair them. Each ``NAME=STORE:POLICY``
 the policy ``POLICY`` (its name in the evaluation's table, e.g. ``graspability+dc`` or a planner's
 ``NAME``) kept in the store folder ``STORE``. They are compared on the trays all of them ran (the
 first ``--trays`` of those, by index), which must be the same bins (their pile seeds are checked).
-Prints a table row per run (successes per attempt, first attempt, clearance, each with its 95 %
+Prints the common trays' pile statistics before their first pick (where the stores kept them),
+a table row per run (successes per attempt, first attempt, clearance, each with its 95 %
 Wilson interval, and the failures by kind), every later run against every earlier one paired by
 tray, and, last, one JSON line with the same figures.
 """
@@ -40,7 +41,7 @@ def main() -> None:
         parser.error(f"--trays must be >= 1, got {args.trays}")
 
     from warpick.errors import WarpickError
-    from warpick.evaluate import stored_tray_runs
+    from warpick.evaluate import describe_tray_piles, stored_tray_runs, tray_pile_statistics
     from warpick.metrics import compare_policies, describe_comparison, tray_metrics
 
     stored = {}
@@ -58,8 +59,10 @@ def main() -> None:
             raise WarpickError(f"{name} and {first_name} ran other bins as tray {differ[0]} (pile seeds "
                                f"{runs[differ[0]].pile_seed} and {stored[first_name][differ[0]].pile_seed}): "
                                "not the same trays, so they cannot be paired")
-    figures = {"trays": len(common), "tray_indices": [common[0], common[-1]], "runs": {}, "paired": {}}
+    piles = tray_pile_statistics([[runs[i] for i in common] for runs in stored.values()], len(common))
+    figures = {"trays": len(common), "tray_indices": [common[0], common[-1]], "piles": piles, "runs": {}, "paired": {}}
     print(f"{len(common)} common trays ({common[0]}-{common[-1]})")
+    print(describe_tray_piles(piles))
     print("| run | successes / attempts | per attempt (95 %) | first attempt (95 %) | clearance (95 %) | failures |")
     print("|---|---|---|---|---|---|")
     for (name, store, policy), runs in zip(args.runs, stored.values()):

@@ -235,14 +235,13 @@ def test_grip_rule_bench_picks_per_pile_the_first_candidate_whose_contacts_are_s
 def test_the_summary_line_counts_the_parts_left_after_prepicks():
     """simulate's pile line names the parts dropped, or (after prepicks, part_count None) the median
     of what the piles have left."""
-    from warpick.cli import _stats_line
-    from warpick.piles import summarize
+    from warpick.piles import describe_statistics, summarize
 
     stats = [{"part_count": n, "resting_share": 0.5, "floor_coverage": 0.6, "height_m": 0.08, "visible_count": 20,
               "visible_share": 0.3, "top_part_resting": True} for n in (70, 75, 79)]
-    assert _stats_line(summarize(stats), None).startswith("piles (median of 3): 75 parts, 50% resting on others, ")
-    assert _stats_line(summarize(stats), 79).startswith("piles (median of 3): 79 parts, ")
-    assert "no statistics" in _stats_line(summarize([]))
+    assert describe_statistics(summarize(stats), None).startswith("piles (median of 3): 75 parts, 50% resting on others, ")
+    assert describe_statistics(summarize(stats), 79).startswith("piles (median of 3): 79 parts, ")
+    assert "no statistics" in describe_statistics(summarize([]))
 
 
 def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, capsys):

@@ -57,6 +57,13 @@ def test_closed_loop_removes_picked_parts_and_counts_consistently(tmp_path, caps
     assert 0.0 <= lo <= m["successes_per_attempt"] <= hi <= 1.0
     first = np.load(depth)
     assert first.shape == (500, 500) and np.isfinite(first).all()
+    # The workload: the tray's pile before its first pick, the same for both policies, summarised and printed.
+    stats = tray["pile_stats"]
+    assert stats == doc["policies"]["graspability"]["trays"][0]["pile_stats"] and stats["part_count"] == 2
+    assert 0.0 < stats["floor_coverage"] < 0.2 and 0.0 < stats["height_m"] < 0.1 and stats["visible_count"] <= 2
+    assert doc["piles"]["trays"] == doc["piles"]["trays_with_statistics"] == doc["piles"]["piles"] == 1
+    assert doc["piles"]["floor_coverage"]["median"] == stats["floor_coverage"]
+    assert "trays' piles (median of 1): 2 parts" in printed
     # The index scores its choices: each attempt's graspability kept and binned, and printed.
     (scored,) = doc["policies"]["graspability"]["trays"]
     assert len(scored["scores"]) == len(scored["kinds"]) and all(0.0 <= s <= 1.0 for s in scored["scores"])
@@ -387,7 +394,10 @@ def test_runs_kept_under_other_trial_settings_are_paired_by_tray(tmp_path):
 
     rng = np.random.default_rng(3)
     kinds = [["success"] * int(k) + ["miss"] * int(3 - k) for k in rng.integers(0, 4, size=8)]
-    shallow = [TrayRun(pile_seed=100 + i, parts=3, kinds=k, picked=k.count("success")) for i, k in enumerate(kinds)]
+    stats = lambda i: {"part_count": 3, "resting_share": 0.1 * i, "floor_coverage": 0.5, "height_m": 0.05,  # noqa: E731
+                       "visible_count": 3, "visible_share": 1.0, "top_part_resting": False, "supported_share": None}
+    shallow = [TrayRun(pile_seed=100 + i, parts=3, kinds=k, picked=k.count("success"), pile_stats=stats(i))
+               for i, k in enumerate(kinds)]
     deep = [TrayRun(pile_seed=100 + i, parts=3, kinds=k[::-1][:2] + ["blocked"], picked=k[::-1][:2].count("success"))
             for i, k in enumerate(kinds)]
     _stored(tmp_path / "a", TopMostPolicy(), TrialConfig(near_margin_m=None), list(range(8)), shallow)
@@ -400,6 +410,12 @@ def test_runs_kept_under_other_trial_settings_are_paired_by_tray(tmp_path):
                          capture_output=True, text=True, check=True).stdout
     figures = json.loads(out.strip().splitlines()[-1])
     assert figures["trays"] == 6  # trays 2-7, the ones both ran
+    # Their piles (kept by the first store only): trays 2-7's resting shares 0.2-0.7, median 0.45.
+    assert figures["piles"]["trays_with_statistics"] == 6 and figures["piles"]["resting_share"]["median"] == 0.45
+    assert "trays' piles (median of 6): 3 parts, 45% resting on others" in out
+    alone = subprocess.run(script + [f"x={tmp_path / 'b'}:top_most", f"y={tmp_path / 'b'}:top_most"],
+                           capture_output=True, text=True, check=True).stdout
+    assert "trays' piles: no statistics" in alone and "(0 of 6 trays)" in alone
     assert figures["runs"]["d15"]["successes"] == sum(r.picked for r in shallow[2:])
     assert figures["paired"]["d25 vs d15"] == json.loads(json.dumps(compare_policies(shallow[2:], deep[2:])))
 

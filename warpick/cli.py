@@ -84,7 +84,7 @@ def _listed(counts) -> str:
 def _simulate(args: argparse.Namespace) -> int:
     from .pick import TrialConfig
     from .sensor import DepthNoise
-    from .piles import PileConfig, summarize
+    from .piles import PileConfig, describe_statistics, summarize
     from .scene import SolverConfig
     from .proxy import Proxy
     from .simulate import SimulateConfig, shard_paths, simulate
@@ -129,7 +129,7 @@ def _simulate(args: argparse.Namespace) -> int:
         print("unstable: " + _listed(report.unstable.most_common()))
     print(_sources_line(report.source_trials, report.source_successes))
     # The parts dropped, unless picks before the trials took some: then the median left in the tray.
-    print(_stats_line(summarize(report.pile_stats), None if config.prepicks else config.part_count))
+    print(describe_statistics(summarize(report.pile_stats), None if config.prepicks else config.part_count))
     for reason, count in report.discarded.items():
         print(f"discarded {count}: {reason}")
     print("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))
@@ -148,25 +148,12 @@ def _sources_line(trials: dict, successes: dict) -> str:
     return "success by grasp source: " + (", ".join(parts) or "none")
 
 
-def _stats_line(summary: dict, part_count: int | None = None) -> str:
-    """One line of pile statistics (medians over piles) from :func:`warpick.piles.summarize`."""
-    if not summary.get("piles") or "resting_share" not in summary:
-        return "piles: no statistics (no settled pile, or shards written before pile statistics existed)"
-    m = {k: v["median"] for k, v in summary.items() if isinstance(v, dict)}
-    parts = f"{part_count} parts" if part_count is not None else f"{m['part_count']:.0f} parts"
-    held = f" ({m['supported_share']:.0%} held up by others)" if "supported_share" in m else ""
-    return (f"piles (median of {summary['piles']}): {parts}, {m['resting_share']:.0%} resting on others{held}, "
-            f"{m['floor_coverage']:.0%} of the floor covered, {m['height_m'] * 1000:.0f} mm high, "
-            f"{m['visible_count']:.0f} visible from above; top part resting on others in "
-            f"{summary['top_part_resting_share']:.0%}")
-
-
 def _inspect(args: argparse.Namespace) -> int:
     from collections import Counter
 
     from .log import expand_paths, read_shard
 
-    from .piles import summarize
+    from .piles import describe_statistics, summarize
 
     total, successes, kinds, piles, discarded = 0, 0, Counter(), 0, 0
     source_trials, source_successes = Counter(), Counter()
@@ -191,7 +178,7 @@ def _inspect(args: argparse.Namespace) -> int:
     print(_sources_line(source_trials, source_successes))
     stats = [p["info"]["stats"] for s in shards for p in s.piles.values()
              if p.get("info") and p["info"].get("ok", True) and p["info"].get("stats")]
-    print(_stats_line(summarize(stats)))
+    print(describe_statistics(summarize(stats)))
     sensed = [p["info"]["sensor"] for s in shards for p in s.piles.values() if p.get("info") and p["info"].get("sensor")]
     if sensed:
         import numpy as np
@@ -290,7 +277,7 @@ def _plan(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .evaluate import ClosedLoopConfig, closed_loop
+    from .evaluate import ClosedLoopConfig, closed_loop, describe_tray_piles
     from .metrics import (describe_comparison, describe_picked_by_type, describe_success_by_aimed_type,
                           describe_success_by_attempt, describe_success_by_score, headline, headline_intervals)
     from .policies import POLICIES, PlannerPolicy
@@ -334,6 +321,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                               gripper=gripper, trial=_trial_config(args, gripper, ClosedLoopConfig().trial))
     report = closed_loop(parts, policies, config, workers=args.workers, store=args.store, progress=not args.quiet)
     metrics = report.metrics
+    print(describe_tray_piles(metrics["piles"]))
     ci = lambda m, k: f"{m[k]:.3f} ({m['intervals'][k]['ci95'][0]:.2f}-{m['intervals'][k]['ci95'][1]:.2f})"  # noqa: E731
     print(f"{'policy':18s} {'succ/attempt':>18s} {'first-attempt':>18s} {'clearance':>18s} {'attempts':>8s} "
           f"{'s/decision':>10s}   (95 % Wilson intervals)")

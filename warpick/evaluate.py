@@ -33,7 +33,7 @@ from .mesh import Part
 from .metrics import paired_comparisons, tray_metrics
 from .grasps import Grasp
 from .pick import TrialConfig
-from .piles import PileConfig, settle
+from .piles import PileConfig, PileStatistics, describe_statistics, settle, summarize
 from .policies import Policy, check_policy, pick_round, policy_identity
 
 
@@ -111,6 +111,10 @@ class TrayRun:
     """Per attempt, in order: the policy's own value for its grasp (:attr:`~warpick.policies.View.score`:
     a planner's p(success), the index's graspability; None for a policy that scores nothing; empty
     in results stored before it was kept)."""
+    pile_stats: dict | None = None
+    """The tray's pile before its first pick (:class:`~warpick.piles.PileStats` as a dict: parts
+    resting on others, floor covered, height [m], ...), the workload its figures were measured on;
+    None when the pile failed to settle, or in results stored before it was kept."""
 
 
 @dataclass
@@ -202,8 +206,30 @@ def closed_loop(parts: Sequence[Part], policies: Sequence[Policy], config: Close
             **tray_metrics(trays, [p.name for p in parts]),
             "decision_s_per_attempt": round(sum(r.thinking_s for r in results) / max(asked, 1), 4),
             "wall_s": round(sum(r.wall_s for r in results), 2), "trays": [asdict(r) for r in trays]}
+    report["piles"] = tray_pile_statistics([done[i].trays for i in sorted(done)], config.piles)
     report["paired"] = paired_comparisons(report)
     return ClosedLoopReport(report, first_depths, camera)
+
+
+def tray_pile_statistics(runs: Sequence[Sequence[TrayRun]], trays: int) -> dict:
+    """:func:`~warpick.piles.summarize` of the trays' piles before their first pick (the workload)
+    from any policy's runs that kept them (each tray once: every policy starts from the same pile),
+    with ``trays`` (how many trays were run) and ``trays_with_statistics``."""
+    seen: dict[int, dict] = {}
+    for group in runs:
+        for run in group:
+            if run.pile_stats is not None:
+                seen.setdefault(run.pile_seed, run.pile_stats)
+    return {**summarize(list(seen.values())), "trays": trays, "trays_with_statistics": len(seen)}
+
+
+def describe_tray_piles(summary: dict) -> str:
+    """:func:`~warpick.piles.describe_statistics` of a closed loop's trays before their first pick
+    (:func:`tray_pile_statistics`), saying how many of the trays it covers when some kept none."""
+    line = "trays' " + describe_statistics(summary)
+    if summary["trays_with_statistics"] < summary["trays"]:
+        line += f" ({summary['trays_with_statistics']} of {summary['trays']} trays)"
+    return line
 
 
 
@@ -238,15 +264,19 @@ def _run_job(parts, policies, config: ClosedLoopConfig, tasks, trays: list[int],
     if n not in scenes:
         scene = Scene(parts, counts=config.counts, part_count=config.part_count, worlds=n, proxy=config.proxy,
                       max_boxes=config.max_boxes, gripper=config.gripper, device=device)
-        scenes[n] = (scene, TrialRunner(scene, config.trial), scene.depth_renderer(camera))
-    scene, runner, renderer = scenes[n]
+        scenes[n] = (scene, TrialRunner(scene, config.trial), scene.depth_renderer(camera),
+                     PileStatistics(scene, config=config.pile))
+    scene, runner, renderer, statistics = scenes[n]
     start = time.perf_counter()
     settled = settle(scene, [pile_seed(config.seed, t) for t in trays], config=config.pile)
     settle_s = time.perf_counter() - start
+    stats = [statistics(p.poses, p.present, p.resting_on).to_dict() if p.ok else None for p in settled]
     for i in indices:
         start = time.perf_counter()
         result = _run_task(policies[tasks[i][0]], trays, config, copy.deepcopy(settled), (scene, runner, renderer),
                            camera, tick)
+        for run, pile_stats in zip(result.trays, stats):
+            run.pile_stats = pile_stats
         result.wall_s = settle_s + time.perf_counter() - start  # as if alone: the shared settle counted in each
         finished(i, result)
 

@@ -569,3 +569,17 @@ def summarize(stats: Sequence[PileStats | dict]) -> dict:
                     "p90": round(float(np.percentile(values, 90)), 4)}
     out["top_part_resting_share"] = round(float(np.mean([d["top_part_resting"] for d in docs])), 4)
     return out
+
+
+def describe_statistics(summary: dict, part_count: int | None = None) -> str:
+    """One line of pile statistics (medians over piles) from :func:`summarize`; ``part_count``, when
+    given, is said instead of the median."""
+    if not summary.get("piles") or "resting_share" not in summary:
+        return "piles: no statistics (no settled pile, or shards written before pile statistics existed)"
+    m = {k: v["median"] for k, v in summary.items() if isinstance(v, dict)}
+    parts = f"{part_count} parts" if part_count is not None else f"{m['part_count']:.0f} parts"
+    held = f" ({m['supported_share']:.0%} held up by others)" if "supported_share" in m else ""
+    return (f"piles (median of {summary['piles']}): {parts}, {m['resting_share']:.0%} resting on others{held}, "
+            f"{m['floor_coverage']:.0%} of the floor covered, {m['height_m'] * 1000:.0f} mm high, "
+            f"{m['visible_count']:.0f} visible from above; top part resting on others in "
+            f"{summary['top_part_resting_share']:.0%}")
