@@ -415,7 +415,7 @@ def test_runs_kept_under_other_trial_settings_are_paired_by_tray(tmp_path):
     assert "trays' piles (median of 6): 3 parts, 45% resting on others" in out
     alone = subprocess.run(script + [f"x={tmp_path / 'b'}:top_most", f"y={tmp_path / 'b'}:top_most"],
                            capture_output=True, text=True, check=True).stdout
-    assert "trays' piles: no statistics" in alone and "(0 of 6 trays)" in alone
+    assert "trays' piles: no statistics (none of the 6 trays kept them" in alone
     assert figures["runs"]["d15"]["successes"] == sum(r.picked for r in shallow[2:])
     assert figures["paired"]["d25 vs d15"] == json.loads(json.dumps(compare_policies(shallow[2:], deep[2:])))
 

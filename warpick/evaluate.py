@@ -226,6 +226,9 @@ def tray_pile_statistics(runs: Sequence[Sequence[TrayRun]], trays: int) -> dict:
 def describe_tray_piles(summary: dict) -> str:
     """:func:`~warpick.piles.describe_statistics` of a closed loop's trays before their first pick
     (:func:`tray_pile_statistics`), saying how many of the trays it covers when some kept none."""
+    if not summary["trays_with_statistics"]:
+        return (f"trays' piles: no statistics (none of the {summary['trays']} trays kept them: stored before "
+                "they were kept, or none settled)")
     line = "trays' " + describe_statistics(summary)
     if summary["trays_with_statistics"] < summary["trays"]:
         line += f" ({summary['trays_with_statistics']} of {summary['trays']} trays)"
