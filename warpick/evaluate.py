@@ -235,7 +235,6 @@ def describe_tray_piles(summary: dict) -> str:
     return line
 
 
-
 @dataclass
 class _TaskResult:
     """One policy on one run of trays."""
