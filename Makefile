@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo ranker ranker-onpolicy results test parts random-parts clean
+.PHONY: demo ranker bundle-ranker ranker-onpolicy results test parts random-parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -107,6 +107,11 @@ $(RANKER)/train/last.ckpt: $(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done)
 
 $(RANKER)/planner.pt: $(RANKER)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
+
+# Copy `make ranker`'s planner to data/planners/ranker.pt (committed: the benchmark's ranker without its training
+# hours) with data/planners/ranker.json, the record of how it was made (tests/test_bundled_planner.py checks both).
+bundle-ranker: $(RANKER)/planner.pt
+	$(PY) data/planners/bundle.py $(RANKER) --recipe "make ranker RANKER_PARTS='$(RANKER_PARTS)' RANKER_SEEDS='$(RANKER_SEEDS)' RANKER_PREPICK_SEEDS='$(RANKER_PREPICK_SEEDS)' RANKER_PREPICK_PILES=$(RANKER_PREPICK_PILES) RANKER_GRASP_DEPTH_MM=$(RANKER_GRASP_DEPTH_MM)"
 
 # On-policy rounds for the ranker: bins being emptied by the ranker of `make ranker` itself (--prepicks 9 with it
 # as --prepick-policy), 80 % of each bin's 20 trials aimed by it (its 16 best distinct of the index's 16
