@@ -1,5 +1,5 @@
 """The bundled planner (data/planners/ranker.pt): the file its record describes, one that fits the
-closed loop's current defaults, and a network that learned where a part is."""
+closed loop's current defaults, and an answer on a lone part that is on the part."""
 
 from __future__ import annotations
 
