@@ -77,7 +77,7 @@ def test_the_bundled_planner_grasps_a_lone_part_and_not_the_floor(planner):
     pixel = meta["pixel_size_m"]
     assert abs(u - centre[0]) * pixel <= 0.010 + 1e-9 and abs(v - centre[1]) * pixel <= 0.020 + 1e-9
     rng = np.random.default_rng(0)
-    floor_u = rng.uniform(80, 160, 64)  # 70-110 mm from the block: nothing within the fingers' reach
-    floor_v = rng.uniform(340, 440, 64)
+    floor_u = rng.uniform(80, 160, 64)  # 70-110 mm left of and 60-110 mm below the block's centre:
+    floor_v = rng.uniform(340, 440, 64)  # the block is beyond the fingers' reach
     p_floor = planner.score(depth, floor_u, floor_v, rng.uniform(0, np.pi, 64))
     assert float(p_floor.max()) < p_best

@@ -16,16 +16,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
 import json
 import shutil
 import subprocess
 from collections import Counter
 from pathlib import Path
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _commit(folder: Path) -> str | None:
@@ -68,6 +63,7 @@ def bundle(run: Path, out: Path, name: str, recipe: str) -> dict:
     import torch
 
     from warpick._runs import run_versions
+    from warpick.cluster import file_sha256
     from warpick.planner import Planner
 
     source = run / "planner.pt"
@@ -79,7 +75,7 @@ def bundle(run: Path, out: Path, name: str, recipe: str) -> dict:
     shutil.copyfile(source, target)
     shards = _shards(run)
     record = {
-        "file": target.name, "sha256": _sha256(target), "bytes": target.stat().st_size, "recipe": recipe,
+        "file": target.name, "sha256": file_sha256(target), "bytes": target.stat().st_size, "recipe": recipe,
         "commit": _commit(run),
         "versions": {**run_versions(), "torch": torch.__version__},
         "planner": {k: meta[k] for k in ("format", "version", "weights_sha256", "config_sha256", "gripper_sha256",
