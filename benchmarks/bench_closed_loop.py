@@ -51,6 +51,8 @@ def main() -> None:
                         help="planners score the graspability index's N best distinct candidates (0: their grid)")
     parser.add_argument("--descent-check", nargs="+", choices=["off", "on"], default=["off"],
                         help="on: planners skip candidates whose descent the depth shows blocked; both: each once each")
+    parser.add_argument("--grip-check", nargs="+", choices=["off", "on"], default=["off"],
+                        help="on: planners prefer candidates whose predicted grip is at most half the opening")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--grasp-depth-mm", type=float, metavar="D",
@@ -73,7 +75,8 @@ def main() -> None:
         for spec in args.planner:
             argv += ["--planner", spec]
         if args.planner:
-            argv += ["--proposals", *map(str, args.proposals), "--descent-check", *args.descent_check]
+            argv += ["--proposals", *map(str, args.proposals), "--descent-check", *args.descent_check,
+                     "--grip-check", *args.grip_check]
         code = warpick(argv)
         if code != 0:
             sys.exit(code)

@@ -246,15 +246,15 @@ def test_the_summary_line_counts_the_parts_left_after_prepicks():
 
 def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, capsys):
     """--descent-check off on: each planner twice, named apart; on alone: checked, under its name;
-    on without a planner: refused, not ignored."""
+    on without a planner: refused, not ignored; the same for --grip-check, crossed with it."""
     import warpick.evaluate
     import warpick.policies
 
     made = []
 
     class _Planner:
-        def __init__(self, path, *, name=None, proposals=0, descent_check=False):
-            made.append((name, proposals, descent_check))
+        def __init__(self, path, *, name=None, proposals=0, descent_check=False, grip_check=False):
+            made.append((name, proposals, descent_check, grip_check))
 
     class _Stop(Exception):
         pass
@@ -267,14 +267,19 @@ def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, ca
     base = ["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "--planner", "r=p.pt", "--quiet"]
     with pytest.raises(_Stop):
         main([*base, "--proposals", "16", "--descent-check", "off", "on"])
-    assert made == [("r", 16, False), ("r+dc", 16, True)]
+    assert made == [("r", 16, False, False), ("r+dc", 16, True, False)]
     made.clear()
     with pytest.raises(_Stop):
         main([*base, "--descent-check", "on"])
-    assert made == [("r", 0, True)]
-    assert main(["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "graspability",
-                 "--descent-check", "on", "--quiet"]) == 2
-    assert "--descent-check on is for planners" in capsys.readouterr().err
+    assert made == [("r", 0, True, False)]
+    made.clear()
+    with pytest.raises(_Stop):
+        main([*base, "--descent-check", "on", "--grip-check", "off", "on"])
+    assert made == [("r", 0, True, False), ("r+gw", 0, True, True)]
+    for flag in ("--descent-check", "--grip-check"):
+        assert main(["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "graspability",
+                     flag, "on", "--quiet"]) == 2
+        assert f"{flag} on is for planners" in capsys.readouterr().err
 
 
 def test_grasp_depth_reaches_the_trials_of_simulate_and_evaluate(monkeypatch, tmp_path):

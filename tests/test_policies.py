@@ -120,3 +120,56 @@ def test_the_index_with_the_descent_check_skips_a_grasp_whose_palm_lands_on_a_ta
     assert checked.name == "graspability+dc" and plain.name == "graspability"
     assert policy_identity(checked)["settings"]["descent_check"] is True
     assert "descent_check" not in policy_identity(plain)["settings"]
+
+
+def test_the_grip_check_takes_the_best_candidate_that_grips_narrow_and_falls_back_to_the_descent_check():
+    """graspability+dc+gw: the index's best candidate whose descent is clear and whose predicted grip
+    (closing_contacts) is at most NARROW_GRIP_SHARE of the opening, found by brute force over its
+    ranked candidates; with nothing narrow to grip, the first clear descent."""
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
+    from warpick.policies import NARROW_GRIP_SHARE, POLICIES, policy_identity
+
+    camera = OrthoCamera(250, 250, 0.001)
+    depth = np.full((250, 250), 0.5, np.float32)
+    depth[40:85, 40:85] = 0.47  # a 45 x 45 mm block, 30 mm high: every grip of it is 45 mm or more
+    depth[160:180, 140:200] = 0.48  # a 20 x 60 mm block, 20 mm high
+    points = heights_from_depth(depth, camera)
+    opening = 0.055
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), opening
+
+    def view(d=depth):
+        return View(d, camera, heights_from_depth(d, camera), None, _Scene(), np.random.default_rng(0))
+
+    rule = descent_rule()
+
+    def passes(xy_yaw, grip):
+        g = Grasp(*map(float, xy_yaw), opening)
+        if descent_blockage_m(points, g, _Scene(), **rule) > 0.0:
+            return False
+        return not grip or closing_contacts(points, g, _Scene(), **rule)[0] <= NARROW_GRIP_SHARE * opening
+
+    checked, gripping = POLICIES["graspability+dc"](), POLICIES["graspability+dc+gw"]()
+    candidates, _, _ = checked.ranked(view())
+    narrow = next(k for k in range(len(candidates)) if passes(candidates[k], True))
+    clear = next(k for k in range(len(candidates)) if passes(candidates[k], False))
+    assert narrow != clear  # the index's first clear candidate grips the wide block
+    g = gripping(view())
+    assert [g.x_m, g.y_m, g.yaw_rad] == pytest.approx(candidates[narrow].tolist())
+    block = points[160:180, 140:200].reshape(-1, 3)
+    assert block[:, 0].min() <= g.x_m <= block[:, 0].max() and block[:, 1].min() <= g.y_m <= block[:, 1].max()
+    assert gripping.name == "graspability+dc+gw" and policy_identity(gripping)["settings"]["grip_check"] is True
+    assert "grip_check" not in policy_identity(checked)["settings"]
+
+    # Candidates with nothing narrow to grip: across the wide block's middle both ways (45 mm), the bare
+    # floor (nothing met): the grip check falls back to the first clear descent, then to the default.
+    from warpick.policies import first_clear
+
+    centre = points[62, 62]
+    across = np.array([[centre[0], centre[1], 0.0], [centre[0], centre[1], math.pi / 2], [0.0, -0.08, 0.0]])
+    assert [closing_contacts(points, Grasp(*map(float, c), opening), _Scene(), **rule)[0] > 0.04 for c in across[:2]] == [True, True]
+    assert first_clear(view(), across, np.array([2, 0, 1]), opening_m=opening, rule=rule, default=1, grip=True) == 2
+    assert first_clear(view(), across, np.array([0, 1]), opening_m=opening, rule=rule, default=1, grip=True) == 0
+    assert first_clear(view(), across, np.array([0, 1]), opening_m=opening, rule=rule, default=1, descent=False,
+                       grip=True) == 0

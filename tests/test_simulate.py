@@ -389,7 +389,7 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert (trials[1]["u_px"], trials[1]["v_px"], trials[1]["yaw_rad"]) == pytest.approx(tuple(distinct[0][:3]), abs=0.6)
     # Bad policies: one line naming the problem, nothing written.
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "nonsense"]) == 2
-    assert "policy 'nonsense' is neither a baseline (random, top_most, graspability, graspability+dc) nor a planner file" in (
+    assert "policy 'nonsense' is neither a baseline (random, top_most, graspability, graspability+dc, graspability+dc+gw) nor a planner file" in (
         capsys.readouterr().err)
     assert main([*args[:-3], "--image-px", "32", "--quiet", "--out", str(tmp_path / "x.mcap"),
                  "--policy", str(planner_path)]) == 2
@@ -407,6 +407,11 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
         capsys.readouterr().err)
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy-descent-check"]) == 2
     assert "the policy descent check is for a planner as policy; no policy is given" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", "graspability", "--policy-grip-check"]) == 2
+    assert "the baseline 'graspability' takes none (the index with both checks is graspability+dc+gw)" in (
+        capsys.readouterr().err)
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy-grip-check"]) == 2
+    assert "the policy grip check is for a planner as policy; no policy is given" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
     # The checked planner aims the trials; a baseline picking before them takes no proposals.
     from warpick.simulate import SimulateConfig, _policies
@@ -416,3 +421,8 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert (policy.name, policy.proposals, policy.descent_check) == ("cnn:p+g4+dc", 4, True)
     assert prepick.name == "graspability" and config.to_dict()["policy_descent_check"] is True
     assert "policy_descent_check" not in SimulateConfig().to_dict()  # the keys of earlier runs stay as they were
+    config = SimulateConfig(policy=str(planner_path), policy_proposals=4, policy_descent_check=True,
+                            policy_grip_check=True)
+    policy, _ = _policies(config)
+    assert (policy.name, policy.grip_check) == ("cnn:p+g4+dc+gw", True) and config.to_dict()["policy_grip_check"]
+    assert "policy_grip_check" not in SimulateConfig().to_dict()

@@ -131,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--policy-descent-check", action="store_true",
                      help="with a planner as --policy: skip its candidates whose descent the depth image shows blocked, "
                      "as evaluate --descent-check on does (the index with the check: --policy graspability+dc)")
+    sim.add_argument("--policy-grip-check", action="store_true",
+                     help="with a planner as --policy: prefer its candidates whose predicted grip is at most half the "
+                     "opening, as evaluate --grip-check on does (the index with both checks: --policy graspability+dc+gw)")
     sim.add_argument("--prepicks", type=non_negative_int, default=0, metavar="N",
                      help="before its trials, pick each pile a seeded number of times, 0 to N, with --prepick-policy "
                      "(lifted parts leave, the heap settles again): trials on bins being emptied, not only fresh "
@@ -240,8 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
     evl.add_argument("--descent-check", nargs="+", choices=["off", "on"], default=["off"], metavar="off|on",
                      help="on: each planner skips candidates whose descent the depth image shows blocked (a finger "
                      "or the palm would land on a surface it sees); both values evaluate each planner once each")
+    evl.add_argument("--grip-check", nargs="+", choices=["off", "on"], default=["off"], metavar="off|on",
+                     help="on: each planner prefers candidates whose predicted grip, where the closing fingers first "
+                     "meet the surface, is at most half the opening (warpick.policies.NARROW_GRIP_SHARE); both "
+                     "values evaluate each planner once each")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
-                     help="baseline policies (random top_most graspability graspability+dc)")
+                     help="baseline policies (random top_most graspability graspability+dc graspability+dc+gw)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",
                      help="collision geometry of the evaluation (reference)")
     add_grasp_depth_argument(evl, "15; a planner must have been trained or exported with it")

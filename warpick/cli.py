@@ -103,7 +103,7 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
-        policy_descent_check=args.policy_descent_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=gripper,
+        policy_descent_check=args.policy_descent_check, policy_grip_check=args.policy_grip_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=gripper,
         solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=_trial_config(args, gripper, TrialConfig() if args.contact_headroom is None
                             else TrialConfig(contact_headroom=args.contact_headroom)),
@@ -292,6 +292,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     if "on" in args.descent_check and not args.planner:
         raise WarpickError("--descent-check on is for planners; give --planner NAME=planner.pt (the index with the "
                            "check is the baseline graspability+dc)")
+    if "on" in args.grip_check and not args.planner:
+        raise WarpickError("--grip-check on is for planners; give --planner NAME=planner.pt (the index with both "
+                           "checks is the baseline graspability+dc+gw)")
     gripper = _load_gripper(args)
     policies = []
     for name in args.baselines:
@@ -302,10 +305,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         name, _, path = spec.rpartition("=")
         for n in args.proposals:
             for check in dict.fromkeys(args.descent_check):
-                suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
-                suffix += "+dc" if name and check == "on" and len(set(args.descent_check)) > 1 else ""
-                policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n,
-                                              descent_check=check == "on"))
+                for grip in dict.fromkeys(args.grip_check):
+                    suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
+                    suffix += "+dc" if name and check == "on" and len(set(args.descent_check)) > 1 else ""
+                    suffix += "+gw" if name and grip == "on" and len(set(args.grip_check)) > 1 else ""
+                    policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n,
+                                                  descent_check=check == "on", grip_check=grip == "on"))
     if not policies:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
     from .piles import PileConfig

@@ -14,7 +14,11 @@ not made for (another gripper, another camera), and ``policy(view) -> Grasp``.
 
 The deterministic policies (graspability, planner) take their best candidate that is not a
 repeat of a grasp that already failed on the tray since its last successful pick
-(:func:`first_untried`): facing an unchanged tray they would otherwise repeat it forever.
+(:func:`first_untried`): facing an unchanged tray they would otherwise repeat it forever. Two
+checks from the depth image alone may skip candidates (:func:`first_clear`): the descent check
+(``+dc``: nothing seen lies in the open fingers' or the palm's way down) and the grip check
+(``+gw``: the closing fingers meet what they close on at most :data:`NARROW_GRIP_SHARE` of the
+opening apart, so they grip a part across a narrow section and not over the top of a wide one).
 """
 
 from __future__ import annotations
@@ -29,6 +33,14 @@ import numpy as np
 
 from .errors import WarpickError
 from .grasps import Grasp, sample_grasps
+
+NARROW_GRIP_SHARE = 0.5
+"""The grip check's largest predicted grip width, as a share of the fingers' opening (30 mm of the
+default 60 mm): the width between the first surfaces the closing fingers meet at the tips' target
+height (:func:`warpick.grasps.closing_contacts`). Set from the default gripper's misses on the
+demo parts, where the fingers ride over a wide part's top: of 1,264 trials aimed by the ranker of
+``make ranker-onpolicy`` with the descent check, 0.89 of those predicted 20-30 mm wide succeeded
+against 0.67 at 30-40 mm (README, "What the ranker's misses are")."""
 
 
 @dataclass
@@ -139,7 +151,7 @@ def policy_identity(policy: Policy) -> dict:
     loop's store (:class:`warpick.evaluate.TaskStore`) keys results by it."""
     settings = {}
     for key, value in sorted(getattr(policy, "__dict__", {}).items()):
-        if key == "name" or (key == "descent_check" and not value):  # off: the keys of earlier runs stay as they were
+        if key == "name" or (key in ("descent_check", "grip_check") and not value):  # off: earlier runs' keys stay
             continue
         if isinstance(value, (bool, int, float, str)) or (
                 isinstance(value, (list, tuple)) and all(isinstance(v, (bool, int, float, str)) for v in value)):
@@ -148,6 +160,8 @@ def policy_identity(policy: Policy) -> dict:
         settings = {"planner": policy.planner.metadata, "proposals": policy.proposals}
         if policy.descent_check:  # only when on: the keys of runs made before it existed stay as they were
             settings["descent_check"] = True
+        if policy.grip_check:
+            settings["grip_check"] = True
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -209,16 +223,18 @@ class GraspabilityPolicy(_Baseline):
     With ``descent_check`` (``graspability+dc``) the candidates are taken best first, skipping any
     whose descent the depth image shows blocked by the simulator's descent rule (:func:`first_clear`,
     as :class:`PlannerPolicy`'s check): the index's own collision test is at its level, not at
-    the tips' target that the gripper descends to.
+    the tips' target that the gripper descends to. With ``grip_check`` (``+gw``) also any whose
+    predicted grip is wider than :data:`NARROW_GRIP_SHARE` of the opening.
     """
 
     def __init__(self, *, yaws: int = 8, grasp_depth_m: float = 0.015, cell_m: float = 0.002,
                  level_step_m: float = 0.005, levels: int = 12, sigma_m: float = 0.003,
-                 descent_check: bool = False):
+                 descent_check: bool = False, grip_check: bool = False):
         self.yaws, self.grasp_depth_m = yaws, grasp_depth_m
         self.cell_m, self.level_step_m, self.levels, self.sigma_m = cell_m, level_step_m, levels, sigma_m
         self.descent_check = bool(descent_check)
-        self.name = "graspability+dc" if self.descent_check else "graspability"
+        self.grip_check = bool(grip_check)
+        self.name = "graspability" + ("+dc" if self.descent_check else "") + ("+gw" if self.grip_check else "")
 
     def templates(self, gripper, opening_m: float):
         """(contact, collision) templates [yaws, 1, K, K] (torch, float32) on ``cell_m`` cells for
@@ -306,11 +322,12 @@ class GraspabilityPolicy(_Baseline):
         candidates, values, _ = self.ranked(view)
         order = np.arange(len(candidates))
         k = first_untried(candidates, order, view.failed)
-        if self.descent_check:
+        if self.descent_check or self.grip_check:
             from .grasps import descent_rule
 
             k = first_clear(view, candidates, order, opening_m=view.scene.opening_m,
-                            rule=view.descent or descent_rule(), default=k)
+                            rule=view.descent or descent_rule(), default=k, descent=self.descent_check,
+                            grip=self.grip_check)
         view.score = float(values[k])
         return _grasp(candidates[k], view.scene.opening_m)
 
@@ -326,11 +343,13 @@ class PlannerPolicy:
     With ``descent_check`` the candidates are taken most probable first, skipping any whose
     descent the depth image shows blocked (:func:`~warpick.grasps.descent_blockage_m` > 0 by the
     planner's ``descent`` rule: a finger, or the palm, would land on a surface it sees before the
-    tips reach their target); when every untried one is, the most probable untried one.
+    tips reach their target); when every untried one is, the most probable untried one. With
+    ``grip_check`` (``+gw``) also any whose predicted grip is wider than :data:`NARROW_GRIP_SHARE`
+    of the opening (:func:`first_clear`).
     """
 
     def __init__(self, path: str | Path, *, name: str | None = None, proposals: int = 0,
-                 descent_check: bool = False):
+                 descent_check: bool = False, grip_check: bool = False):
         from .planner import Planner
 
         if int(proposals) < 0:
@@ -339,18 +358,19 @@ class PlannerPolicy:
         self.planner = Planner.load(self.path)
         self.proposals = int(proposals)
         self.descent_check = bool(descent_check)
+        self.grip_check = bool(grip_check)
         self.name = name or (f"cnn:{self.path.stem}" + (f"+g{self.proposals}" if self.proposals else "")
-                             + ("+dc" if self.descent_check else ""))
+                             + ("+dc" if self.descent_check else "") + ("+gw" if self.grip_check else ""))
         self.opening_m = float(self.planner.metadata["opening_m"])
         self.sampler = GraspabilityPolicy() if self.proposals else None
 
     def __getstate__(self) -> dict:  # a TorchScript module does not pickle: a worker process loads the file again
         return {"path": str(self.path), "name": self.name, "proposals": self.proposals,
-                "descent_check": self.descent_check}
+                "descent_check": self.descent_check, "grip_check": self.grip_check}
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0),
-                      descent_check=state.get("descent_check", False))
+                      descent_check=state.get("descent_check", False), grip_check=state.get("grip_check", False))
 
     def check(self, *, gripper, camera, trial=None) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, another
@@ -400,9 +420,9 @@ class PlannerPolicy:
         candidates, p = self.ranked(view)
         order = np.argsort(-p, kind="stable")
         k = first_untried(candidates, order, view.failed)
-        if self.descent_check:
+        if self.descent_check or self.grip_check:
             k = first_clear(view, candidates, order, opening_m=self.opening_m, rule=self.planner.descent_rule,
-                            default=k)
+                            default=k, descent=self.descent_check, grip=self.grip_check)
         view.score = float(p[k])
         return _grasp(candidates[k], self.opening_m)
 
@@ -413,32 +433,48 @@ def _grasp(xy_yaw, opening_m: float) -> Grasp:
 
 
 def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
-                default: int) -> int:
+                default: int, descent: bool = True, grip: bool = False) -> int:
     """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
-    (:func:`first_untried`'s rule) and whose descent the depth does not show blocked
-    (:func:`~warpick.grasps.descent_blockage_m` <= 0 by ``rule``, fingers opened to ``opening_m``
-    [m]); ``default`` when there is none. Checked one by one: most often an early one is clear."""
-    from .grasps import descent_blockage_m
+    (:func:`first_untried`'s rule) and passes the checks asked for, fingers opened to ``opening_m``
+    [m] and the tips aimed by the descent ``rule``: ``descent``, the depth does not show its descent
+    blocked (:func:`~warpick.grasps.descent_blockage_m` <= 0); ``grip``, the closing fingers meet
+    what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart
+    (:func:`~warpick.grasps.closing_contacts`; nothing met fails). When no untried candidate
+    passes both, the first that passes the descent check alone; none: ``default``. Checked one by
+    one: most often an early one passes."""
+    from .grasps import closing_contacts, descent_blockage_m
 
     tried = _tried(candidates_xy_yaw, view.failed)
+    max_grip_m = NARROW_GRIP_SHARE * opening_m
+    clear_descent = None
     for k in order:
         if tried[k]:
             continue
-        if descent_blockage_m(view.points_m, _grasp(candidates_xy_yaw[k], opening_m), view.scene, **rule) <= 0.0:
+        grasp = _grasp(candidates_xy_yaw[k], opening_m)
+        if descent and descent_blockage_m(view.points_m, grasp, view.scene, **rule) > 0.0:
+            continue
+        if not grip:
             return int(k)
-    return default
+        if clear_descent is None:
+            clear_descent = int(k)
+        width_m, _ = closing_contacts(view.points_m, grasp, view.scene, **rule)
+        if width_m <= max_grip_m:  # NaN (nothing met) fails
+            return int(k)
+    return default if clear_descent is None else clear_descent
 
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy,
-            "graspability+dc": lambda: GraspabilityPolicy(descent_check=True)}
-"""The baselines by name (each built with its defaults; ``+dc``: with the descent check)."""
+            "graspability+dc": lambda: GraspabilityPolicy(descent_check=True),
+            "graspability+dc+gw": lambda: GraspabilityPolicy(descent_check=True, grip_check=True)}
+"""The baselines by name (each built with its defaults; ``+dc``: with the descent check; ``+gw``:
+with the grip check too)."""
 
 
 def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0,
-                     descent_check: bool = False) -> Policy:
+                     descent_check: bool = False, grip_check: bool = False) -> Policy:
     """A baseline by name (:data:`POLICIES`) or, for anything else, the exported planner at that path
     (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core;
-    ``proposals``, ``descent_check``: :class:`PlannerPolicy`'s)."""
+    ``proposals``, ``descent_check``, ``grip_check``: :class:`PlannerPolicy`'s)."""
     if str(spec) in POLICIES:
         if proposals:
             raise WarpickError(f"proposals ({proposals}) are for a planner to rank; the baseline {str(spec)!r} "
@@ -446,6 +482,9 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
         if descent_check:
             raise WarpickError(f"the descent check is for a planner; the baseline {str(spec)!r} takes none (the index "
                                "with the check is graspability+dc)")
+        if grip_check:
+            raise WarpickError(f"the grip check is for a planner; the baseline {str(spec)!r} takes none (the index "
+                               "with both checks is graspability+dc+gw)")
         return POLICIES[str(spec)]()
     path = Path(spec)
     if not path.is_file():
@@ -454,7 +493,7 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
         import torch
 
         torch.set_num_threads(int(threads))
-    return PlannerPolicy(path, proposals=proposals, descent_check=descent_check)
+    return PlannerPolicy(path, proposals=proposals, descent_check=descent_check, grip_check=grip_check)
 
 
 @dataclass

@@ -80,6 +80,10 @@ class SimulateConfig:
     """With an exported planner as ``policy``: its candidates whose descent the depth image shows
     blocked are skipped (:class:`~warpick.policies.PlannerPolicy`'s ``descent_check``), so the
     trials are aimed where the checked planner acts (for the index, the baseline ``graspability+dc``)."""
+    policy_grip_check: bool = False
+    """With an exported planner as ``policy``: it prefers candidates whose predicted grip is narrow
+    (:class:`~warpick.policies.PlannerPolicy`'s ``grip_check``; the index with both checks is the
+    baseline ``graspability+dc+gw``)."""
     prepicks: int = 0
     """Before its trials, each pile is picked a seeded number of times, 0 to this many, by
     ``prepick_policy`` (every part simulated; what a pick lifts out leaves the tray, the heap settles
@@ -118,8 +122,9 @@ class SimulateConfig:
 
     def to_dict(self) -> dict:
         doc = asdict(self)
-        if not doc["policy_descent_check"]:
-            del doc["policy_descent_check"]  # only when on: the keys of runs made before it existed stay as they were
+        for key in ("policy_descent_check", "policy_grip_check"):
+            if not doc[key]:
+                del doc[key]  # only when on: the keys of runs made before it existed stay as they were
         return doc
 
 
@@ -198,6 +203,8 @@ def simulate(
         raise WarpickError(f"prepicks must be >= 0 (0: fresh heaps only), got {config.prepicks}")
     if config.policy_descent_check and config.policy is None:
         raise WarpickError("the policy descent check is for a planner as policy; no policy is given")
+    if config.policy_grip_check and config.policy is None:
+        raise WarpickError("the policy grip check is for a planner as policy; no policy is given")
     from .policies import check_policy
 
     for policy in _policies(config):
@@ -565,7 +572,8 @@ def _policies(config: SimulateConfig, *, threads: int | None = None) -> tuple:
     from .policies import POLICIES, policy_from_spec
 
     policy = None if config.policy is None else policy_from_spec(
-        config.policy, threads=threads, proposals=config.policy_proposals, descent_check=config.policy_descent_check)
+        config.policy, threads=threads, proposals=config.policy_proposals, descent_check=config.policy_descent_check,
+        grip_check=config.policy_grip_check)
     prepick = None
     if config.prepicks:
         proposals = 0 if config.prepick_policy in POLICIES else config.policy_proposals  # a baseline takes none
