@@ -182,7 +182,7 @@ def simulate_on_ray(
 
 def _shard_task(parts, path: str, first: int, end: int, config: SimulateConfig, queue, fail_first: bool) -> dict:
     """One shard: the local worker over piles [first, end) (its writer renames the file when whole)."""
-    from .simulate import _worker
+    from .simulate import simulate_shard
 
     final = Path(path)
     marker = final.with_name(final.name + ".failed-once")
@@ -190,7 +190,7 @@ def _shard_task(parts, path: str, first: int, end: int, config: SimulateConfig, 
         marker.write_text("the first try of this shard failed on purpose (fail_once)")
         raise RuntimeError(f"{final.name}: failing the first try on purpose")
     tick = time.perf_counter()
-    report = _worker(list(parts), final, list(range(first, end)), config, queue, None)
+    report = simulate_shard(list(parts), final, list(range(first, end)), config, queue, None)
     if report.interrupted:
         raise RuntimeError(f"{final.name}: interrupted")
     return {"path": final.name, "piles": [first, end], "trials": report.trials, "successes": report.successes,

@@ -234,7 +234,7 @@ def simulate(
         bar = progress_bar(config.piles * config.trials_per_pile, progress)
         with stop_on_signals():
             if config.workers == 1:
-                report.merge(_worker(list(parts), paths[0], piles[0].tolist(), config, bar, device))
+                report.merge(simulate_shard(list(parts), paths[0], piles[0].tolist(), config, bar, device))
             else:
                 report.merge(_run_workers(list(parts), paths, piles, config, bar, device))
         if bar is not None:
@@ -334,7 +334,7 @@ def _worker_entry(parts, path, pile_indices, config, queue, device=None, k: int 
     """A worker process: its shard's report (or error) goes back through ``queue`` as ``(kind, k, value)``."""
     try:
         with stop_on_signals():
-            report = _worker(parts, path, pile_indices, config, _QueueSink(queue), device)
+            report = simulate_shard(parts, path, pile_indices, config, _QueueSink(queue), device)
         queue.put(("done", k, report))
     except KeyboardInterrupt:  # stopped before the shard was opened
         queue.put(("done", k, SimulateReport([Path(path)], interrupted=True)))
@@ -357,7 +357,11 @@ class _QueueSink:
         self.queue.put(("trial", -1, success))
 
 
-def _worker(parts, path, pile_indices, config: SimulateConfig, sink, device) -> SimulateReport:
+def simulate_shard(parts, path, pile_indices, config: SimulateConfig, sink, device) -> SimulateReport:
+    """One shard: the piles ``pile_indices`` of ``config`` simulated into the MCAP file ``path``, in
+    this process (``sink``: where each trial's outcome goes, a progress bar or a queue; ``device``:
+    Warp's, None for its default). :func:`simulate`'s workers and :mod:`warpick.cluster`'s
+    tasks each run one."""
     from . import __version__
     from .log import ShardWriter
     from .camera import heights_from_depth
