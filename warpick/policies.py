@@ -35,8 +35,8 @@ from .errors import WarpickError
 from .grasps import Grasp, sample_grasps
 
 NARROW_GRIP_SHARE = 0.5
-"""The grip check's largest predicted grip width, as a share of the fingers' opening (30 mm of the
-default 60 mm): the width between the first surfaces the closing fingers meet at the tips' target
+"""The grip check's largest predicted grip width, as a share of the fingers' opening (30 mm of a
+planner's 60 mm; 29 mm of the 58 mm the index opens to in the demo parts' bins): the width between the first surfaces the closing fingers meet at the tips' target
 height (:func:`warpick.grasps.closing_contacts`). Set from the default gripper's misses on the
 demo parts, where the fingers ride over a wide part's top: of 1,264 trials aimed by the ranker of
 ``make ranker-onpolicy`` with the descent check, 0.89 of those predicted 20-30 mm wide succeeded
