@@ -173,6 +173,7 @@ def test_a_target_excess_without_the_refined_method_is_one_line_before_any_outpu
 @pytest.mark.parametrize("script, args", [("bench_top_pick.py", ["missing.pt", "missing.mcap"]),
                                           ("bench_crop_frame.py", ["missing.mcap"]),
                                           ("bench_grip_rule.py", ["missing.mcap", "--source", "graspability"]),
+                                          ("bench_checks.py", ["missing.mcap"]),
                                           ("compare_closed_loop.py", ["a=missing.store:x", "b=missing.store:y"])])
 def test_benchmarks_answer_bad_input_in_one_line(tmp_path, script, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
@@ -230,6 +231,31 @@ def test_grip_rule_bench_picks_per_pile_the_first_candidate_whose_contacts_are_s
     assert abs(figures["width_vs_grip"]["median_abs_diff_m"] - 0.0005) < 0.0008  # 24 mm seen, 23.5 mm logged
     (steep,) = [b for b in figures["by_steepness_deg"] if b["range"][0] == 75]
     assert steep["success"]["k"] == steep["success"]["n"] == 2
+
+
+def test_the_checks_bench_makes_the_whole_image_scans_choices(tmp_path):
+    """bench_checks.py on a logged pile of a lying cylinder and a box: first_clear's +dc and +dc+gw
+    choices are the whole-image reference loop's."""
+    import json
+
+    from warpick.camera import OrthoCamera
+    from warpick.log import ShardWriter
+    from warpick.tray import Tray
+
+    from test_pick import _lying_cylinder_depth
+
+    camera = OrthoCamera(200, 200, 0.0008)
+    info = {"camera": camera.to_dict(), "tray": Tray().to_dict(), "parts": []}
+    with ShardWriter(tmp_path / "s.mcap", metadata={"config": {}}) as writer:
+        writer.write_pile("p0", _lying_cylinder_depth(camera, 0.012, 0.4), info, time_ns=0)
+        writer.write_trial({"pile_id": "p0", "trial_index": 0, "x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0, "opening_m": 0.04,
+                            "kind": "success", "success": True, "grip_opening_m": 0.02, "grasp_source": "policy"},
+                           time_ns=0)
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_checks.py"), str(tmp_path / "s.mcap")],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    assert figures["piles"] == 1 and figures["choices_differing"] == 0 and figures["image_px"] == [200, 200]
 
 
 def test_the_summary_line_counts_the_parts_left_after_prepicks():

@@ -137,6 +137,48 @@ def test_footprint_heights_are_the_highest_pixels_inside_the_rotated_footprints(
     assert signs == {True, False}  # blocked descents and clear ones among the grasps
 
 
+def test_the_pixel_index_reads_every_pixel_near_a_grasp_and_the_checks_agree_on_what_it_reads():
+    """PixelIndex.near against a scan of every pixel: all pixels within the window, nothing that is
+    not a pixel, none without x and y; and the descent and grip checks on what it returns equal the
+    same checks on the whole image (what first_clear relies on)."""
+    from types import SimpleNamespace
+
+    from warpick.gripper import Gripper
+    from warpick.grasps import PixelIndex, closing_contacts, footprint_reach_m
+    from warpick.tray import Tray
+
+    rng = np.random.default_rng(5)
+    camera = OrthoCamera(120, 100, 0.0015)
+    depth = np.full((100, 120), 0.5, np.float32)
+    for _ in range(20):
+        u, v = rng.integers(0, 110, 2)
+        depth[v:v + rng.integers(3, 15), u:u + rng.integers(3, 15)] = rng.uniform(0.45, 0.49)
+    depth[rng.integers(0, 100, 30), rng.integers(0, 120, 30)] = np.nan  # pixels with no return
+    points = heights_from_depth(depth, camera)
+    points[3, :7, :2] = np.nan  # pixels without a place in the plane: never near anything
+    pixels = PixelIndex(points, cell_m=0.007)
+    flat = points.reshape(-1, 3)
+    key = {tuple(p[:2]) for p in flat if np.isfinite(p[:2]).all()}
+    scene = SimpleNamespace(gripper=Gripper(), tray=Tray(), opening_m=0.03)
+    rule = {"grasp_depth_m": 0.015, "centre_radius_m": 0.003, "min_tip_height_m": 0.002}
+    half = footprint_reach_m(scene.gripper, 0.03) + rule["centre_radius_m"]
+    widths = []
+    for _ in range(60):
+        x, y = rng.uniform(-0.11, 0.11), rng.uniform(-0.09, 0.09)
+        got = pixels.near(x, y, half)
+        window = (np.abs(flat[:, 0] - x) <= half) & (np.abs(flat[:, 1] - y) <= half)
+        assert {tuple(p[:2]) for p in flat[window]} <= {tuple(p[:2]) for p in got} <= key
+        grasp = Grasp(x, y, rng.uniform(0, np.pi), 0.03)
+        assert footprint_heights(got, grasp, scene, 0.03, centre_radius_m=0.003) == footprint_heights(
+            points, grasp, scene, 0.03, centre_radius_m=0.003)
+        assert descent_blockage_m(got, grasp, scene, **rule) == descent_blockage_m(points, grasp, scene, **rule)
+        whole = closing_contacts(points, grasp, scene, **rule)
+        np.testing.assert_array_equal(closing_contacts(got, grasp, scene, **rule), whole)
+        widths.append(whole[0])
+    assert np.isnan(widths).any() and np.isfinite(widths).any()  # grips on nothing and on something
+    assert len(pixels.near(1.0, 1.0, 0.01)) == 0  # far outside the image
+
+
 def _lying_cylinder_depth(camera, radius_m: float, yaw_rad: float) -> np.ndarray:
     """Depth [m] of a cylinder lying on the floor (0.5 m from the camera), its axis at ``yaw_rad`` + pi/2
     through the origin: across the axis, the visible top is ``r + sqrt(r^2 - d^2)``; a box 30 x 30 x

@@ -75,28 +75,86 @@ def footprint_heights(points_m: np.ndarray, grasp: Grasp, scene: Scene, opening_
     tray's interior); 0 where a region holds no pixel.
 
     Args:
-        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`),
+            or any [..., 3] that holds at least those within :func:`footprint_reach_m` plus
+            ``centre_radius_m`` of the grasp in x and y (:meth:`PixelIndex.near`).
     """
     fingers_rects, palm_rect = gripper_rects(scene.gripper, opening_m)
-    reach = max(np.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in fingers_rects + [palm_rect])
+    reach = footprint_reach_m(scene.gripper, opening_m)
     dx = points_m[..., 0] - grasp.x_m
     dy = points_m[..., 1] - grasp.y_m
     near = (np.abs(dx) <= reach + centre_radius_m) & (np.abs(dy) <= reach + centre_radius_m)  # the rest cannot count
     dx, dy = dx[near], dy[near]
     z = np.nan_to_num(points_m[..., 2][near], nan=0.0)
     c, s = np.cos(grasp.yaw_rad), np.sin(grasp.yaw_rad)
-    centre = dx**2 + dy**2 <= centre_radius_m**2
-    points = np.stack([dx * c + dy * s, -dx * s + dy * c], axis=1)  # each pixel as a box of no size
-    under_fingers = overlaps(points, points, fingers_rects)
-    under_palm = overlaps(points, points, [palm_rect])
-    h_centre = float(z[centre].max()) if centre.any() else 0.0
-    h_fingers = float(z[under_fingers].max()) if under_fingers.any() else 0.0
-    h_palm = float(z[under_palm].max()) if under_palm.any() else 0.0
+    along, across = dx * c + dy * s, -dx * s + dy * c
+    under_fingers = in_rects(along, across, fingers_rects)
+    under_palm = in_rects(along, across, [palm_rect])
+    h_centre = _highest(z[dx**2 + dy**2 <= centre_radius_m**2])
+    h_fingers, h_palm = _highest(z[under_fingers]), _highest(z[under_palm])
     if not inside_tray(grasp, fingers_rects, scene):
         h_fingers = max(h_fingers, scene.tray.wall_height_m)  # a finger is over a wall
     if not inside_tray(grasp, [palm_rect], scene):
         h_palm = max(h_palm, scene.tray.wall_height_m)
     return h_centre, h_fingers, h_palm
+
+
+def centre_height_m(points_m: np.ndarray, grasp: Grasp, *, centre_radius_m: float) -> float:
+    """Highest visible surface [m] within ``centre_radius_m`` of the grasp centre (0 where no pixel
+    is), as :func:`footprint_heights` reads it: the descent rule's ``h_centre``."""
+    dx, dy = points_m[..., 0] - grasp.x_m, points_m[..., 1] - grasp.y_m
+    return _highest(np.nan_to_num(points_m[..., 2][dx**2 + dy**2 <= centre_radius_m**2], nan=0.0))
+
+
+def _highest(z: np.ndarray) -> float:
+    """The largest of the heights ``z`` [m]; 0 for none."""
+    return float(z.max()) if z.size else 0.0
+
+
+def footprint_reach_m(gripper, opening_m: float) -> float:
+    """How far [m] from the grasp centre the open fingers' and the palm's footprints reach, at most
+    (their farthest corner, in any yaw)."""
+    fingers_rects, palm_rect = gripper_rects(gripper, opening_m)
+    return float(max(np.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in fingers_rects + [palm_rect]))
+
+
+class PixelIndex:
+    """A depth image's world points bucketed by square cells of the tray plane, so the pixels
+    around a grasp are read without scanning the whole image (:meth:`near`): built once per
+    image, it serves the checks a policy runs on many candidates (:func:`warpick.policies.first_clear`).
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        cell_m: the cells' side [m].
+    """
+
+    def __init__(self, points_m: np.ndarray, *, cell_m: float = 0.01):
+        if not cell_m > 0.0:
+            raise WarpickError(f"a pixel index needs cells of positive size, got cell_m={cell_m!r}")
+        flat = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+        flat = flat[np.isfinite(flat[:, 0]) & np.isfinite(flat[:, 1])]  # no x, y: never near anything
+        self.cell_m = float(cell_m)
+        ij = np.floor(flat[:, :2] / self.cell_m).astype(np.int64)
+        self.origin = ij.min(axis=0) if len(ij) else np.zeros(2, dtype=np.int64)
+        ij -= self.origin
+        self.shape = tuple(int(n) for n in (ij.max(axis=0) + 1 if len(ij) else (0, 0)))
+        key = ij[:, 0] * max(self.shape[1], 1) + ij[:, 1]
+        order = np.argsort(key, kind="stable")
+        self.points_m = flat[order]
+        self.starts = np.searchsorted(key[order], np.arange(self.shape[0] * self.shape[1] + 1))
+
+    def near(self, x_m: float, y_m: float, half_m: float) -> np.ndarray:
+        """The points [K, 3] [m] of every pixel within ``half_m`` of (``x_m``, ``y_m``) in both x and
+        y, and others of the cells they lie in (a superset: the caller's own test picks among them)."""
+        half_m = half_m + 1e-9  # the caller's own test rounds differently at the edge: keep its pixels
+        lo = np.floor((np.array([x_m, y_m]) - half_m) / self.cell_m).astype(np.int64) - self.origin
+        hi = np.floor((np.array([x_m, y_m]) + half_m) / self.cell_m).astype(np.int64) - self.origin
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, np.array(self.shape) - 1)
+        if (hi < lo).any():
+            return self.points_m[:0]
+        rows = [self.points_m[self.starts[i * self.shape[1] + lo[1]]:self.starts[i * self.shape[1] + hi[1] + 1]]
+                for i in range(lo[0], hi[0] + 1)]
+        return np.concatenate(rows)
 
 
 def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_depth_m: float,
@@ -108,7 +166,8 @@ def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, gras
     reach their target, a ``blocked`` descent unless what it lands on moves; <= 0, nothing seen is in the way.
 
     Args:
-        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`),
+            or those of them near the grasp (:func:`footprint_heights`).
     """
     h_centre, h_fingers, h_palm = footprint_heights(points_m, grasp, scene, opening_of(grasp, scene),
                                                     centre_radius_m=centre_radius_m)
@@ -132,10 +191,11 @@ def closing_contacts(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_
     side, gripped near its top) is gentle, and force-limited fingers squeeze it out and ride over.
 
     Args:
-        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`),
+            or those of them near the grasp (:func:`footprint_heights`).
     """
     opening = opening_of(grasp, scene)
-    h_centre, _, _ = footprint_heights(points_m, grasp, scene, opening, centre_radius_m=centre_radius_m)
+    h_centre = centre_height_m(points_m, grasp, centre_radius_m=centre_radius_m)
     tip = tip_target_m(h_centre, grasp_depth_m=grasp_depth_m, min_tip_height_m=min_tip_height_m)
     reach = np.hypot(opening / 2, scene.gripper.finger_width_m / 2)  # the strip's corners: pixels past it cannot count
     dx = points_m[..., 0] - grasp.x_m
@@ -173,6 +233,15 @@ def rect_gap(lo: np.ndarray, hi: np.ndarray, rect: tuple) -> np.ndarray:
     along = np.maximum(0.0, np.maximum(lo[:, 0] - a1, a0 - hi[:, 0]))
     across = np.maximum(0.0, np.maximum(lo[:, 1] - c1, c0 - hi[:, 1]))
     return np.hypot(along, across)
+
+
+def in_rects(along: np.ndarray, across: np.ndarray, rects) -> np.ndarray:
+    """Which points (gripper frame [m]) lie in or on any of the rectangles (bool): :func:`overlaps`
+    for boxes of no size, without its distances."""
+    inside = np.zeros(np.shape(along), dtype=bool)
+    for a0, a1, c0, c1 in rects:
+        inside |= (along >= a0) & (along <= a1) & (across >= c0) & (across <= c1)
+    return inside
 
 
 def overlaps(lo: np.ndarray, hi: np.ndarray, rects) -> np.ndarray:

@@ -432,6 +432,12 @@ def _grasp(xy_yaw, opening_m: float) -> Grasp:
     return Grasp(float(xy_yaw[0]), float(xy_yaw[1]), float(xy_yaw[2]), opening_m)
 
 
+_INDEX_AFTER = 16
+"""Candidates :func:`first_clear` checks on the whole image before it indexes the pixels
+(:class:`~warpick.grasps.PixelIndex`): indexing a 500 x 500 image costs about as much as
+checking that many candidates on it."""
+
+
 def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
                 default: int, descent: bool = True, grip: bool = False) -> int:
     """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
@@ -442,22 +448,28 @@ def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *,
     (:func:`~warpick.grasps.closing_contacts`; nothing met fails). When no untried candidate
     passes both, the first that passes the descent check alone; none: ``default``. Checked one by
     one: most often an early one passes."""
-    from .grasps import closing_contacts, descent_blockage_m
+    from .grasps import PixelIndex, closing_contacts, descent_blockage_m, footprint_reach_m
 
     tried = _tried(candidates_xy_yaw, view.failed)
     max_grip_m = NARROW_GRIP_SHARE * opening_m
-    clear_descent = None
+    pixels, half_m = None, footprint_reach_m(view.scene.gripper, opening_m) + rule["centre_radius_m"]
+    clear_descent, checked = None, 0
     for k in order:
         if tried[k]:
             continue
         grasp = _grasp(candidates_xy_yaw[k], opening_m)
-        if descent and descent_blockage_m(view.points_m, grasp, view.scene, **rule) > 0.0:
+        if checked == _INDEX_AFTER:  # most often an early one passes; past them, index the pixels once
+            pixels = PixelIndex(view.points_m)
+        checked += 1
+        # the only pixels either check reads
+        points_m = view.points_m if pixels is None else pixels.near(grasp.x_m, grasp.y_m, half_m)
+        if descent and descent_blockage_m(points_m, grasp, view.scene, **rule) > 0.0:
             continue
         if not grip:
             return int(k)
         if clear_descent is None:
             clear_descent = int(k)
-        width_m, _ = closing_contacts(view.points_m, grasp, view.scene, **rule)
+        width_m, _ = closing_contacts(points_m, grasp, view.scene, **rule)
         if width_m <= max_grip_m:  # NaN (nothing met) fails
             return int(k)
     return default if clear_descent is None else clear_descent

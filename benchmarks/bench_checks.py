@@ -1,0 +1,106 @@
+"""The policies' checks from the depth image: their time per decision, and their choice against a whole-image scan.
+
+For each logged pile with its depth image (the first ``--piles`` of the shards), the graspability
+index ranks its candidates, then the ``+dc`` and ``+dc+gw`` choices are made twice: by
+:func:`warpick.policies.first_clear` (each check reads only the pixels near its candidate,
+through :class:`warpick.grasps.PixelIndex`) and by a reference loop that passes the whole image
+to :func:`warpick.grasps.descent_blockage_m` and :func:`warpick.grasps.closing_contacts` for
+every candidate, in the same order with the same fallback. Printed: the time per decision of
+each (after the ranking, which both share) and how many choices differ (0 expected). Usage::
+
+    python benchmarks/bench_checks.py 'out/ranker/round43-w*.mcap' [--piles 20]
+
+Last line: one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("shards", nargs="+")
+    parser.add_argument("--piles", type=int, default=20)
+    args = parser.parse_args()
+    if args.piles < 1:
+        parser.error(f"--piles must be at least 1, got {args.piles}")
+
+    from warpick.camera import camera_from_dict, heights_from_depth
+    from warpick.errors import WarpickError
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m
+    from warpick.log import read_shards
+    from warpick.policies import NARROW_GRIP_SHARE, GraspabilityPolicy, View, first_clear
+    from warpick.replay import logged_settings
+    from warpick.tray import Tray
+
+    def whole_image(view, candidates, rule, grip):
+        """first_clear's rule (no failed grasps), each check on the whole image."""
+        clear = None
+        for k in range(len(candidates)):
+            g = Grasp(*map(float, candidates[k]), view.scene.opening_m)
+            if descent_blockage_m(view.points_m, g, view.scene, **rule) > 0.0:
+                continue
+            if not grip:
+                return k
+            clear = k if clear is None else clear
+            if closing_contacts(view.points_m, g, view.scene, **rule)[0] <= NARROW_GRIP_SHARE * view.scene.opening_m:
+                return k
+        return 0 if clear is None else clear
+
+    index = GraspabilityPolicy()
+    times = {"dc": ([], []), "dc+gw": ([], [])}
+    differ, piles, image_px = 0, 0, None
+    for shard in read_shards(args.shards):
+        trial, gripper = logged_settings(json.loads(shard.metadata["config"]))
+        rule = {"grasp_depth_m": trial.grasp_depth_m, "centre_radius_m": trial.centre_radius_m,
+                "min_tip_height_m": trial.min_tip_height_m}
+        for pile_id, pile in shard.piles.items():
+            first = next((t for t in shard.trials if t["pile_id"] == pile_id), None)
+            if "depth" not in pile or first is None or piles >= args.piles:
+                continue
+            camera = camera_from_dict(pile["info"]["camera"])
+            scene = SimpleNamespace(gripper=gripper, tray=Tray(**pile["info"]["tray"]), opening_m=first["opening_m"])
+            view = View(pile["depth"], camera, heights_from_depth(pile["depth"], camera), None, scene,
+                        np.random.default_rng(0), descent=rule)
+            candidates, _, _ = index.ranked(view)
+            image_px = list(pile["depth"].shape)
+            for name, grip in (("dc", False), ("dc+gw", True)):
+                tick = time.perf_counter()
+                k = first_clear(view, candidates, np.arange(len(candidates)), opening_m=scene.opening_m, rule=rule,
+                                default=0, grip=grip)
+                indexed_s = time.perf_counter() - tick
+                tick = time.perf_counter()
+                reference = whole_image(view, candidates, rule, grip)
+                times[name][0].append(indexed_s)
+                times[name][1].append(time.perf_counter() - tick)
+                differ += int(k != reference)
+            piles += 1
+    if not piles:
+        raise WarpickError(f"no pile with its depth image in {args.shards}")
+    figures = {"piles": piles, "image_px": image_px, "choices_differing": differ}
+    for name, (indexed, whole) in times.items():
+        figures[name] = {"indexed_mean_s": round(float(np.mean(indexed)), 4), "indexed_max_s": round(float(np.max(indexed)), 4),
+                         "whole_image_mean_s": round(float(np.mean(whole)), 4),
+                         "whole_image_max_s": round(float(np.max(whole)), 4),
+                         "ratio": round(float(np.sum(whole) / max(np.sum(indexed), 1e-12)), 2)}
+        print(f"{name}: {figures[name]['indexed_mean_s']:.3f} s per decision (whole image: "
+              f"{figures[name]['whole_image_mean_s']:.3f} s), {piles} piles")
+    print(f"choices that differ from the whole-image scan: {differ} of {2 * piles}")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    from warpick.errors import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, prog=__file__.rsplit("/", 1)[-1]))
