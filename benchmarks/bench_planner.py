@@ -8,7 +8,8 @@ grid (16 yaws x 12 x 12): naive (every candidate's own crop and gripper image th
 against the planner's shared scoring (the depth branch once over the whole image, the gripper
 branch once per yaw at build time, conv 3 split), with the largest difference of their
 p(success); also the TorchScript artefact's time (and with its descent check, every
-candidate's footprints against the image), and the per-position path that depth
+candidate's footprints against the image, and with its grip check too, every candidate's closing
+strip), and the per-position path that depth
 normalised per crop (``depth_reference="crop"``) takes. The issue's goal: <= 100 ms for 288
 candidates with the paper-size network. Prints, last, one JSON line.
 """
@@ -65,6 +66,8 @@ def main() -> None:
                     figures[f"{name}_{grid_name}_scripted_ms"] = round(_time(lambda: scripted(depth), args.repeats)[0], 1)
                     checked_ms = _time(lambda: scripted(depth, 0.0, True, 0.08), args.repeats)[0]
                     figures[f"{name}_{grid_name}_scripted_descent_check_ms"] = round(checked_ms, 1)
+                    both_ms = _time(lambda: scripted(depth, 0.0, True, 0.08, True), args.repeats)[0]
+                    figures[f"{name}_{grid_name}_scripted_descent_grip_check_ms"] = round(both_ms, 1)
     print(json.dumps(figures))
 
 

@@ -374,6 +374,20 @@ def test_cpp_example_builds_and_agrees(checkpoint, tmp_path, cpp_example):
     out = Planner.load(tmp_path / "p96.pt")(torch.from_numpy(_shelf_depth()), descent_check=True)
     assert [cpp["u_px"], cpp["v_px"], cpp["yaw_rad"]] == pytest.approx(out["best"][:3].tolist(), abs=1e-5)
     assert cpp["status"] == STATUS[int(out["status"])] and float(out["descent_blockage_m"].min()) <= 0.0
+    # With the grip check too: the best clear candidate that grips narrow, as Planner's (a bar to grip across).
+    barred = _shelf_depth()
+    barred[60:66, 20:40] = 0.485
+    np.save(tmp_path / "barred.npy", barred)
+    result = subprocess.run([str(cpp_example), str(tmp_path / "p96.pt"), str(tmp_path / "barred.npy"), "--descent-check",
+                             "--grip-check"], check=True, capture_output=True, text=True)
+    cpp = json.loads(result.stdout.strip().splitlines()[-1])
+    out = Planner.load(tmp_path / "p96.pt")(torch.from_numpy(barred), descent_check=True, grip_check=True)
+    assert [cpp["u_px"], cpp["v_px"], cpp["yaw_rad"]] == pytest.approx(out["best"][:3].tolist(), abs=1e-5)
+    k = int(np.flatnonzero((out["grasps"][:, :3] == out["best"][:3]).all(dim=1).numpy())[0])
+    assert float(out["grip_width_m"][k]) <= Planner.load(tmp_path / "p96.pt").metadata["grip_check"]["max_width_m"]
+    refused = subprocess.run([str(cpp_example), str(tmp_path / "p96.pt"), str(tmp_path / "barred.npy"), "--grip-check"],
+                             capture_output=True, text=True)
+    assert refused.returncode == 2 and "usage" in refused.stderr
 
 
 def test_a_checkpoint_without_its_gripper_is_refused(tmp_path):

@@ -70,11 +70,12 @@ def test_a_planner_with_the_descent_check_skips_the_candidates_whose_fingers_lan
     assert "descent_check" not in policy_identity(plain)["settings"]  # the keys of earlier runs stay as they were
 
 
-def _reference_blockage(planner, depth, u_px, v_px, yaw_rad, wall_height_m=0.08):
-    """warpick.grasps.descent_blockage_m of each candidate on the despeckled map, the map a bin's interior."""
+def _reference_blockage(planner, depth, u_px, v_px, yaw_rad, wall_height_m=0.08, check="descent"):
+    """warpick.grasps.descent_blockage_m of each candidate on the despeckled map, the map a bin's
+    interior; ``check="grip"``: closing_contacts' width instead."""
     from warpick.camera import heights_from_depth
     from warpick.features import despeckled_m
-    from warpick.grasps import Grasp, descent_blockage_m
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m
     from warpick.tray import Tray
 
     grid = planner.grid_camera()
@@ -88,8 +89,9 @@ def _reference_blockage(planner, depth, u_px, v_px, yaw_rad, wall_height_m=0.08)
     out = []
     for u, v, yaw in zip(u_px, v_px, yaw_rad):
         x, y, _ = grid.pixel_to_world(float(u), float(v), grid.position_m[2])
-        out.append(descent_blockage_m(points, Grasp(float(x), float(y), float(yaw), _Scene.opening_m), _Scene(),
-                                      **planner.descent_rule))
+        grasp = Grasp(float(x), float(y), float(yaw), _Scene.opening_m)
+        out.append(descent_blockage_m(points, grasp, _Scene(), **planner.descent_rule) if check == "descent"
+                   else closing_contacts(points, grasp, _Scene(), **planner.descent_rule)[0])
     return np.array(out)
 
 
@@ -109,6 +111,72 @@ def test_the_planners_descent_check_equals_the_simulators_rule(tmp_path):
     assert found.numpy() == pytest.approx(expected, abs=1e-6)
     taller = planner.module.descent_blockage_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw)), 0.5)
     assert (taller.numpy() >= found.numpy() - 1e-7).all() and (taller.numpy() > found.numpy() + 1e-3).any()
+
+
+def test_the_planners_grip_check_equals_closing_contacts_and_answers_the_best_narrow_clear_grip(tmp_path, monkeypatch,
+                                                                                               capsys):
+    """PlannerModule.grip_width_m (TorchScript) = closing_contacts' width on the despeckled map; with
+    both checks, forward's best is the most probable clear candidate whose width is at most the
+    metadata's max_width_m (brute force over its candidates), none such: the most probable clear one;
+    Planner.plan ranks the narrow clear ones first. An artefact without the check is refused."""
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    assert planner.metadata["grip_check"]["max_width_m"] == pytest.approx(0.015)
+    depth = _shelf_depth()
+    depth[60:66, 20:40] = 0.485  # a 12 mm wide bar, 15 mm high: narrow grips across it
+    rng = np.random.default_rng(2)
+    u, v = (rng.uniform(8, 88, 200).astype(np.float32) for _ in "uv")
+    yaw = rng.uniform(0, np.pi, 200).astype(np.float32)
+    found = planner.module.grip_width_m(torch.from_numpy(depth), *map(torch.from_numpy, (u, v, yaw))).numpy()
+    expected = _reference_blockage(planner, depth, u, v, yaw, check="grip")
+    assert np.isnan(expected).sum() >= 20 and (expected <= 0.015).sum() >= 10 and (expected > 0.015).sum() >= 20
+    np.testing.assert_array_equal(np.isnan(found), np.isnan(expected))
+    assert found[~np.isnan(found)] == pytest.approx(expected[~np.isnan(expected)], abs=1e-6)
+
+    out = planner(torch.from_numpy(depth), descent_check=True, grip_check=True)
+    g = out["grasps"].double().numpy()
+    blockage = _reference_blockage(planner, depth, g[:, 0], g[:, 1], g[:, 2])
+    width = _reference_blockage(planner, depth, g[:, 0], g[:, 1], g[:, 2], check="grip")
+    clear, narrow = blockage <= 0.0, (blockage <= 0.0) & (width <= 0.015)
+    assert narrow.any() and (clear & ~narrow).any()
+    assert out["best"].tolist() == g[np.flatnonzero(narrow)[np.argmax(g[narrow, 3])]].astype(np.float32).tolist()
+    np.testing.assert_array_equal(np.isnan(out["grip_width_m"].numpy()), np.isnan(width))
+    plain = planner(torch.from_numpy(depth), descent_check=True)
+    assert plain["grip_width_m"].numel() == 0
+    assert plain["best"].tolist() == g[np.flatnonzero(clear)[np.argmax(g[clear, 3])]].astype(np.float32).tolist()
+    floor = np.full((96, 96), 0.5, np.float32)  # nothing to close on anywhere: every descent clear, no grip narrow
+    out = planner(torch.from_numpy(floor), descent_check=True, grip_check=True)
+    assert np.isnan(out["grip_width_m"].numpy()).all()
+    assert out["best"].tolist() == planner(torch.from_numpy(floor), descent_check=True)["best"].tolist()
+
+    checked = planner.plan(depth, descent_check=True, grip_check=True)
+    assert checked.status == "grasp" and checked.best["grip_width_m"] <= 0.015
+    ranks = [(c["descent_blockage_m"] > 0.0, not (c["grip_width_m"] is not None and c["grip_width_m"] <= 0.015))
+             for c in checked.ranked]
+    assert ranks == sorted(ranks)  # clear and narrow first, then clear, then blocked
+    assert "grip_width_m" not in planner.plan(depth, descent_check=True).best
+    with pytest.raises(WarpickError, match="give descent_check=True"):
+        planner.plan(depth, grip_check=True)
+    np.save(tmp_path / "d.npy", depth)
+    assert main(["plan", str(tmp_path / "p.pt"), str(tmp_path / "d.npy"), "--descent-check", "--grip-check",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["grip_width_m"] <= 0.015
+
+    class _Old(torch.nn.Module):  # an artefact exported before the grip check
+        def __init__(self, module):
+            super().__init__()
+            self.inner = module
+
+        def forward(self, depth_m, min_p: float = 0.0, descent_check: bool = False, wall_height_m: float = 0.08):
+            return self.inner(depth_m, min_p, descent_check, wall_height_m)
+
+        def descent_blockage_m(self, *args):
+            return self.inner.descent_blockage_m(*args)
+
+    monkeypatch.setattr(planner, "module", _Old(planner.module))
+    with pytest.raises(WarpickError, match="exported before the grip check"):
+        planner.plan(depth, descent_check=True, grip_check=True)
 
 
 def test_plan_with_the_descent_check_never_answers_a_candidate_it_sees_blocked(tmp_path, monkeypatch, capsys):

@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "to pick'")
     pln.add_argument("--wall-height-m", type=float, default=0.08, metavar="M",
                      help="with --descent-check: the bin's walls around the map, their height above the floor (0.08)")
+    pln.add_argument("--grip-check", action="store_true",
+                     help="with --descent-check: prefer the candidates whose closing fingers the map shows meeting "
+                     "something at most half the opening apart (a narrow grip); none such: the best clear one")
 
     evl = sub.add_parser(
         "evaluate", help="closed-loop picking: policies empty simulated trays, metrics per policy",

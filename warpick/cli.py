@@ -233,7 +233,7 @@ def _plan(args: argparse.Namespace) -> int:
     tick = time.perf_counter()
     plan = planner.plan(raw, camera=camera, bin_pose=bin_pose, min_p=args.min_p,
                         max_filled_share=args.max_filled_share, descent_check=args.descent_check,
-                        wall_height_m=args.wall_height_m)
+                        wall_height_m=args.wall_height_m, grip_check=args.grip_check)
     ms = (time.perf_counter() - tick) * 1000
     best = plan.best
     result = {**plan.to_dict(candidates=args.json), "ms": round(ms, 1)}

@@ -7,7 +7,7 @@ best p(success) is the grasp.
 
 :class:`PlannerModule` is an ``nn.Module`` that scripts to a self-contained TorchScript
 artefact: ``forward(depth [H, W] float32 metres, min_p=0.0, descent_check=False,
-wall_height_m=0.08) -> Dict[str, Tensor]`` with ``best`` ``[u_px, v_px, yaw_rad, p_success]``,
+wall_height_m=0.08, grip_check=False) -> Dict[str, Tensor]`` with ``best`` ``[u_px, v_px, yaw_rad, p_success]``,
 ``scores`` ``[yaws, rows, cols]``, ``grasps`` ``[yaws * rows * cols, 4]`` (u, v, yaw, p),
 ``status`` (0: pick ``best``; 1: nothing to pick, the tray is empty: no surface
 ``empty_height_m`` above the floor; 2: nothing to pick, the best p is below the caller's
@@ -16,7 +16,12 @@ wall_height_m=0.08) -> Dict[str, Tensor]`` with ``best`` ``[u_px, v_px, yaw_rad,
 unknown) and ``descent_blockage_m``: with ``descent_check``, each candidate's
 (:meth:`PlannerModule.descent_blockage_m`, as :func:`warpick.grasps.descent_blockage_m` on the
 despeckled image, the image's edges the bin's walls ``wall_height_m`` high), and ``best`` is
-the most probable candidate whose descent is not blocked (<= 0). ``score(depth, u_px, v_px, yaw_rad)
+the most probable candidate whose descent is not blocked (<= 0). With ``grip_check`` too,
+``grip_width_m`` is each candidate's predicted grip (:meth:`PlannerModule.grip_width_m`, as
+:func:`warpick.grasps.closing_contacts`' width; NaN: nothing met) and ``best`` the most probable
+clear candidate that grips at most ``max_width_m`` (metadata ``grip_check``: half the opening,
+:data:`warpick.policies.NARROW_GRIP_SHARE`); none such: the most probable clear one, as the
+closed loop's ``+gw`` policies choose. ``score(depth, u_px, v_px, yaw_rad)
 -> p [N]`` scores candidates of the caller's own (another sampler's), each through the whole CNN.
 It refuses input it was not made for. :func:`export_planner` builds it from a ``warpick-train``
 checkpoint (:func:`build_planner`) and saves it; :class:`warpick.planner.Planner` loads and runs
@@ -175,6 +180,7 @@ class PlannerModule(nn.Module):
         super().__init__()
         from .grasps import gripper_rects
         from .gripper import Gripper
+        from .policies import NARROW_GRIP_SHARE
 
         self.net = net.eval()
         if symmetries != 1 and features.frame != "grasp":
@@ -206,6 +212,9 @@ class PlannerModule(nn.Module):
         finger_rects, palm_rect = gripper_rects(g, self.opening_m)
         self.footprints: List[List[float]] = [[float(x) for x in r] for r in finger_rects + [palm_rect]]
         self.palm_underside_m = float(g.palm_underside_m)
+        # The grip check (warpick.grasps.closing_contacts, warpick.policies.NARROW_GRIP_SHARE).
+        self.grip_finger_width_m = float(g.finger_width_m)
+        self.max_grip_m = float(NARROW_GRIP_SHARE * self.opening_m)
         rule = descent_rule() if descent is None else descent
         self.centre_radius_m, self.grasp_depth_m = float(rule["centre_radius_m"]), float(rule["grasp_depth_m"])
         self.min_tip_height_m = float(rule["min_tip_height_m"])
@@ -315,34 +324,17 @@ class PlannerModule(nn.Module):
     def blockage(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor, yaw_rad: torch.Tensor,
                  wall_height_m: float) -> torch.Tensor:
         """:meth:`descent_blockage_m` of a checked image, a few candidates at a time (bounded memory)."""
-        px = self.pixel_size_m
-        half = self.footprint_half_px
-        floor = self.floor_depth_m if self.floor_known else 0.5  # as Planner.grid_camera: 0.5 m when unrecorded
-        height = floor - depth.double()
-        height = torch.where(torch.isnan(height), torch.zeros_like(height), height)  # no depth: the floor
-        padded = F.pad(height[None, None], [half, half, half, half], value=float("-inf"))[0, 0]
-        offsets = torch.arange(-half, half + 1, dtype=torch.long, device=depth.device)
-        cx, cy = (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+        padded = self._padded_heights(depth)
         out: List[torch.Tensor] = []
-        n = u_px.shape[0]
-        for start in range(0, n, 16):
+        for start in range(0, u_px.shape[0], 16):
             u = u_px[start:start + 16].double()
             v = v_px[start:start + 16].double()
             yaw = yaw_rad[start:start + 16].double()
-            cols = torch.round(u).long()[:, None, None] + offsets[None, None, :]  # [K, 1, S]
-            rows = torch.round(v).long()[:, None, None] + offsets[None, :, None]  # [K, S, 1]
-            z = padded[torch.clamp(rows + half, 0, padded.shape[0] - 1),
-                       torch.clamp(cols + half, 0, padded.shape[1] - 1)]  # [K, S, S]; -inf outside the image
-            # As warpick.camera.OrthoCamera: world x along u, y against v, from the image centre.
-            dx = (cols.double() - cx) * px - ((u - cx) * px)[:, None, None]
-            dy = -(rows.double() - cy) * px + ((v - cy) * px)[:, None, None]
-            c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
-            along, across = dx * c + dy * s, -dx * s + dy * c
+            z, along, across, centre = self._window(padded, u, v, yaw)
             inside: List[torch.Tensor] = []
             for r in self.footprints:
                 inside.append((along >= r[0]) & (along <= r[1]) & (across >= r[2]) & (across <= r[3]))
             fingers = inside[0] | inside[1]
-            centre = dx * dx + dy * dy <= self.centre_radius_m ** 2
             h_centre = self._highest(z, centre)
             h_fingers = self._highest(z, fingers)
             h_palm = self._highest(z, inside[2])
@@ -352,6 +344,61 @@ class PlannerModule(nn.Module):
             target = torch.clamp(h_centre - self.grasp_depth_m, min=self.min_tip_height_m)
             out.append(torch.maximum(h_fingers, h_palm - self.palm_underside_m) - target)
         return torch.cat(out).float() if out else torch.zeros(0)
+
+    @torch.jit.export
+    def grip_width_m(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor,
+                     yaw_rad: torch.Tensor) -> torch.Tensor:
+        """How far apart [m] each grasp's fingers, closing at the tips' target by the descent rule,
+        first meet the surface the (checked, despeckled) image shows [N]: between the outermost
+        pixels above the tips within the fingers' width along the closing line; NaN where nothing
+        there rises above the tips. As :func:`warpick.grasps.closing_contacts`' width."""
+        depth, _ = self.checked_depth(depth)
+        return self.grip_widths(depth, u_px, v_px, yaw_rad)
+
+    def grip_widths(self, depth: torch.Tensor, u_px: torch.Tensor, v_px: torch.Tensor,
+                    yaw_rad: torch.Tensor) -> torch.Tensor:
+        """:meth:`grip_width_m` of a checked image, a few candidates at a time (bounded memory)."""
+        padded = self._padded_heights(depth)
+        out: List[torch.Tensor] = []
+        for start in range(0, u_px.shape[0], 16):
+            z, along, across, centre = self._window(padded, u_px[start:start + 16].double(),
+                                                    v_px[start:start + 16].double(),
+                                                    yaw_rad[start:start + 16].double())
+            tip = torch.clamp(self._highest(z, centre) - self.grasp_depth_m, min=self.min_tip_height_m)
+            met = ((across.abs() <= self.grip_finger_width_m / 2.0) & (along.abs() <= self.opening_m / 2.0)
+                   & torch.isfinite(z) & (z > tip[:, None, None]))
+            far = torch.where(met, along, torch.full_like(along, float("-inf"))).amax(dim=(1, 2))
+            near = torch.where(met, along, torch.full_like(along, float("inf"))).amin(dim=(1, 2))
+            out.append(torch.where(met.any(dim=2).any(dim=1), far - near, torch.full_like(far, float("nan"))))
+        return torch.cat(out).float() if out else torch.zeros(0)
+
+    def _padded_heights(self, depth: torch.Tensor) -> torch.Tensor:
+        """Heights above the floor [m] (float64) of a checked image, no depth the floor, padded by
+        the footprints' reach with -inf (outside the image)."""
+        half = self.footprint_half_px
+        floor = self.floor_depth_m if self.floor_known else 0.5  # as Planner.grid_camera: 0.5 m when unrecorded
+        height = floor - depth.double()
+        height = torch.where(torch.isnan(height), torch.zeros_like(height), height)  # no depth: the floor
+        return F.pad(height[None, None], [half, half, half, half], value=float("-inf"))[0, 0]
+
+    def _window(self, padded: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+                yaw: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For grasps at pixels (``u``, ``v``) [K] and yaws [K]: the heights [K, S, S] [m] of the
+        pixels within the footprints' reach (-inf outside the image), each pixel's offset along and
+        across the closing axis [m] and whether it lies within ``centre_radius_m`` of the centre."""
+        px = self.pixel_size_m
+        half = self.footprint_half_px
+        offsets = torch.arange(-half, half + 1, dtype=torch.long, device=padded.device)
+        cx, cy = (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+        cols = torch.round(u).long()[:, None, None] + offsets[None, None, :]  # [K, 1, S]
+        rows = torch.round(v).long()[:, None, None] + offsets[None, :, None]  # [K, S, 1]
+        z = padded[torch.clamp(rows + half, 0, padded.shape[0] - 1),
+                   torch.clamp(cols + half, 0, padded.shape[1] - 1)]  # [K, S, S]; -inf outside the image
+        # As warpick.camera.OrthoCamera: world x along u, y against v, from the image centre.
+        dx = (cols.double() - cx) * px - ((u - cx) * px)[:, None, None]
+        dy = -(rows.double() - cy) * px + ((v - cy) * px)[:, None, None]
+        c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
+        return z, dx * c + dy * s, -dx * s + dy * c, dx * dx + dy * dy <= self.centre_radius_m ** 2
 
     def _highest(self, z: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Per candidate, the highest ``z`` [K, S, S] where ``mask`` holds and the pixel is in the image; 0 if none."""
@@ -375,7 +422,7 @@ class PlannerModule(nn.Module):
         return out
 
     def forward(self, depth: torch.Tensor, min_p: float = 0.0, descent_check: bool = False,
-                wall_height_m: float = 0.08) -> Dict[str, torch.Tensor]:
+                wall_height_m: float = 0.08, grip_check: bool = False) -> Dict[str, torch.Tensor]:
         depth, top_height = self.checked_depth(depth)
         with torch.no_grad():
             if self.grasp_frame:
@@ -398,9 +445,16 @@ class PlannerModule(nn.Module):
             blockage = self.blockage(depth, grasps[:, 0], grasps[:, 1], grasps[:, 2], wall_height_m)
             clear = blockage <= 0.0
         any_clear = bool(clear.any())
-        # The most probable candidate whose descent is not seen blocked (unchecked: every one is clear);
-        # none clear: the most probable.
-        best = grasps[int(torch.argmax(torch.where(clear, p, torch.full_like(p, -1.0)) if any_clear else p))]
+        widths = torch.zeros(0)
+        preferred = clear
+        if grip_check:
+            widths = self.grip_widths(depth, grasps[:, 0], grasps[:, 1], grasps[:, 2])
+            narrow = clear & (widths <= self.max_grip_m)  # NaN (nothing met) is not narrow
+            if bool(narrow.any()):
+                preferred = narrow
+        # The most probable candidate whose descent is not seen blocked (unchecked: every one is clear)
+        # and, checked, whose grip is narrow (none: the most probable clear one); none clear: the most probable.
+        best = grasps[int(torch.argmax(torch.where(preferred, p, torch.full_like(p, -1.0)) if any_clear else p))]
         status = 0
         if self.floor_known and float(top_height) < self.empty_height_m:
             status = 1
@@ -409,7 +463,7 @@ class PlannerModule(nn.Module):
         elif float(best[3]) < min_p:
             status = 2
         return {"best": best, "scores": scores, "grasps": grasps, "status": torch.tensor(status),
-                "top_height_m": top_height, "descent_blockage_m": blockage}
+                "top_height_m": top_height, "descent_blockage_m": blockage, "grip_width_m": widths}
 
     def p_grasp_frame(self, depth: torch.Tensor) -> torch.Tensor:
         """p(success) [Y * P] (yaw-major) of every candidate from its grasp-frame crop, one yaw's
@@ -506,7 +560,10 @@ def build_planner(checkpoint: str | Path | Sequence[str | Path], *, grid: Candid
                     "grasps": "[N, 4] u, v, yaw, p", "status": {str(i): s for i, s in enumerate(STATUS)},
                     "top_height_m": "highest surface above the floor [m], NaN if the floor is unknown",
                     "descent_blockage_m": "with descent_check: [N] how far a surface the image shows rises into "
-                                          "each candidate's descent [m] (> 0: blocked); else empty"},
+                                          "each candidate's descent [m] (> 0: blocked); else empty",
+                    "grip_width_m": "with grip_check: [N] how far apart the closing fingers first meet the surface "
+                                    "[m] (NaN: nothing met); else empty"},
+        "grip_check": {"max_width_m": planner.max_grip_m},
         "checkpoint": paths[0].name if len(paths) == 1 else [p.name for p in paths],
         "ensemble": len(paths),
         "weights_sha256": weights_sha256(planner.weights), "weights_checksum": planner.expected_checksum,

@@ -104,17 +104,24 @@ class Planner:
         return cls(module, metadata)
 
     def __call__(self, depth_m, *, min_p: float = 0.0, camera: dict | str | Path | None = None,
-                 descent_check: bool = False, wall_height_m: float = 0.08) -> Dict[str, torch.Tensor]:
+                 descent_check: bool = False, wall_height_m: float = 0.08,
+                 grip_check: bool = False) -> Dict[str, torch.Tensor]:
         """The planner's answer for a depth image [m] (module docstring); ``status`` says whether to
         pick ``best`` (:data:`STATUS`); below ``min_p`` (0-1) there is nothing to pick. ``camera``:
         the image's camera description (a dict, or a JSON / YAML file; :meth:`check_camera`),
         refused unless it is the camera the planner reads. ``descent_check``: ``best`` is the most
         probable candidate whose descent the image does not show blocked (``descent_blockage_m``
-        [N] <= 0; the image's edges the bin's walls, ``wall_height_m`` high); none: ``blocked``."""
+        [N] <= 0; the image's edges the bin's walls, ``wall_height_m`` high); none: ``blocked``.
+        ``grip_check`` (with ``descent_check``): of those, the most probable whose predicted grip
+        is narrow (``grip_width_m`` [N] at most the metadata's ``grip_check`` ``max_width_m``);
+        none narrow: the most probable clear one."""
         if not 0.0 <= float(min_p) <= 1.0:
             raise WarpickError(f"min_p must be a probability in [0, 1], got {min_p}")
         if camera is not None:
             self.check_camera(camera)
+        if grip_check and not descent_check:
+            raise WarpickError("the grip check ranks the candidates whose descent is clear: give descent_check=True "
+                               "with grip_check=True")
         if not descent_check:
             return _answer(self.module, torch.as_tensor(depth_m), float(min_p))
         if not (math.isfinite(wall_height_m) and wall_height_m >= 0.0):
@@ -122,7 +129,12 @@ class Planner:
         if not hasattr(self.module, "descent_blockage_m"):
             raise WarpickError("this planner was exported before the descent check; export it again (warpick export) "
                                "to check descents")
-        return _answer(self.module, torch.as_tensor(depth_m), float(min_p), True, float(wall_height_m))
+        if not grip_check:
+            return _answer(self.module, torch.as_tensor(depth_m), float(min_p), True, float(wall_height_m))
+        if not hasattr(self.module, "grip_width_m"):
+            raise WarpickError("this planner was exported before the grip check; export it again (warpick export) "
+                               "to check grips")
+        return _answer(self.module, torch.as_tensor(depth_m), float(min_p), True, float(wall_height_m), True)
 
     def score(self, depth_m, u_px, v_px, yaw_rad) -> np.ndarray:
         """p(success) [N] of the caller's own candidates: grasps centred on pixels (``u_px``,
@@ -170,7 +182,7 @@ class Planner:
     def plan(self, depth, *, camera: Camera | dict | str | Path | None = None, bin_pose: BinPose | None = None,
              min_p: float = 0.0, max_filled_share: float = 0.75, min_view_share: float = 0.95,
              max_unseen_under_fingers: float = 0.25, descent_check: bool = False,
-             wall_height_m: float = 0.08) -> GraspPlan:
+             wall_height_m: float = 0.08, grip_check: bool = False) -> GraspPlan:
         """The best grasp and every candidate, ranked, in the world [m, rad].
 
         Args:
@@ -196,6 +208,10 @@ class Planner:
                 unseen, ``status`` is ``blocked``.
             wall_height_m: for the descent check, the bin's walls around the map's edges (the
                 map covers the bin's interior): their height above the floor [m].
+            grip_check: with ``descent_check``, of the eligible candidates those whose closing
+                fingers the height map shows meeting something at most the metadata's
+                ``grip_check`` ``max_width_m`` apart (each candidate's ``grip_width_m``, as
+                :func:`warpick.grasps.closing_contacts`; NaN: nothing met) rank first.
         """
         from .camera import PinholeCamera
         from .sensor import bin_view_share, fill_holes, reproject, sensor_depth_m
@@ -230,7 +246,7 @@ class Planner:
                     raise WarpickError(f"{filled_share:.0%} of the height map has no depth and would be filled; at "
                                        f"most {max_filled_share:.0%} may be")
                 depth = torch.from_numpy(fill_holes(heights.numpy(), seen))
-        out = self(depth, min_p=min_p, descent_check=descent_check, wall_height_m=wall_height_m)
+        out = self(depth, min_p=min_p, descent_check=descent_check, wall_height_m=wall_height_m, grip_check=grip_check)
         return self._grasps(out, torch.as_tensor(depth).numpy(), grid, bin_pose, filled_share, view_share,
                             filled_mask, max_unseen_under_fingers, min_p)
 
@@ -241,7 +257,7 @@ class Planner:
         simulator's descent rule (:func:`warpick.grasps.plan_descent`), yaw, opening, p and the share
         of its fingers' footprints the camera did not see; the best is the most probable of those
         whose share is at most ``max_unseen_under_fingers`` (and, when the module checked descents,
-        whose descent it does not show blocked)."""
+        whose descent it does not show blocked; when it checked grips, the narrow ones among those first)."""
         rule = self.descent_rule
         grasps = out["grasps"].numpy().astype(np.float64)
         floor = grid.position_m[2]
@@ -267,12 +283,16 @@ class Planner:
         checked = out.get("descent_blockage_m")
         blockage = None if checked is None or checked.numel() == 0 else checked.numpy().astype(np.float64)
         eligible = seen if blockage is None else seen & (blockage <= 0.0)
-        order = np.lexsort((-grasps[:, 3], ~eligible))  # the eligible first, each part by p
+        widths = out.get("grip_width_m")
+        width = None if widths is None or widths.numel() == 0 else widths.numpy().astype(np.float64)
+        narrow = np.ones(len(grasps), bool) if width is None else width <= self.metadata["grip_check"]["max_width_m"]
+        order = np.lexsort((-grasps[:, 3], ~narrow, ~eligible))  # the eligible first, the narrow among them, each by p
         ranked = [{"x_m": round(float(world[k, 0]), 6), "y_m": round(float(world[k, 1]), 6),
                    "z_m": round(float(world[k, 2]), 6), "yaw_rad": round(float(yaw[k]), 6), "opening_m": opening,
                    "p_success": round(float(grasps[k, 3]), 6), "u_px": float(grasps[k, 0]), "v_px": float(grasps[k, 1]),
                    "unseen_share": round(float(unseen[k]), 4),
-                   **({} if blockage is None else {"descent_blockage_m": round(float(blockage[k]), 6)})}
+                   **({} if blockage is None else {"descent_blockage_m": round(float(blockage[k]), 6)}),
+                   **({} if width is None else {"grip_width_m": None if np.isnan(width[k]) else round(float(width[k]), 6)})}
                   for k in order]
         top_height = float(out["top_height_m"])
         status = STATUS[int(out["status"])]

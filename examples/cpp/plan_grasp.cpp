@@ -1,6 +1,6 @@
 // Plan a grasp with a warpick planner from C++ (libtorch only; warpick is not needed).
 //
-//   plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M]]
+//   plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M] [--grip-check]]
 //
 // Without --camera, depth.npy is the planner's height map: float32 metres, shape [H, W], C order
 // (numpy.save of a float32 array); prints the best grasp in the map's pixels. With --camera, it is
@@ -13,7 +13,9 @@
 // min_p) or, with a camera, "unseen" (every candidate's fingers land where the camera saw nothing).
 // With --descent-check the module skips candidates whose descent the map shows blocked (a finger,
 // or the palm, would land on a surface it shows; the map's edges are the bin's walls, 0.08 m high
-// unless given): "blocked" when none is left.
+// unless given): "blocked" when none is left. With --grip-check too it prefers, of those, the ones whose
+// closing fingers the map shows meeting something at most the metadata's grip_check max_width_m apart
+// (the module's grip_width_m); none such: the best clear one.
 #include <torch/script.h>
 
 #include <algorithm>
@@ -521,17 +523,18 @@ HeightMap reproject(const torch::Tensor& depth_m, const Camera& cam, const Grid&
 int main(int argc, char** argv) {
   std::vector<std::string> positional;
   std::string camera_path;
-  bool descent_check = false;
+  bool descent_check = false, grip_check = false;
   double wall_height = 0.08;
   for (int i = 1; i < argc; ++i) {
     std::string arg = argv[i];
     if (arg == "--camera" && i + 1 < argc) camera_path = argv[++i];
     else if (arg == "--descent-check") descent_check = true;
+    else if (arg == "--grip-check") grip_check = true;
     else if (arg == "--wall-height-m" && i + 1 < argc) wall_height = std::stod(argv[++i]);
     else positional.push_back(arg);
   }
-  if (positional.size() != 2 && positional.size() != 3) {
-    std::cerr << "usage: plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M]]\n";
+  if ((positional.size() != 2 && positional.size() != 3) || (grip_check && !descent_check)) {
+    std::cerr << "usage: plan_grasp planner.pt depth.npy [min_p] [--camera camera.json] [--descent-check [--wall-height-m M] [--grip-check]]\n";
     return 2;
   }
   static const char* kStatus[] = {"grasp", "empty", "below_min_p", "blocked"};
@@ -545,7 +548,9 @@ int main(int argc, char** argv) {
     torch::NoGradGuard no_grad;
     if (camera_path.empty()) {
       if (integer) throw std::runtime_error(positional[1] + ": a height map is float32 metres");
-      auto out = (descent_check ? planner.forward({depth, min_p, true, wall_height}) : planner.forward({depth, min_p}))
+      auto out = (grip_check      ? planner.forward({depth, min_p, true, wall_height, true})
+                  : descent_check ? planner.forward({depth, min_p, true, wall_height})
+                                  : planner.forward({depth, min_p}))
                      .toGenericDict();
       torch::Tensor best = out.at("best").toTensor();
       int64_t status = out.at("status").toTensor().item<int64_t>();
@@ -593,11 +598,15 @@ int main(int argc, char** argv) {
     if (filled_share > 0.75)
       throw std::runtime_error(std::to_string(static_cast<int>(filled_share * 100 + 0.5)) +
                                " % of the bin was not seen by the camera; at most 75 % may be");
-    auto out = (descent_check ? planner.forward({map.depth, min_p, true, wall_height}) : planner.forward({map.depth, min_p}))
+    auto out = (grip_check      ? planner.forward({map.depth, min_p, true, wall_height, true})
+                : descent_check ? planner.forward({map.depth, min_p, true, wall_height})
+                                : planner.forward({map.depth, min_p}))
                    .toGenericDict();
     int64_t status = out.at("status").toTensor().item<int64_t>();
     torch::Tensor grasps = out.at("grasps").toTensor();  // [N, 4] u, v, yaw, p
     torch::Tensor blockage = descent_check ? out.at("descent_blockage_m").toTensor() : torch::Tensor();
+    torch::Tensor widths = grip_check ? out.at("grip_width_m").toTensor() : torch::Tensor();
+    double max_grip = grip_check ? meta.at("grip_check", "warpick.json").at("max_width_m", "grip_check").num("max_width_m") : 0.0;
     // Each candidate: the share of its open fingers' footprints over filled cells (planner.py's rule).
     const Json& gripper = meta.at("gripper", "warpick.json");
     double opening = meta.at("opening_m", "warpick.json").num("opening_m");
@@ -607,7 +616,7 @@ int main(int argc, char** argv) {
     double radius = rule.at("centre_radius_m", "descent").num("centre_radius_m");
     double grasp_depth = rule.at("grasp_depth_m", "descent").num("grasp_depth_m");
     double min_tip = rule.at("min_tip_height_m", "descent").num("min_tip_height_m");
-    int64_t count = grasps.size(0), best = -1;
+    int64_t count = grasps.size(0), best = -1, narrow_best = -1;
     bool any_seen = false;
     std::vector<double> unseen(count);
     for (int64_t k = 0; k < count; ++k) {
@@ -626,7 +635,12 @@ int main(int argc, char** argv) {
       if (unseen[k] <= 0.25) any_seen = true;
       bool clear = !descent_check || blockage[k].item<float>() <= 0.0f;
       if (unseen[k] <= 0.25 && clear && (best < 0 || grasps[k][3].item<float>() > grasps[best][3].item<float>())) best = k;
+      bool narrow = grip_check && widths[k].item<float>() <= max_grip;  // NaN (nothing met) is not narrow
+      if (unseen[k] <= 0.25 && clear && narrow &&
+          (narrow_best < 0 || grasps[k][3].item<float>() > grasps[narrow_best][3].item<float>()))
+        narrow_best = k;
     }
+    if (narrow_best >= 0) best = narrow_best;  // the grip check: the most probable narrow one, else the best clear
     std::string state = kStatus[status];
     if ((state == "grasp" || state == "blocked") && !any_seen) state = "unseen";
     else if (state == "grasp" && best < 0) state = "blocked";  // the clear ones are over unseen cells
