@@ -31,7 +31,7 @@ def _strip(record: dict) -> dict:
 def test_run_logs_every_trial_and_repeats(tmp_path, parts):
     a = simulate(parts, tmp_path / "a.mcap", TINY, progress=False)
     b = simulate(parts, tmp_path / "b.mcap", TINY, progress=False)
-    assert a.piles == 2 and a.trials + 2 * sum(a.discarded.values()) == 4
+    assert a.piles == b.piles == 2 and a.trials + 2 * sum(a.discarded.values()) == 4 and b.trials == a.trials
     assert set(a.timings_s) == {"settle", "prepick", "render", "stats", "pick", "write"} and a.timings_s["pick"] > 0
     assert a.timings_s["prepick"] == 0.0
     sa, sb = read_shard(tmp_path / "a.mcap"), read_shard(tmp_path / "b.mcap")
