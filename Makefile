@@ -120,12 +120,15 @@ bundle-ranker: $(RANKER)/planner.pt
 # RANKER_ONPOLICY_SEEDS may be set; a finished round is kept (its .done file).
 RANKER_ONPOLICY       ?= out/ranker-onpolicy
 RANKER_ONPOLICY_SEEDS ?= 79 83
+# The checks the ranker's trials are aimed with (simulate's --policy-descent-check, --policy-grip-check): the
+# closed loop's policy they stand for, e.g. RANKER_ONPOLICY_CHECKS="--policy-descent-check --policy-grip-check".
+RANKER_ONPOLICY_CHECKS ?= --policy-descent-check
 
 ranker-onpolicy: $(RANKER_ONPOLICY)/planner.pt
 
 $(RANKER_ONPOLICY)/prepick%.done: $(RANKER)/planner.pt | $(VENV)/.installed
 	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
-		--random-share 0.2 --policy $(RANKER)/planner.pt --policy-proposals 16 --policy-descent-check \
+		--random-share 0.2 --policy $(RANKER)/planner.pt --policy-proposals 16 $(RANKER_ONPOLICY_CHECKS) \
 		--policy-share 0.8 --prepicks 9 --prepick-policy $(RANKER)/planner.pt --grasp-depth-mm $(RANKER_GRASP_DEPTH_MM) --seed $* \
 		--out $(RANKER_ONPOLICY)/prepick$*.mcap --overwrite
 	touch $@
