@@ -391,6 +391,23 @@ def test_the_cpp_example_reprojects_and_plans_as_warpick_does(bin_scene, planner
         (plan.best["u_px"], plan.best["v_px"], plan.best["yaw_rad"]), abs=1e-5)
     assert plan.status == "grasp" and plan.best["descent_blockage_m"] <= 0.0
     assert (plan.best["v_px"], plan.best["u_px"]) != (best["v_px"], best["u_px"])  # the unchecked best is blocked
+    checked_best = plan.best
+    # With the grip check too: the best clear candidate over seen cells that grips narrow, as Planner.plan's.
+    gripped = subprocess.run([str(cpp_example), str(planner_file), str(tmp_path / "sensor.npy"), "--camera", camera_file,
+                              "--descent-check", "--wall-height-m", "0.05", "--grip-check"], capture_output=True, text=True)
+    assert gripped.returncode == 0, gripped.stderr
+    cpp = json.loads(gripped.stdout.strip().splitlines()[-1])
+    plan = Planner.load(planner_file).plan(image, camera=camera_file, descent_check=True, wall_height_m=0.05,
+                                           grip_check=True)
+    assert cpp["status"] == plan.status
+    assert (cpp["u_px"], cpp["v_px"], cpp["yaw_rad"]) == pytest.approx(
+        (plan.best["u_px"], plan.best["v_px"], plan.best["yaw_rad"]), abs=1e-5)
+    narrow = [c for c in plan.ranked if c["descent_blockage_m"] <= 0.0 and c["unseen_share"] <= 0.25
+              and c["grip_width_m"] is not None
+              and c["grip_width_m"] <= Planner.load(planner_file).metadata["grip_check"]["max_width_m"]]
+    assert narrow and plan.best == narrow[0]
+    assert (plan.best["u_px"], plan.best["v_px"], plan.best["yaw_rad"]) != (checked_best["u_px"], checked_best["v_px"],
+                                                                            checked_best["yaw_rad"])  # a wide grip
     bad = _write(tmp_path / "bad.json", {**camera.to_dict(), "camera_to_world": {"matrix": (np.eye(4) * 2).tolist()}})
     refused = subprocess.run([str(cpp_example), str(planner_file), str(tmp_path / "sensor.npy"), "--camera", bad],
                              capture_output=True, text=True)
