@@ -38,7 +38,7 @@ def main() -> None:
 
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
-    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
     from warpick.log import read_shards
     from warpick.policies import NARROW_GRIP_SHARE, GraspabilityPolicy, View, first_clear
     from warpick.replay import logged_settings
@@ -63,8 +63,7 @@ def main() -> None:
     differ, piles, image_px = 0, 0, None
     for shard in read_shards(args.shards):
         trial, gripper = logged_settings(json.loads(shard.metadata["config"]))
-        rule = {"grasp_depth_m": trial.grasp_depth_m, "centre_radius_m": trial.centre_radius_m,
-                "min_tip_height_m": trial.min_tip_height_m}
+        rule = descent_rule(trial)
         for pile_id, pile in shard.piles.items():
             first = next((t for t in shard.trials if t["pile_id"] == pile_id), None)
             if "depth" not in pile or first is None or piles >= args.piles:

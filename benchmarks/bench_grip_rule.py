@@ -49,7 +49,7 @@ def main() -> None:
 
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
-    from warpick.grasps import Grasp, closing_contacts
+    from warpick.grasps import Grasp, closing_contacts, descent_rule
     from warpick.log import read_shards
     from warpick.replay import logged_settings
     from warpick.stats import wilson_interval
@@ -59,8 +59,7 @@ def main() -> None:
     for shard in read_shards(args.shards):
         config = json.loads(shard.metadata["config"])
         trial, gripper = logged_settings(config)
-        rule = {"grasp_depth_m": trial.grasp_depth_m, "centre_radius_m": trial.centre_radius_m,
-                "min_tip_height_m": trial.min_tip_height_m}
+        rule = descent_rule(trial)
         points = {}
         for t in shard.trials:
             pile = shard.piles.get(t["pile_id"], {})
