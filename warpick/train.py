@@ -78,7 +78,6 @@ class GraspModule(L.LightningModule):
         self.train_metrics = _metrics("train/")
         self.val_metrics = _metrics("val/")
         self.test_metrics = _metrics("test/")
-        self.test_confusion = torchmetrics.classification.BinaryConfusionMatrix()
         self.features: FeatureConfig | None = None
         self.gripper: dict | None = None
         """The trials' gripper and opening (:func:`warpick.data.gripper_record`)."""
@@ -119,25 +118,14 @@ class GraspModule(L.LightningModule):
 
     def test_step(self, batch, batch_idx):
         _, p, label = self._step(batch, self.test_metrics, "test")
-        self.test_confusion.update(p, label)
+        return {"p_success": p, "label": label}
 
     def on_test_epoch_end(self):
         self.log_dict(self.test_metrics.compute())
         self.test_metrics.reset()
-        cm = self.test_confusion.compute().cpu()  # summed over every process under DDP
-        self.test_confusion.reset()
-        out = Path(self.trainer.log_dir or self.trainer.default_root_dir)  # a broadcast: every rank asks
-        if not self.trainer.is_global_zero:
-            return
-        from .stats import learned
-        from .viz import save_confusion_picture
 
-        table = confusion_table(cm)
-        print(format_table_ii(table))
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II, **learned(table)}, indent=1))
-        save_confusion_picture(out / "table_ii.png", table, PAPER_TABLE_II)
-        print(f"wrote {out / 'table_ii.png'}")
+    def configure_callbacks(self):
+        return [TableII()]
 
     def configure_optimizers(self):
         h = self.hparams
@@ -167,6 +155,39 @@ class GraspModule(L.LightningModule):
         if "warpick_features" in checkpoint:
             self.features = FeatureConfig.from_dict(checkpoint["warpick_features"])
         self.gripper = checkpoint.get("warpick_gripper")
+
+
+class TableII(L.Callback):
+    """The paper's Table II from a test run: the confusion matrix at p(success) > 0.5 over every
+    test batch (summed over every process under DDP), printed beside the paper's, and written to
+    the run's log folder as ``table_ii.json`` (with whether the model learned:
+    :func:`warpick.stats.learned`) and ``table_ii.png``. :class:`GraspModule` attaches it."""
+
+    def __init__(self):
+        self.confusion = torchmetrics.classification.BinaryConfusionMatrix()
+
+    def on_test_epoch_start(self, trainer, pl_module) -> None:
+        self.confusion = self.confusion.to(pl_module.device)
+        self.confusion.reset()
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        self.confusion.update(outputs["p_success"], outputs["label"])
+
+    def on_test_epoch_end(self, trainer, pl_module) -> None:
+        cm = self.confusion.compute().cpu()  # every rank takes part in the sum
+        self.confusion.reset()
+        out = Path(trainer.log_dir or trainer.default_root_dir)  # a broadcast: every rank asks
+        if not trainer.is_global_zero:
+            return
+        from .stats import learned
+        from .viz import save_confusion_picture
+
+        table = confusion_table(cm)
+        print(format_table_ii(table))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table_ii.json").write_text(json.dumps({"ours": table, "paper": PAPER_TABLE_II, **learned(table)}, indent=1))
+        save_confusion_picture(out / "table_ii.png", table, PAPER_TABLE_II)
+        print(f"wrote {out / 'table_ii.png'}")
 
 
 def cnn_scores(module, grips: list[tuple[dict, np.ndarray]]) -> list[float]:
