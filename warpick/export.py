@@ -221,6 +221,8 @@ class PlannerModule(nn.Module):
         self.pixel_size_m = float(features.pixel_size_m)
         reach = max(math.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in self.footprints)
         self.footprint_half_px = int(math.ceil((reach + self.centre_radius_m) / self.pixel_size_m)) + 1
+        strip = max(math.hypot(self.opening_m / 2, self.grip_finger_width_m / 2), self.centre_radius_m)
+        self.grip_half_px = min(int(math.ceil(strip / self.pixel_size_m)) + 1, self.footprint_half_px)
         # The whole-image path: crops on the lattice are slices of one run over the image.
         self.resize = features.crop_px // features.input_px
         lattice = net.branch_lattice_px() * self.resize
@@ -330,7 +332,7 @@ class PlannerModule(nn.Module):
             u = u_px[start:start + 16].double()
             v = v_px[start:start + 16].double()
             yaw = yaw_rad[start:start + 16].double()
-            z, along, across, centre = self._window(padded, u, v, yaw)
+            z, along, across, centre = self._window(padded, u, v, yaw, self.footprint_half_px)
             inside: List[torch.Tensor] = []
             for r in self.footprints:
                 inside.append((along >= r[0]) & (along <= r[1]) & (across >= r[2]) & (across <= r[3]))
@@ -363,7 +365,7 @@ class PlannerModule(nn.Module):
         for start in range(0, u_px.shape[0], 16):
             z, along, across, centre = self._window(padded, u_px[start:start + 16].double(),
                                                     v_px[start:start + 16].double(),
-                                                    yaw_rad[start:start + 16].double())
+                                                    yaw_rad[start:start + 16].double(), self.grip_half_px)
             tip = torch.clamp(self._highest(z, centre) - self.grasp_depth_m, min=self.min_tip_height_m)
             met = ((across.abs() <= self.grip_finger_width_m / 2.0) & (along.abs() <= self.opening_m / 2.0)
                    & torch.isfinite(z) & (z > tip[:, None, None]))
@@ -381,19 +383,20 @@ class PlannerModule(nn.Module):
         height = torch.where(torch.isnan(height), torch.zeros_like(height), height)  # no depth: the floor
         return F.pad(height[None, None], [half, half, half, half], value=float("-inf"))[0, 0]
 
-    def _window(self, padded: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
-                yaw: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _window(self, padded: torch.Tensor, u: torch.Tensor, v: torch.Tensor, yaw: torch.Tensor,
+                half: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """For grasps at pixels (``u``, ``v``) [K] and yaws [K]: the heights [K, S, S] [m] of the
-        pixels within the footprints' reach (-inf outside the image), each pixel's offset along and
-        across the closing axis [m] and whether it lies within ``centre_radius_m`` of the centre."""
+        pixels within ``half`` (at most ``footprint_half_px``) of each (-inf outside the image),
+        each pixel's offset along and across the closing axis [m] and whether it lies within
+        ``centre_radius_m`` of the centre."""
         px = self.pixel_size_m
-        half = self.footprint_half_px
+        pad = self.footprint_half_px
         offsets = torch.arange(-half, half + 1, dtype=torch.long, device=padded.device)
         cx, cy = (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
         cols = torch.round(u).long()[:, None, None] + offsets[None, None, :]  # [K, 1, S]
         rows = torch.round(v).long()[:, None, None] + offsets[None, :, None]  # [K, S, 1]
-        z = padded[torch.clamp(rows + half, 0, padded.shape[0] - 1),
-                   torch.clamp(cols + half, 0, padded.shape[1] - 1)]  # [K, S, S]; -inf outside the image
+        z = padded[torch.clamp(rows + pad, 0, padded.shape[0] - 1),
+                   torch.clamp(cols + pad, 0, padded.shape[1] - 1)]  # [K, S, S]; -inf outside the image
         # As warpick.camera.OrthoCamera: world x along u, y against v, from the image centre.
         dx = (cols.double() - cx) * px - ((u - cx) * px)[:, None, None]
         dy = -(rows.double() - cy) * px + ((v - cy) * px)[:, None, None]
