@@ -178,7 +178,7 @@ class PlannerModule(nn.Module):
                  empty_height_m: float = 0.005, symmetries: int = 1, gripper: Optional[dict] = None,
                  descent: Optional[dict] = None):
         super().__init__()
-        from .grasps import gripper_rects
+        from .grasps import footprint_reach_m, gripper_rects
         from .gripper import Gripper
         from .policies import NARROW_GRIP_SHARE
 
@@ -219,7 +219,7 @@ class PlannerModule(nn.Module):
         self.centre_radius_m, self.grasp_depth_m = float(rule["centre_radius_m"]), float(rule["grasp_depth_m"])
         self.min_tip_height_m = float(rule["min_tip_height_m"])
         self.pixel_size_m = float(features.pixel_size_m)
-        reach = max(math.hypot(max(abs(r[0]), abs(r[1])), max(abs(r[2]), abs(r[3]))) for r in self.footprints)
+        reach = footprint_reach_m(g, self.opening_m)
         self.footprint_half_px = int(math.ceil((reach + self.centre_radius_m) / self.pixel_size_m)) + 1
         strip = max(math.hypot(self.opening_m / 2, self.grip_finger_width_m / 2), self.centre_radius_m)
         self.grip_half_px = min(int(math.ceil(strip / self.pixel_size_m)) + 1, self.footprint_half_px)
