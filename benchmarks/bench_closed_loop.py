@@ -53,6 +53,8 @@ def main() -> None:
                         help="on: planners skip candidates whose descent the depth shows blocked; both: each once each")
     parser.add_argument("--grip-check", nargs="+", choices=["off", "on"], default=["off"],
                         help="on: planners prefer candidates whose predicted grip is at most half the opening")
+    parser.add_argument("--checked-proposals", action="store_true",
+                        help="planners re-rank the index's best distinct candidates that pass the checks")
     parser.add_argument("--store", type=Path, default=ROOT / "out" / "bench" / "closed-loop-store")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--grasp-depth-mm", type=float, metavar="D",
@@ -76,7 +78,7 @@ def main() -> None:
             argv += ["--planner", spec]
         if args.planner:
             argv += ["--proposals", *map(str, args.proposals), "--descent-check", *args.descent_check,
-                     "--grip-check", *args.grip_check]
+                     "--grip-check", *args.grip_check] + (["--checked-proposals"] if args.checked_proposals else [])
         code = warpick(argv)
         if code != 0:
             sys.exit(code)

@@ -279,8 +279,9 @@ def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, ca
     made = []
 
     class _Planner:
-        def __init__(self, path, *, name=None, proposals=0, descent_check=False, grip_check=False):
-            made.append((name, proposals, descent_check, grip_check))
+        def __init__(self, path, *, name=None, proposals=0, descent_check=False, grip_check=False,
+                     checked_proposals=False):
+            made.append((name, proposals, descent_check, grip_check) + (("checked",) if checked_proposals else ()))
 
     class _Stop(Exception):
         pass
@@ -306,6 +307,13 @@ def test_evaluate_runs_each_planner_once_per_descent_check_value(monkeypatch, ca
         assert main(["evaluate", "--parts", str(PARTS / "l_bracket.obj"), "--baselines", "graspability",
                      flag, "on", "--quiet"]) == 2
         assert f"{flag} on is for planners" in capsys.readouterr().err
+    made.clear()
+    with pytest.raises(_Stop):  # checked proposals: for the planners with proposals and the check
+        main([*base, "--proposals", "0", "16", "--descent-check", "on", "--grip-check", "on", "--checked-proposals"])
+    assert made == [("r", 0, True, True), ("r+cg16", 16, True, True, "checked")]
+    for args in (["--proposals", "16"], ["--descent-check", "on"]):  # no check to pass, or no proposals
+        assert main([*base, *args, "--checked-proposals"]) == 2
+        assert "--checked-proposals are the index's best candidates" in capsys.readouterr().err
 
 
 def test_grasp_depth_reaches_the_trials_of_simulate_and_evaluate(monkeypatch, tmp_path):

@@ -246,6 +246,95 @@ def test_a_planner_ranking_the_graspability_proposals_takes_the_best_scored_dist
         PlannerPolicy(tmp_path / "p.pt", proposals=-1)
 
 
+BARS = ((20, 20), (20, 60), (60, 30), (66, 70))
+"""Rows and columns of :func:`_bars_depth`'s bars' corners (pixels)."""
+
+
+def _bars_depth(size=96) -> np.ndarray:
+    """Four 6 x 14 px bars, 20 mm high, on a floor 0.5 m away: at 2 mm pixels narrow across (12 mm),
+    wide along (28 mm)."""
+    depth = np.full((size, size), 0.5, np.float32)
+    for r, c in BARS:
+        depth[r:r + 6, c:c + 14] = 0.48
+    return depth
+
+
+def test_checked_proposals_are_the_checked_index_choices_and_the_planner_takes_its_most_probable(tmp_path):
+    """PlannerPolicy(checked_proposals=True): the proposals are the index's best distinct candidates
+    that pass both checks, found by brute force over its ranked list (and equal to
+    graspability+dc+gw's choices one after the other, each told the ones before failed: the order
+    of on-policy trials); the pick is the most probable of them, and none failed is proposed again."""
+    import math
+    import pickle
+
+    from warpick.camera import OrthoCamera, heights_from_depth
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m
+    from warpick.policies import NARROW_GRIP_SHARE, POLICIES, GraspabilityPolicy, PlannerPolicy, View, clear_distinct
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    rule = planner.descent_rule
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = _bars_depth()
+    points = heights_from_depth(depth, camera)
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), 0.03
+
+    def view(failed=()):
+        return View(depth, camera, points, None, _Scene(), np.random.default_rng(0), list(failed), descent=rule)
+
+    candidates, _, uv = GraspabilityPolicy().ranked(view())
+
+    def near(a, b):
+        dyaw = abs((a[2] - b[2] + math.pi / 2) % math.pi - math.pi / 2)
+        return math.hypot(a[0] - b[0], a[1] - b[1]) <= 0.01 and dyaw <= math.pi / 16
+
+    def passes(c):
+        g = Grasp(*map(float, c), 0.03)
+        return (descent_blockage_m(points, g, _Scene(), **rule) <= 0.0
+                and closing_contacts(points, g, _Scene(), **rule)[0] <= NARROW_GRIP_SHARE * 0.03)
+
+    def proposed(failed, count=5):
+        taken = []
+        for i, c in enumerate(candidates):
+            if any(near(c, f) for f in failed) or any(near(c, candidates[j]) for j in taken) or not passes(c):
+                continue
+            taken.append(i)
+            if len(taken) == count:
+                break
+        return taken
+
+    expected = proposed([])
+    assert len(expected) >= 3  # the bars give several narrow grips
+    np.testing.assert_array_equal(clear_distinct(view(), candidates, 5, opening_m=0.03, rule=rule, grip=True), expected)
+    index, seen, chosen = POLICIES["graspability+dc+gw"](), view(), []
+    for _ in range(len(expected)):
+        g = index(seen)
+        chosen.append([g.x_m, g.y_m, g.yaw_rad])
+        seen.failed.append(g)
+    np.testing.assert_allclose(chosen, candidates[expected], atol=1e-6)
+
+    policy = PlannerPolicy(tmp_path / "p.pt", proposals=5, descent_check=True, grip_check=True, checked_proposals=True)
+    assert policy.name == "cnn:p+cg5+dc+gw"
+    failed = []
+    for _ in range(2):
+        taken = proposed([(g.x_m, g.y_m, g.yaw_rad) for g in failed])
+        p = planner.score(depth, uv[taken, 0], uv[taken, 1], candidates[taken, 2])
+        grasp = policy(view(failed))
+        np.testing.assert_allclose([grasp.x_m, grasp.y_m, grasp.yaw_rad], candidates[taken[int(np.argmax(p))]],
+                                   atol=1e-6)
+        failed.append(grasp)
+    again = pickle.loads(pickle.dumps(policy))
+    assert again.checked_proposals and again.name == policy.name
+    with pytest.raises(WarpickError, match="checked proposals"):
+        PlannerPolicy(tmp_path / "p.pt", proposals=5, checked_proposals=True)  # no check to pass
+    with pytest.raises(WarpickError, match="checked proposals"):
+        PlannerPolicy(tmp_path / "p.pt", descent_check=True, checked_proposals=True)  # no proposals
+
+
 def _shelf_depth(size=96):
     """A 70 mm shelf over a map's top rows, a 20 mm part on the floor and a few random blocks."""
     rng = np.random.default_rng(0)
@@ -542,3 +631,77 @@ def test_a_camera_description_that_differs_from_the_planners_is_refused(checkpoi
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(WarpickError, match="bad.json: not a valid JSON camera description"):
         planner(depth, camera=tmp_path / "bad.json")
+
+
+def test_the_rerank_bench_takes_each_piles_most_probable_candidate_and_pairs_it_with_the_source(tmp_path):
+    """bench_rerank.py on two logged piles of three candidates each: the planner's choice per pile is
+    its most probable candidate (Planner.score, brute force here), set beside the source's first
+    (trial 0); the counts, wins, losses and within-pile ROC area follow from the logged outcomes;
+    --checked leaves out the candidates the logged depth shows blocked."""
+    from warpick.camera import OrthoCamera
+    from warpick.log import ShardWriter
+    from warpick.tray import Tray
+
+    path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
+    export_planner(path, tmp_path / "p.pt", image_hw=(96, 96))
+    planner = Planner.load(tmp_path / "p.pt")
+    camera = OrthoCamera(96, 96, 0.002)
+    depth = _bars_depth()
+    info = {"camera": camera.to_dict(), "tray": Tray().to_dict(), "parts": []}
+    (u0, v0), (u1, v1), (u2, v2), (u3, v3) = ((c + 7, r + 3) for r, c in BARS)  # the bars' centres
+    # across a bar (pi/2: closing along v, 12 mm: passes the checks), along one (28 mm) and on the bare floor
+    piles = {"p0": [(u0, v0, np.pi / 2, True), (u1, v1, 0.0, False), (48, 85, 0.0, True)],
+             "p1": [(10, 48, 0.0, False), (u2, v2, np.pi / 2, True), (u3, v3, 0.0, False)]}
+    with ShardWriter(tmp_path / "s.mcap", metadata={"config": {}}) as writer:
+        for pile, trials in piles.items():
+            writer.write_pile(pile, depth, info, time_ns=0)
+            for i, (u, v, yaw, ok) in enumerate(trials):
+                x, y, _ = camera.pixel_to_world(np.array(u), np.array(v), 0.5)
+                writer.write_trial({"pile_id": pile, "trial_index": i, "x_m": float(x), "y_m": float(y), "u_px": u,
+                                    "v_px": v, "yaw_rad": yaw, "opening_m": 0.03, "success": ok,
+                                    "kind": "success" if ok else "miss", "grip_opening_m": 0.0, "grasp_source": "policy"},
+                                   time_ns=0)
+            writer.write_trial({"pile_id": pile, "trial_index": 3, "x_m": 0.0, "y_m": 0.0, "u_px": 48, "v_px": 48,
+                                "yaw_rad": 0.0, "opening_m": 0.03, "success": True, "kind": "success",
+                                "grip_opening_m": 0.0, "grasp_source": "sampled"}, time_ns=0)  # not the source's
+    bench = [sys.executable, str(Path(__file__).resolve().parent.parent / "benchmarks" / "bench_rerank.py"),
+             str(tmp_path / "s.mcap"), "--source", "policy", "--planner", f"p={tmp_path / 'p.pt'}"]
+    result = subprocess.run(bench, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    chosen, pairs = [], []
+    for trials in piles.values():
+        u, v, yaw, ok = (np.array(c) for c in zip(*trials))
+        p = planner.score(depth, u, v, yaw)
+        chosen.append(bool(ok[int(np.argmax(p))]))
+        pairs += [float(a > b) + 0.5 * float(a == b) for a, sa in zip(p, ok) for b, sb in zip(p, ok) if sa and not sb]
+    fig = figures["planners"]["p"]
+    assert figures["piles"] == 2 and figures["candidates_per_pile"] == 3
+    assert figures["source_first"]["k"] == 1 and figures["any"]["k"] == 2 and figures["mean"] == pytest.approx(0.5)
+    assert fig["first"]["k"] == sum(chosen)
+    assert (fig["better"], fig["worse"]) == (int(chosen[1]), int(not chosen[0]))
+    assert fig["within_pile_auc"] == pytest.approx(np.mean(pairs)) and fig["pairs"] == len(pairs)
+    assert figures["source_auc"] == pytest.approx(2 / 4)  # p0: 1 of 2 pairs in order; p1: 1 of 2
+    from types import SimpleNamespace
+
+    from warpick.camera import heights_from_depth
+    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
+    from warpick.policies import NARROW_GRIP_SHARE
+
+    points, scene, rule = heights_from_depth(depth, camera), SimpleNamespace(gripper=Gripper(), tray=Tray(),
+                                                                               opening_m=0.03), descent_rule()
+    passing = []
+    for trials in piles.values():
+        for u, v, yaw, _ in trials:
+            x, y, _ = camera.pixel_to_world(np.array(u), np.array(v), 0.5)
+            g = Grasp(float(x), float(y), yaw, 0.03)
+            passing.append(descent_blockage_m(points, g, scene, **rule) <= 0.0
+                           and closing_contacts(points, g, scene, **rule)[0] <= NARROW_GRIP_SHARE * 0.03)
+    assert passing == [True, False, False, False, True, False]
+    checked = subprocess.run(bench + ["--checked", "--min-candidates", "1"], capture_output=True, text=True)
+    assert checked.returncode == 0, checked.stderr
+    checked = json.loads(checked.stdout.strip().splitlines()[-1])
+    assert checked["checked_share"] == pytest.approx(np.mean(passing))
+    assert checked["candidates_per_pile"] == 1 and checked["source_first"]["k"] == 2  # the passing one alone
+    bad = subprocess.run(bench[:-1] + ["p"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--planner takes NAME=PATH" in bad.stderr

@@ -412,6 +412,11 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
         capsys.readouterr().err)
     assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy-grip-check"]) == 2
     assert "the policy grip check is for a planner as policy; no policy is given" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy-checked-proposals"]) == 2
+    assert "the policy's checked proposals are for a planner as policy" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x.mcap"), "--policy", str(planner_path), "--policy-proposals", "4",
+                 "--policy-checked-proposals"]) == 2  # no check for the proposals to pass
+    assert "checked proposals are the index's best candidates that pass the checks" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
     # The checked planner aims the trials; a baseline picking before them takes no proposals.
     from warpick.simulate import SimulateConfig, _policies
@@ -426,3 +431,8 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     policy, _ = _policies(config)
     assert (policy.name, policy.grip_check) == ("cnn:p+g4+dc+gw", True) and config.to_dict()["policy_grip_check"]
     assert "policy_grip_check" not in SimulateConfig().to_dict()
+    config = SimulateConfig(policy=str(planner_path), policy_proposals=4, policy_descent_check=True,
+                            policy_grip_check=True, policy_checked_proposals=True)
+    policy, _ = _policies(config)
+    assert (policy.name, policy.checked_proposals) == ("cnn:p+cg4+dc+gw", True)
+    assert config.to_dict()["policy_checked_proposals"] and "policy_checked_proposals" not in SimulateConfig().to_dict()

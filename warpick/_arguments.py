@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--policy-grip-check", action="store_true",
                      help="with a planner as --policy: prefer its candidates whose predicted grip is at most half the "
                      "opening, as evaluate --grip-check on does (the index with both checks: --policy graspability+dc+gw)")
+    sim.add_argument("--policy-checked-proposals", action="store_true",
+                     help="with a planner as --policy, --policy-proposals N and a check: its proposals are the index's "
+                     "N best distinct candidates that pass the checks, as evaluate --checked-proposals does")
     sim.add_argument("--prepicks", type=non_negative_int, default=0, metavar="N",
                      help="before its trials, pick each pile a seeded number of times, 0 to N, with --prepick-policy "
                      "(lifted parts leave, the heap settles again): trials on bins being emptied, not only fresh "
@@ -250,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="on: each planner prefers candidates whose predicted grip, where the closing fingers first "
                      "meet the surface, is at most half the opening (warpick.policies.NARROW_GRIP_SHARE); both "
                      "values evaluate each planner once each")
+    evl.add_argument("--checked-proposals", action="store_true",
+                     help="with --proposals N and --descent-check on: each planner's proposals are the index's N best "
+                     "distinct candidates that pass the checks (the first N choices of graspability+dc, or "
+                     "graspability+dc+gw with --grip-check on): it re-ranks what the checked index picks from")
     evl.add_argument("--baselines", nargs="*", default=["random", "top_most", "graspability"],
                      help="baseline policies (random top_most graspability graspability+dc graspability+dc+gw)")
     evl.add_argument("--proxy", choices=["boxes", "hulls", "reference"], default="reference",

@@ -103,7 +103,8 @@ def _simulate(args: argparse.Namespace) -> int:
         counts=tuple(args.counts) if args.counts else None, part_count=args.part_count, fill=args.fill,
         image_px=args.image_px, random_share=args.random_share, pile=PileConfig(method=args.drop),
         policy=args.policy, policy_share=args.policy_share, policy_proposals=args.policy_proposals,
-        policy_descent_check=args.policy_descent_check, policy_grip_check=args.policy_grip_check, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=gripper,
+        policy_descent_check=args.policy_descent_check, policy_grip_check=args.policy_grip_check,
+        policy_checked_proposals=args.policy_checked_proposals, prepicks=args.prepicks, prepick_policy=args.prepick_policy or SimulateConfig.prepick_policy, gripper=gripper,
         solver=SolverConfig(contacts_per_body=args.contacts_per_body),
         trial=_trial_config(args, gripper, TrialConfig() if args.contact_headroom is None
                             else TrialConfig(contact_headroom=args.contact_headroom)),
@@ -295,6 +296,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     if "on" in args.grip_check and not args.planner:
         raise WarpickError("--grip-check on is for planners; give --planner NAME=planner.pt (the index with both "
                            "checks is the baseline graspability+dc+gw)")
+    if args.checked_proposals and not (any(args.proposals) and "on" in args.descent_check):
+        raise WarpickError("--checked-proposals are the index's best candidates that pass the checks: give --planner, "
+                           "--proposals N (N > 0) and --descent-check on")
     gripper = _load_gripper(args)
     policies = []
     for name in args.baselines:
@@ -306,11 +310,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         for n in args.proposals:
             for check in dict.fromkeys(args.descent_check):
                 for grip in dict.fromkeys(args.grip_check):
-                    suffix = f"+g{n}" if name and n and len(args.proposals) > 1 else ""
+                    checked = args.checked_proposals and bool(n) and check == "on"
+                    suffix = f"+{'cg' if checked else 'g'}{n}" if name and n and len(args.proposals) > 1 else ""
                     suffix += "+dc" if name and check == "on" and len(set(args.descent_check)) > 1 else ""
                     suffix += "+gw" if name and grip == "on" and len(set(args.grip_check)) > 1 else ""
-                    policies.append(PlannerPolicy(path, name=(name + suffix) if name else None, proposals=n,
-                                                  descent_check=check == "on", grip_check=grip == "on"))
+                    policies.append(PlannerPolicy(
+                        path, name=(name + suffix) if name else None, proposals=n, descent_check=check == "on",
+                        grip_check=grip == "on", checked_proposals=checked))
     if not policies:
         raise WarpickError("nothing to evaluate: give --planner and/or --baselines")
     from .piles import PileConfig

@@ -162,6 +162,8 @@ def policy_identity(policy: Policy) -> dict:
             settings["descent_check"] = True
         if policy.grip_check:
             settings["grip_check"] = True
+        if policy.checked_proposals:
+            settings["checked_proposals"] = True
     elif isinstance(policy, RandomPolicy):
         g = policy.grid
         settings["grid"] = [g.yaws, g.rows, g.cols]
@@ -346,31 +348,44 @@ class PlannerPolicy:
     tips reach their target); when every untried one is, the most probable untried one. With
     ``grip_check`` (``+gw``) also any whose predicted grip is wider than :data:`NARROW_GRIP_SHARE`
     of the opening (:func:`first_clear`).
+
+    With ``checked_proposals`` the N proposals are the index's N best distinct candidates that
+    pass the checks asked for (:func:`clear_distinct`: the first N choices of ``graspability+dc``,
+    or of ``graspability+dc+gw`` with both checks), so the network re-ranks exactly what the
+    checked index picks from and acts on its most probable; where none passes, the proposals and
+    checks above. Its name marks them ``+cg``.
     """
 
     def __init__(self, path: str | Path, *, name: str | None = None, proposals: int = 0,
-                 descent_check: bool = False, grip_check: bool = False):
+                 descent_check: bool = False, grip_check: bool = False, checked_proposals: bool = False):
         from .planner import Planner
 
         if int(proposals) < 0:
             raise WarpickError(f"proposals must be >= 0 (0: the planner's grid), got {proposals}")
+        if checked_proposals and not (int(proposals) and (descent_check or grip_check)):
+            raise WarpickError("checked proposals are the index's best candidates that pass the checks: give "
+                               f"proposals N > 0 (got {proposals}) and the descent check (and grip check)")
         self.path = Path(path)
         self.planner = Planner.load(self.path)
         self.proposals = int(proposals)
         self.descent_check = bool(descent_check)
         self.grip_check = bool(grip_check)
-        self.name = name or (f"cnn:{self.path.stem}" + (f"+g{self.proposals}" if self.proposals else "")
+        self.checked_proposals = bool(checked_proposals)
+        mark = "+cg" if self.checked_proposals else "+g"
+        self.name = name or (f"cnn:{self.path.stem}" + (f"{mark}{self.proposals}" if self.proposals else "")
                              + ("+dc" if self.descent_check else "") + ("+gw" if self.grip_check else ""))
         self.opening_m = float(self.planner.metadata["opening_m"])
         self.sampler = GraspabilityPolicy() if self.proposals else None
 
     def __getstate__(self) -> dict:  # a TorchScript module does not pickle: a worker process loads the file again
         return {"path": str(self.path), "name": self.name, "proposals": self.proposals,
-                "descent_check": self.descent_check, "grip_check": self.grip_check}
+                "descent_check": self.descent_check, "grip_check": self.grip_check,
+                "checked_proposals": self.checked_proposals}
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["path"], name=state["name"], proposals=state.get("proposals", 0),
-                      descent_check=state.get("descent_check", False), grip_check=state.get("grip_check", False))
+                      descent_check=state.get("descent_check", False), grip_check=state.get("grip_check", False),
+                      checked_proposals=state.get("checked_proposals", False))
 
     def check(self, *, gripper, camera, trial=None) -> None:
         """Refuse a simulated gripper other than the one the planner was trained with, another
@@ -396,14 +411,20 @@ class PlannerPolicy:
         """Its candidates (x [m], y [m], yaw [rad]) [K, 3] and their p(success) [K].
 
         The grid's are scored once per view. With proposals they are the sampler's N best
-        distinct candidates that are no repeat of ``view.failed``: chosen and scored on every
-        call, as ``view.failed`` grows (the sampler's map itself is computed once per view)."""
+        distinct candidates that are no repeat of ``view.failed`` (with ``checked_proposals``, those
+        that pass the checks, where any does): chosen and scored on every call, as ``view.failed``
+        grows (the sampler's map itself is computed once per view)."""
         import torch
 
         depth = np.ascontiguousarray(view.depth_m, dtype=np.float32)
         if self.sampler is not None:
             candidates, _, uv = self.sampler.ranked(view)
-            pick = distinct_untried(candidates, self.proposals, view.failed)
+            pick = np.zeros(0, dtype=int)
+            if self.checked_proposals:
+                pick = clear_distinct(view, candidates, self.proposals, opening_m=self.opening_m,
+                                      rule=self.planner.descent_rule, descent=self.descent_check, grip=self.grip_check)
+            if len(pick) == 0:
+                pick = distinct_untried(candidates, self.proposals, view.failed)
             p = self.planner.score(depth, uv[pick, 0], uv[pick, 1], candidates[pick, 2])
             return candidates[pick], p
         memo = view.ranked.get(id(self))
@@ -438,24 +459,21 @@ _INDEX_AFTER = 16
 checking that many candidates on it."""
 
 
-def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
-                default: int, descent: bool = True, grip: bool = False) -> int:
-    """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
-    (:func:`first_untried`'s rule) and passes the checks asked for, fingers opened to ``opening_m``
-    [m] and the tips aimed by the descent ``rule``: ``descent``, the depth does not show its descent
-    blocked (:func:`~warpick.grasps.descent_blockage_m` <= 0); ``grip``, the closing fingers meet
-    what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart
-    (:func:`~warpick.grasps.closing_contacts`; nothing met fails). When no untried candidate
-    passes both, the first that passes the descent check alone; none: ``default``. Checked one by
-    one: most often an early one passes."""
+def _clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
+           descent: bool, grip: bool, skip=None):
+    """Yield (k, narrow) for each candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats
+    no failed grasp, is not ``skip(k)`` (checked before the image is read) and, with ``descent``,
+    whose descent the depth does not show blocked; ``narrow``: with ``grip``, the closing fingers
+    meet what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart (always True
+    without). The checks of :func:`first_clear`, one candidate at a time."""
     from .grasps import PixelIndex, closing_contacts, descent_blockage_m, footprint_reach_m
 
     tried = _tried(candidates_xy_yaw, view.failed)
     max_grip_m = NARROW_GRIP_SHARE * opening_m
     pixels, half_m = None, footprint_reach_m(view.scene.gripper, opening_m) + rule["centre_radius_m"]
-    clear_descent, checked = None, 0
+    checked = 0
     for k in order:
-        if tried[k]:
+        if tried[k] or (skip is not None and skip(k)):
             continue
         grasp = _grasp(candidates_xy_yaw[k], opening_m)
         if checked == _INDEX_AFTER:  # most often an early one passes; past them, index the pixels once
@@ -466,13 +484,53 @@ def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *,
         if descent and descent_blockage_m(points_m, grasp, view.scene, **rule) > 0.0:
             continue
         if not grip:
-            return int(k)
-        if clear_descent is None:
-            clear_descent = int(k)
+            yield int(k), True
+            continue
         width_m, _ = closing_contacts(points_m, grasp, view.scene, **rule)
-        if width_m <= max_grip_m:  # NaN (nothing met) fails
-            return int(k)
+        yield int(k), bool(width_m <= max_grip_m)  # NaN (nothing met) fails
+
+
+def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
+                default: int, descent: bool = True, grip: bool = False) -> int:
+    """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
+    (:func:`first_untried`'s rule) and passes the checks asked for, fingers opened to ``opening_m``
+    [m] and the tips aimed by the descent ``rule``: ``descent``, the depth does not show its descent
+    blocked (:func:`~warpick.grasps.descent_blockage_m` <= 0); ``grip``, the closing fingers meet
+    what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart
+    (:func:`~warpick.grasps.closing_contacts`; nothing met fails). When no untried candidate
+    passes both, the first that passes the descent check alone; none: ``default``. Checked one by
+    one: most often an early one passes."""
+    clear_descent = None
+    for k, narrow in _clear(view, candidates_xy_yaw, order, opening_m=opening_m, rule=rule, descent=descent,
+                            grip=grip):
+        if narrow:
+            return k
+        if clear_descent is None:
+            clear_descent = k
     return default if clear_descent is None else clear_descent
+
+
+def clear_distinct(view: View, candidates_xy_yaw: np.ndarray, count: int, *, opening_m: float, rule: dict,
+                   descent: bool = True, grip: bool = False, radius_m: float = 0.01,
+                   yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
+    """Indices of up to ``count`` candidates ([N, 3], best first) taken in order that pass the
+    checks asked for (:func:`first_clear`'s, both of them where both are asked), each no repeat
+    (:func:`first_untried`'s rule) of a failed grasp or of one taken before it: the first
+    ``count`` choices the checked policy would make one after the other, were each to fail.
+    Empty when none passes."""
+    taken: list[int] = []
+
+    def near_taken(k) -> bool:
+        return bool(taken) and bool(_near(candidates_xy_yaw[k:k + 1], candidates_xy_yaw[taken], radius_m,
+                                          yaw_tolerance_rad).any())
+
+    for k, narrow in _clear(view, candidates_xy_yaw, np.arange(len(candidates_xy_yaw)), opening_m=opening_m,
+                            rule=rule, descent=descent, grip=grip, skip=near_taken):
+        if narrow:
+            taken.append(k)
+            if len(taken) == count:
+                break
+    return np.array(taken, dtype=int)
 
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy,
@@ -483,13 +541,14 @@ with the grip check too)."""
 
 
 def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals: int = 0,
-                     descent_check: bool = False, grip_check: bool = False) -> Policy:
+                     descent_check: bool = False, grip_check: bool = False, checked_proposals: bool = False) -> Policy:
     """A baseline by name (:data:`POLICIES`) or, for anything else, the exported planner at that path
     (``threads``: torch's thread count for it, e.g. 1 in a worker process that has one core;
-    ``proposals``, ``descent_check``, ``grip_check``: :class:`PlannerPolicy`'s)."""
+    ``proposals``, ``descent_check``, ``grip_check``, ``checked_proposals``: :class:`PlannerPolicy`'s)."""
     if str(spec) in POLICIES:
-        if proposals:
-            raise WarpickError(f"proposals ({proposals}) are for a planner to rank; the baseline {str(spec)!r} "
+        if proposals or checked_proposals:
+            raise WarpickError(f"proposals ({proposals}{', checked' if checked_proposals else ''}) are for a planner "
+                               f"to rank; the baseline {str(spec)!r} "
                                "takes none")
         if descent_check:
             raise WarpickError(f"the descent check is for a planner; the baseline {str(spec)!r} takes none (the index "
@@ -505,7 +564,8 @@ def policy_from_spec(spec: str | Path, *, threads: int | None = None, proposals:
         import torch
 
         torch.set_num_threads(int(threads))
-    return PlannerPolicy(path, proposals=proposals, descent_check=descent_check, grip_check=grip_check)
+    return PlannerPolicy(path, proposals=proposals, descent_check=descent_check, grip_check=grip_check,
+                         checked_proposals=checked_proposals)
 
 
 @dataclass

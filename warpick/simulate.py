@@ -84,6 +84,9 @@ class SimulateConfig:
     """With an exported planner as ``policy``: it prefers candidates whose predicted grip is narrow
     (:class:`~warpick.policies.PlannerPolicy`'s ``grip_check``; the index with both checks is the
     baseline ``graspability+dc+gw``)."""
+    policy_checked_proposals: bool = False
+    """With an exported planner, proposals and a check: its proposals are the index's best distinct
+    candidates that pass the checks (:class:`~warpick.policies.PlannerPolicy`'s ``checked_proposals``)."""
     prepicks: int = 0
     """Before its trials, each pile is picked a seeded number of times, 0 to this many, by
     ``prepick_policy`` (every part simulated; what a pick lifts out leaves the tray, the heap settles
@@ -122,7 +125,7 @@ class SimulateConfig:
 
     def to_dict(self) -> dict:
         doc = asdict(self)
-        for key in ("policy_descent_check", "policy_grip_check"):
+        for key in ("policy_descent_check", "policy_grip_check", "policy_checked_proposals"):
             if not doc[key]:
                 del doc[key]  # only when on: the keys of runs made before it existed stay as they were
         return doc
@@ -205,6 +208,8 @@ def simulate(
         raise WarpickError("the policy descent check is for a planner as policy; no policy is given")
     if config.policy_grip_check and config.policy is None:
         raise WarpickError("the policy grip check is for a planner as policy; no policy is given")
+    if config.policy_checked_proposals and config.policy is None:
+        raise WarpickError("the policy's checked proposals are for a planner as policy; no policy is given")
     from .policies import check_policy
 
     for policy in _policies(config):
@@ -577,7 +582,7 @@ def _policies(config: SimulateConfig, *, threads: int | None = None) -> tuple:
 
     policy = None if config.policy is None else policy_from_spec(
         config.policy, threads=threads, proposals=config.policy_proposals, descent_check=config.policy_descent_check,
-        grip_check=config.policy_grip_check)
+        grip_check=config.policy_grip_check, checked_proposals=config.policy_checked_proposals)
     prepick = None
     if config.prepicks:
         proposals = 0 if config.prepick_policy in POLICIES else config.policy_proposals  # a baseline takes none
