@@ -633,8 +633,8 @@ def test_a_camera_description_that_differs_from_the_planners_is_refused(checkpoi
         planner(depth, camera=tmp_path / "bad.json")
 
 
-def test_the_rerank_bench_takes_each_piles_most_probable_candidate_and_pairs_it_with_the_source(tmp_path):
-    """bench_rerank.py on two logged piles of three candidates each: the planner's choice per pile is
+def test_the_top_pick_bench_takes_each_piles_most_probable_proposal_and_pairs_it_with_the_source(tmp_path):
+    """bench_top_pick.py on two logged piles of three candidates each: the planner's choice per pile is
     its most probable candidate (Planner.score, brute force here), set beside the source's first
     (trial 0); the counts, wins, losses and within-pile ROC area follow from the logged outcomes;
     --checked leaves out the candidates the logged depth shows blocked."""
@@ -664,8 +664,8 @@ def test_the_rerank_bench_takes_each_piles_most_probable_candidate_and_pairs_it_
             writer.write_trial({"pile_id": pile, "trial_index": 3, "x_m": 0.0, "y_m": 0.0, "u_px": 48, "v_px": 48,
                                 "yaw_rad": 0.0, "opening_m": 0.03, "success": True, "kind": "success",
                                 "grip_opening_m": 0.0, "grasp_source": "sampled"}, time_ns=0)  # not the source's
-    bench = [sys.executable, str(Path(__file__).resolve().parent.parent / "benchmarks" / "bench_rerank.py"),
-             str(tmp_path / "s.mcap"), "--source", "policy", "--planner", f"p={tmp_path / 'p.pt'}"]
+    bench = [sys.executable, str(Path(__file__).resolve().parent.parent / "benchmarks" / "bench_top_pick.py"),
+             str(tmp_path / "p.pt"), str(tmp_path / "s.mcap"), "--source", "policy"]
     result = subprocess.run(bench, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     figures = json.loads(result.stdout.strip().splitlines()[-1])
@@ -675,13 +675,15 @@ def test_the_rerank_bench_takes_each_piles_most_probable_candidate_and_pairs_it_
         p = planner.score(depth, u, v, yaw)
         chosen.append(bool(ok[int(np.argmax(p))]))
         pairs += [float(a > b) + 0.5 * float(a == b) for a, sa in zip(p, ok) for b, sb in zip(p, ok) if sa and not sb]
-    fig = figures["planners"]["p"]
-    assert figures["piles"] == 2 and figures["candidates_per_pile"] == 3
-    assert figures["source_first"]["k"] == 1 and figures["any"]["k"] == 2 and figures["mean"] == pytest.approx(0.5)
-    assert fig["first"]["k"] == sum(chosen)
-    assert (fig["better"], fig["worse"]) == (int(chosen[1]), int(not chosen[0]))
-    assert fig["within_pile_auc"] == pytest.approx(np.mean(pairs)) and fig["pairs"] == len(pairs)
-    assert figures["source_auc"] == pytest.approx(2 / 4)  # p0: 1 of 2 pairs in order; p1: 1 of 2
+    assert figures["piles"] == 2 and figures["mean_proposals"] == 3
+    assert figures["graspability"]["successes"] == 1 and figures["any"]["successes"] == 2
+    assert figures["mean"]["share"] == pytest.approx(0.5) and figures["planner"]["successes"] == sum(chosen)
+    paired = figures["paired"]
+    assert (paired["only_planner"], paired["only_graspability"]) == (int(chosen[1]), int(not chosen[0]))
+    assert paired["difference"] == pytest.approx((sum(chosen) - 1) / 2)
+    within = figures["within_pile_auc"]
+    assert within["planner"] == pytest.approx(np.mean(pairs)) and within["pairs"] == len(pairs)
+    assert within["source_order"] == pytest.approx(2 / 4)  # p0: 1 of 2 pairs in order; p1: 1 of 2
     from types import SimpleNamespace
 
     from warpick.camera import heights_from_depth
@@ -698,10 +700,10 @@ def test_the_rerank_bench_takes_each_piles_most_probable_candidate_and_pairs_it_
             passing.append(descent_blockage_m(points, g, scene, **rule) <= 0.0
                            and closing_contacts(points, g, scene, **rule)[0] <= NARROW_GRIP_SHARE * 0.03)
     assert passing == [True, False, False, False, True, False]
-    checked = subprocess.run(bench + ["--checked", "--min-candidates", "1"], capture_output=True, text=True)
+    checked = subprocess.run(bench + ["--checked"], capture_output=True, text=True)
     assert checked.returncode == 0, checked.stderr
     checked = json.loads(checked.stdout.strip().splitlines()[-1])
     assert checked["checked_share"] == pytest.approx(np.mean(passing))
-    assert checked["candidates_per_pile"] == 1 and checked["source_first"]["k"] == 2  # the passing one alone
-    bad = subprocess.run(bench[:-1] + ["p"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "--planner takes NAME=PATH" in bad.stderr
+    assert checked["mean_proposals"] == 1 and checked["graspability"]["successes"] == 2  # the passing one alone
+    bad = subprocess.run(bench + ["--top", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--top must be at least 1" in bad.stderr
