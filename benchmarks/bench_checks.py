@@ -2,7 +2,7 @@
 
 For each logged pile with its depth image (the first ``--piles`` of the shards), the graspability
 index ranks its candidates, then the ``+dc`` and ``+dc+gw`` choices are made twice: by
-:func:`warpick.policies.first_clear` (each check reads only the pixels near its candidate,
+:func:`warpick.candidates.first_clear` (each check reads only the pixels near its candidate,
 through :class:`warpick.grasps.PixelIndex`) and by a reference loop that passes the whole image
 to :func:`warpick.grasps.descent_blockage_m` and :func:`warpick.grasps.closing_contacts` for
 every candidate, in the same order with the same fallback. Printed: the time per decision of
@@ -40,7 +40,8 @@ def main() -> None:
     from warpick.errors import WarpickError
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
     from warpick.log import read_shards
-    from warpick.policies import NARROW_GRIP_SHARE, GraspabilityPolicy, View, first_clear
+    from warpick.candidates import NARROW_GRIP_SHARE, first_clear
+    from warpick.policies import GraspabilityPolicy, View
     from warpick.replay import logged_settings
     from warpick.tray import Tray
 

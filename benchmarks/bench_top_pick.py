@@ -16,7 +16,7 @@ pick among those logged trials:
 
 With ``--checked`` the proposals are only those that pass the descent and grip checks on the
 logged depth (:func:`warpick.grasps.descent_blockage_m`, :func:`warpick.grasps.closing_contacts`,
-the run's descent rule, :data:`warpick.policies.NARROW_GRIP_SHARE`), where any does: what a planner
+the run's descent rule, :data:`warpick.candidates.NARROW_GRIP_SHARE`), where any does: what a planner
 with checked proposals (``evaluate --checked-proposals``) chooses from.
 
 Each share is over piles, with its 95 % Wilson interval. Also: the planner's AUC over every
@@ -68,7 +68,7 @@ def main() -> None:
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
     from warpick.log import read_shards
     from warpick.planner import Planner
-    from warpick.policies import NARROW_GRIP_SHARE
+    from warpick.candidates import NARROW_GRIP_SHARE
     from warpick.replay import logged_settings
     from warpick.stats import roc_auc, sign_test_p, wilson_interval
     from warpick.tray import Tray

@@ -269,7 +269,8 @@ def test_checked_proposals_are_the_checked_index_choices_and_the_planner_takes_i
 
     from warpick.camera import OrthoCamera, heights_from_depth
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m
-    from warpick.policies import NARROW_GRIP_SHARE, POLICIES, GraspabilityPolicy, PlannerPolicy, View, clear_distinct
+    from warpick.candidates import NARROW_GRIP_SHARE, clear_distinct
+    from warpick.policies import POLICIES, GraspabilityPolicy, PlannerPolicy, View
     from warpick.tray import Tray
 
     path = _save_checkpoint(tmp_path / "m.ckpt", LATTICE_NET, LATTICE_FEATURES, opening_m=0.03)
@@ -688,7 +689,7 @@ def test_the_top_pick_bench_takes_each_piles_most_probable_proposal_and_pairs_it
 
     from warpick.camera import heights_from_depth
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
-    from warpick.policies import NARROW_GRIP_SHARE
+    from warpick.candidates import NARROW_GRIP_SHARE
 
     points, scene, rule = heights_from_depth(depth, camera), SimpleNamespace(gripper=Gripper(), tray=Tray(),
                                                                                opening_m=0.03), descent_rule()

@@ -127,7 +127,8 @@ def test_the_grip_check_takes_the_best_candidate_that_grips_narrow_and_falls_bac
     (closing_contacts) is at most NARROW_GRIP_SHARE of the opening, found by brute force over its
     ranked candidates; with nothing narrow to grip, the first clear descent."""
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
-    from warpick.policies import NARROW_GRIP_SHARE, POLICIES, policy_identity
+    from warpick.candidates import NARROW_GRIP_SHARE
+    from warpick.policies import POLICIES, policy_identity
 
     camera = OrthoCamera(250, 250, 0.001)
     depth = np.full((250, 250), 0.5, np.float32)
@@ -164,7 +165,7 @@ def test_the_grip_check_takes_the_best_candidate_that_grips_narrow_and_falls_bac
 
     # Candidates with nothing narrow to grip: across the wide block's middle both ways (45 mm), the bare
     # floor (nothing met): the grip check falls back to the first clear descent, then to the default.
-    from warpick.policies import first_clear
+    from warpick.candidates import first_clear
 
     centre = points[62, 62]
     across = np.array([[centre[0], centre[1], 0.0], [centre[0], centre[1], math.pi / 2], [0.0, -0.08, 0.0]])

@@ -251,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "or the palm would land on a surface it sees); both values evaluate each planner once each")
     evl.add_argument("--grip-check", nargs="+", choices=["off", "on"], default=["off"], metavar="off|on",
                      help="on: each planner prefers candidates whose predicted grip, where the closing fingers first "
-                     "meet the surface, is at most half the opening (warpick.policies.NARROW_GRIP_SHARE); both "
+                     "meet the surface, is at most half the opening (warpick.candidates.NARROW_GRIP_SHARE); both "
                      "values evaluate each planner once each")
     evl.add_argument("--checked-proposals", action="store_true",
                      help="with --proposals N and --descent-check on: each planner's proposals are the index's N best "

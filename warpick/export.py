@@ -20,7 +20,7 @@ the most probable candidate whose descent is not blocked (<= 0). With ``grip_che
 ``grip_width_m`` is each candidate's predicted grip (:meth:`PlannerModule.grip_width_m`, as
 :func:`warpick.grasps.closing_contacts`' width; NaN: nothing met) and ``best`` the most probable
 clear candidate that grips at most ``max_width_m`` (metadata ``grip_check``: half the opening,
-:data:`warpick.policies.NARROW_GRIP_SHARE`); none such: the most probable clear one, as the
+:data:`warpick.candidates.NARROW_GRIP_SHARE`); none such: the most probable clear one, as the
 closed loop's ``+gw`` policies choose. ``score(depth, u_px, v_px, yaw_rad)
 -> p [N]`` scores candidates of the caller's own (another sampler's), each through the whole CNN.
 It refuses input it was not made for. :func:`export_planner` builds it from a ``warpick-train``
@@ -180,7 +180,7 @@ class PlannerModule(nn.Module):
         super().__init__()
         from .grasps import footprint_reach_m, gripper_rects
         from .gripper import Gripper
-        from .policies import NARROW_GRIP_SHARE
+        from .candidates import NARROW_GRIP_SHARE
 
         self.net = net.eval()
         if symmetries != 1 and features.frame != "grasp":
@@ -212,7 +212,7 @@ class PlannerModule(nn.Module):
         finger_rects, palm_rect = gripper_rects(g, self.opening_m)
         self.footprints: List[List[float]] = [[float(x) for x in r] for r in finger_rects + [palm_rect]]
         self.palm_underside_m = float(g.palm_underside_m)
-        # The grip check (warpick.grasps.closing_contacts, warpick.policies.NARROW_GRIP_SHARE).
+        # The grip check (warpick.grasps.closing_contacts, warpick.candidates.NARROW_GRIP_SHARE).
         self.grip_finger_width_m = float(g.finger_width_m)
         self.max_grip_m = float(NARROW_GRIP_SHARE * self.opening_m)
         rule = descent_rule() if descent is None else descent

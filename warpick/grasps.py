@@ -121,7 +121,7 @@ def footprint_reach_m(gripper, opening_m: float) -> float:
 class PixelIndex:
     """A depth image's world points bucketed by square cells of the tray plane, so the pixels
     around a grasp are read without scanning the whole image (:meth:`near`): built once per
-    image, it serves the checks a policy runs on many candidates (:func:`warpick.policies.first_clear`).
+    image, it serves the checks a policy runs on many candidates (:func:`warpick.candidates.first_clear`).
 
     Args:
         points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).

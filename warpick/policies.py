@@ -14,10 +14,10 @@ not made for (another gripper, another camera), and ``policy(view) -> Grasp``.
 
 The deterministic policies (graspability, planner) take their best candidate that is not a
 repeat of a grasp that already failed on the tray since its last successful pick
-(:func:`first_untried`): facing an unchanged tray they would otherwise repeat it forever. Two
-checks from the depth image alone may skip candidates (:func:`first_clear`): the descent check
+(:func:`~warpick.candidates.first_untried`): facing an unchanged tray they would otherwise repeat it forever. Two
+checks from the depth image alone may skip candidates (:func:`~warpick.candidates.first_clear`): the descent check
 (``+dc``: nothing seen lies in the open fingers' or the palm's way down) and the grip check
-(``+gw``: the closing fingers meet what they close on at most :data:`NARROW_GRIP_SHARE` of the
+(``+gw``: the closing fingers meet what they close on at most :data:`~warpick.candidates.NARROW_GRIP_SHARE` of the
 opening apart, so they grip a part across a narrow section and not over the top of a wide one).
 """
 
@@ -32,16 +32,8 @@ from typing import Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from .errors import WarpickError
+from .candidates import as_grasp, clear_distinct, distinct_untried, first_clear, first_untried
 from .grasps import Grasp, sample_grasps
-
-NARROW_GRIP_SHARE = 0.5
-"""The grip check's largest predicted grip width, as a share of the fingers' opening (30 mm of a
-planner's 60 mm; 29 mm of the 58 mm the index opens to in the demo parts' bins): the width between the first surfaces the closing fingers meet at the tips' target
-height (:func:`warpick.grasps.closing_contacts`). Set from the default gripper's misses on the
-demo parts, where the fingers ride over a wide part's top: of 1,264 trials aimed by the ranker of
-``make ranker-onpolicy`` with the descent check, 0.89 of those predicted 20-30 mm wide succeeded
-against 0.67 at 30-40 mm (README, "What the ranker's misses are")."""
-
 
 @dataclass
 class View:
@@ -59,7 +51,7 @@ class View:
     rng: np.random.Generator
     failed: list = field(default_factory=list)
     """Grasps that failed on this tray since its last successful pick: a deterministic policy
-    facing an unchanged tray would repeat them, so :func:`first_untried` skips them."""
+    facing an unchanged tray would repeat them, so :func:`~warpick.candidates.first_untried` skips them."""
     ranked: dict = field(default_factory=dict)
     """Each deterministic policy's candidates on this view, best first (:meth:`GraspabilityPolicy.ranked`),
     by ``id(policy)``: the depth does not change while the view lives, so asking again reuses them."""
@@ -69,48 +61,6 @@ class View:
     descent: dict | None = None
     """The finger-tip target rule the trial will descend by (:func:`warpick.grasps.descent_rule` of
     its :class:`~warpick.pick.TrialConfig`); None: the defaults."""
-
-
-def _near(a_xy_yaw: np.ndarray, b_xy_yaw: np.ndarray, radius_m: float, yaw_tolerance_rad: float) -> np.ndarray:
-    """[A, B] bool: candidate a within ``radius_m`` of b and within ``yaw_tolerance_rad`` of its yaw (modulo π)."""
-    near = np.hypot(a_xy_yaw[:, None, 0] - b_xy_yaw[None, :, 0], a_xy_yaw[:, None, 1] - b_xy_yaw[None, :, 1]) <= radius_m
-    dyaw = np.abs(np.remainder(a_xy_yaw[:, None, 2] - b_xy_yaw[None, :, 2] + math.pi / 2, math.pi) - math.pi / 2)
-    return near & (dyaw <= yaw_tolerance_rad)
-
-
-def first_untried(candidates_xy_yaw: np.ndarray, order: np.ndarray, failed: Sequence[Grasp], *,
-                  radius_m: float = 0.01, yaw_tolerance_rad: float = math.pi / 16) -> int:
-    """The first index in ``order`` whose candidate ([N, 3] x, y [m], yaw [rad]) is not within
-    ``radius_m`` and ``yaw_tolerance_rad`` (modulo π) of a failed grasp; ``order[0]`` if all are."""
-    if not failed:
-        return int(order[0])
-    tried = _tried(candidates_xy_yaw[order], failed, radius_m=radius_m, yaw_tolerance_rad=yaw_tolerance_rad)
-    free = np.flatnonzero(~tried)
-    return int(order[free[0]]) if len(free) else int(order[0])
-
-
-def _tried(candidates_xy_yaw: np.ndarray, failed: Sequence[Grasp], *, radius_m: float = 0.01,
-           yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
-    """[N] bool: the candidates that repeat a failed grasp (:func:`first_untried`'s rule)."""
-    if not failed:
-        return np.zeros(len(candidates_xy_yaw), dtype=bool)
-    f = np.array([[g.x_m, g.y_m, g.yaw_rad] for g in failed])
-    return _near(candidates_xy_yaw, f, radius_m, yaw_tolerance_rad).any(axis=1)
-
-
-def distinct_untried(candidates_xy_yaw: np.ndarray, count: int, failed: Sequence[Grasp], *,
-                     radius_m: float = 0.01, yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
-    """Indices of up to ``count`` candidates ([N, 3], best first) taken in order, each no repeat
-    (:func:`first_untried`'s rule) of a failed grasp or of one taken before it; none left: the first."""
-    taken: list[int] = []
-    free = ~_tried(candidates_xy_yaw, failed, radius_m=radius_m, yaw_tolerance_rad=yaw_tolerance_rad)
-    for i in np.flatnonzero(free):
-        if taken and _near(candidates_xy_yaw[i:i + 1], candidates_xy_yaw[taken], radius_m, yaw_tolerance_rad).any():
-            continue
-        taken.append(int(i))
-        if len(taken) == count:
-            break
-    return np.array(taken or [0], dtype=int)
 
 
 @runtime_checkable
@@ -223,10 +173,10 @@ class GraspabilityPolicy(_Baseline):
     opening are the simulated gripper's (``view.scene.gripper``, ``view.scene.opening_m``).
 
     With ``descent_check`` (``graspability+dc``) the candidates are taken best first, skipping any
-    whose descent the depth image shows blocked by the simulator's descent rule (:func:`first_clear`,
+    whose descent the depth image shows blocked by the simulator's descent rule (:func:`~warpick.candidates.first_clear`,
     as :class:`PlannerPolicy`'s check): the index's own collision test is at its level, not at
     the tips' target that the gripper descends to. With ``grip_check`` (``+gw``) also any whose
-    predicted grip is wider than :data:`NARROW_GRIP_SHARE` of the opening.
+    predicted grip is wider than :data:`~warpick.candidates.NARROW_GRIP_SHARE` of the opening.
     """
 
     def __init__(self, *, yaws: int = 8, grasp_depth_m: float = 0.015, cell_m: float = 0.002,
@@ -331,14 +281,14 @@ class GraspabilityPolicy(_Baseline):
                             rule=view.descent or descent_rule(), default=k, descent=self.descent_check,
                             grip=self.grip_check)
         view.score = float(values[k])
-        return _grasp(candidates[k], view.scene.opening_m)
+        return as_grasp(candidates[k], view.scene.opening_m)
 
 
 class PlannerPolicy:
     """An exported CNN planner: its best candidate, opened as the planner drew the gripper.
 
     With ``proposals`` N > 0 the candidates are not the planner's grid but the graspability
-    index's N best distinct ones (:class:`GraspabilityPolicy`, :func:`distinct_untried`), each
+    index's N best distinct ones (:class:`GraspabilityPolicy`, :func:`~warpick.candidates.distinct_untried`), each
     scored through the whole CNN (the planner's ``score``): a sampler proposes, the network
     ranks, as in learned grasp planners that rank a sampler's grasps.
 
@@ -346,11 +296,11 @@ class PlannerPolicy:
     descent the depth image shows blocked (:func:`~warpick.grasps.descent_blockage_m` > 0 by the
     planner's ``descent`` rule: a finger, or the palm, would land on a surface it sees before the
     tips reach their target); when every untried one is, the most probable untried one. With
-    ``grip_check`` (``+gw``) also any whose predicted grip is wider than :data:`NARROW_GRIP_SHARE`
-    of the opening (:func:`first_clear`).
+    ``grip_check`` (``+gw``) also any whose predicted grip is wider than :data:`~warpick.candidates.NARROW_GRIP_SHARE`
+    of the opening (:func:`~warpick.candidates.first_clear`).
 
     With ``checked_proposals`` the N proposals are the index's N best distinct candidates that
-    pass the checks asked for (:func:`clear_distinct`: the first N choices of ``graspability+dc``,
+    pass the checks asked for (:func:`~warpick.candidates.clear_distinct`: the first N choices of ``graspability+dc``,
     or of ``graspability+dc+gw`` with both checks), so the network re-ranks exactly what the
     checked index picks from and acts on its most probable; where none passes, the proposals and
     checks above. Its name marks them ``+cg``.
@@ -445,92 +395,7 @@ class PlannerPolicy:
             k = first_clear(view, candidates, order, opening_m=self.opening_m, rule=self.planner.descent_rule,
                             default=k, descent=self.descent_check, grip=self.grip_check)
         view.score = float(p[k])
-        return _grasp(candidates[k], self.opening_m)
-
-
-def _grasp(xy_yaw, opening_m: float) -> Grasp:
-    """A candidate row (x [m], y [m], yaw [rad]) as a grasp opened to ``opening_m`` [m]."""
-    return Grasp(float(xy_yaw[0]), float(xy_yaw[1]), float(xy_yaw[2]), opening_m)
-
-
-_INDEX_AFTER = 16
-"""Candidates :func:`first_clear` checks on the whole image before it indexes the pixels
-(:class:`~warpick.grasps.PixelIndex`): indexing a 500 x 500 image costs about as much as
-checking that many candidates on it."""
-
-
-def _clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
-           descent: bool, grip: bool, skip=None):
-    """Yield (k, narrow) for each candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats
-    no failed grasp, is not ``skip(k)`` (checked before the image is read) and, with ``descent``,
-    whose descent the depth does not show blocked; ``narrow``: with ``grip``, the closing fingers
-    meet what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart (always True
-    without). The checks of :func:`first_clear`, one candidate at a time."""
-    from .grasps import PixelIndex, closing_contacts, descent_blockage_m, footprint_reach_m
-
-    tried = _tried(candidates_xy_yaw, view.failed)
-    max_grip_m = NARROW_GRIP_SHARE * opening_m
-    pixels, half_m = None, footprint_reach_m(view.scene.gripper, opening_m) + rule["centre_radius_m"]
-    checked = 0
-    for k in order:
-        if tried[k] or (skip is not None and skip(k)):
-            continue
-        grasp = _grasp(candidates_xy_yaw[k], opening_m)
-        if checked == _INDEX_AFTER:  # most often an early one passes; past them, index the pixels once
-            pixels = PixelIndex(view.points_m)
-        checked += 1
-        # the only pixels either check reads
-        points_m = view.points_m if pixels is None else pixels.near(grasp.x_m, grasp.y_m, half_m)
-        if descent and descent_blockage_m(points_m, grasp, view.scene, **rule) > 0.0:
-            continue
-        if not grip:
-            yield int(k), True
-            continue
-        width_m, _ = closing_contacts(points_m, grasp, view.scene, **rule)
-        yield int(k), bool(width_m <= max_grip_m)  # NaN (nothing met) fails
-
-
-def first_clear(view: View, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
-                default: int, descent: bool = True, grip: bool = False) -> int:
-    """The first candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats no failed grasp
-    (:func:`first_untried`'s rule) and passes the checks asked for, fingers opened to ``opening_m``
-    [m] and the tips aimed by the descent ``rule``: ``descent``, the depth does not show its descent
-    blocked (:func:`~warpick.grasps.descent_blockage_m` <= 0); ``grip``, the closing fingers meet
-    what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart
-    (:func:`~warpick.grasps.closing_contacts`; nothing met fails). When no untried candidate
-    passes both, the first that passes the descent check alone; none: ``default``. Checked one by
-    one: most often an early one passes."""
-    clear_descent = None
-    for k, narrow in _clear(view, candidates_xy_yaw, order, opening_m=opening_m, rule=rule, descent=descent,
-                            grip=grip):
-        if narrow:
-            return k
-        if clear_descent is None:
-            clear_descent = k
-    return default if clear_descent is None else clear_descent
-
-
-def clear_distinct(view: View, candidates_xy_yaw: np.ndarray, count: int, *, opening_m: float, rule: dict,
-                   descent: bool = True, grip: bool = False, radius_m: float = 0.01,
-                   yaw_tolerance_rad: float = math.pi / 16) -> np.ndarray:
-    """Indices of up to ``count`` candidates ([N, 3], best first) taken in order that pass the
-    checks asked for (:func:`first_clear`'s, both of them where both are asked), each no repeat
-    (:func:`first_untried`'s rule) of a failed grasp or of one taken before it: the first
-    ``count`` choices the checked policy would make one after the other, were each to fail.
-    Empty when none passes."""
-    taken: list[int] = []
-
-    def near_taken(k) -> bool:
-        return bool(taken) and bool(_near(candidates_xy_yaw[k:k + 1], candidates_xy_yaw[taken], radius_m,
-                                          yaw_tolerance_rad).any())
-
-    for k, narrow in _clear(view, candidates_xy_yaw, np.arange(len(candidates_xy_yaw)), opening_m=opening_m,
-                            rule=rule, descent=descent, grip=grip, skip=near_taken):
-        if narrow:
-            taken.append(k)
-            if len(taken) == count:
-                break
-    return np.array(taken, dtype=int)
+        return as_grasp(candidates[k], self.opening_m)
 
 
 POLICIES = {"random": RandomPolicy, "top_most": TopMostPolicy, "graspability": GraspabilityPolicy,

@@ -69,7 +69,7 @@ class SimulateConfig:
     """Where ``policy_share`` of each pile's trials are aimed (:func:`warpick.policies.policy_from_spec`):
     a baseline's name (``random``: the planner's candidate grid; ``graspability``; ``top_most``) or an
     exported planner's path, whose best candidates are tried in order, each one not a repeat of
-    those before (:func:`~warpick.policies.first_untried`): on-policy data, the false positives a
+    those before (:func:`~warpick.candidates.first_untried`): on-policy data, the false positives a
     planner acts on. ``None``: every trial is sampled as the paper's data collection does."""
     policy_share: float = 0.5
     """With ``policy``: the share of each pile's trials it picks (rounded); the rest are sampled."""
