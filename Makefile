@@ -10,7 +10,7 @@ export WARP_CACHE_PATH   ?= $(CURDIR)/.cache/warp
 export WARPICK_CACHE_DIR ?= $(CURDIR)/.cache/warpick
 export MPLCONFIGDIR      ?= $(CURDIR)/.cache/matplotlib
 
-.PHONY: demo ranker bundle-ranker ranker-onpolicy results test parts random-parts clean
+.PHONY: demo ranker bundle-ranker ranker-onpolicy ranker-checked results test parts random-parts clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -140,6 +140,31 @@ $(RANKER_ONPOLICY)/train/last.ckpt: $(foreach s,$(RANKER_ONPOLICY_SEEDS),$(RANKE
 	$(call ranker_fit,$(RANKER_ONPOLICY),$(RANKER_ONPOLICY_SHARDS))
 
 $(RANKER_ONPOLICY)/planner.pt: $(RANKER_ONPOLICY)/train/last.ckpt
+	$(WARPICK) export $< --symmetries 4 --out $@
+
+# The ranker trained again for checked proposals (evaluate --checked-proposals): on-policy rounds of the checked index,
+# whose bins it empties itself (--prepicks 9 with it as --prepick-policy) and 80 % of whose 20 trials a bin are its
+# first choices one after the other (graspability+dc+gw: the candidates a planner with checked proposals re-ranks),
+# then the same training on `make ranker`'s shards and these. RANKER_CHECKED (the folder) and RANKER_CHECKED_SEEDS
+# may be set; a finished round is kept (its .done file).
+RANKER_CHECKED       ?= out/ranker-checked
+RANKER_CHECKED_SEEDS ?= 89
+
+ranker-checked: $(RANKER_CHECKED)/planner.pt
+
+$(RANKER_CHECKED)/prepick%.done: | $(VENV)/.installed
+	$(WARPICK) simulate --parts $(RANKER_PARTS) --piles 40 --trials-per-pile 20 --workers 2 --worlds 20 \
+		--random-share 0.2 --policy graspability+dc+gw --policy-share 0.8 --prepicks 9 \
+		--prepick-policy graspability+dc+gw --grasp-depth-mm $(RANKER_GRASP_DEPTH_MM) --seed $* \
+		--out $(RANKER_CHECKED)/prepick$*.mcap --overwrite
+	touch $@
+
+$(RANKER_CHECKED)/train/last.ckpt: $(foreach s,$(RANKER_CHECKED_SEEDS),$(RANKER_CHECKED)/prepick$(s).done) \
+		$(foreach s,$(RANKER_SEEDS),$(RANKER)/round$(s).done) \
+		$(foreach s,$(RANKER_PREPICK_SEEDS),$(RANKER)/prepick$(s).done) configs/ranker.yaml
+	$(call ranker_fit,$(RANKER_CHECKED),$(RANKER_SHARDS) $(foreach s,$(RANKER_CHECKED_SEEDS),$(RANKER_CHECKED)/prepick$(s)-w*.mcap))
+
+$(RANKER_CHECKED)/planner.pt: $(RANKER_CHECKED)/train/last.ckpt
 	$(WARPICK) export $< --symmetries 4 --out $@
 
 # The experiments of docs/results.md (about three hours on 2 cores from scratch); reuses data and models in out/experiments.
