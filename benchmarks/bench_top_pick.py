@@ -15,9 +15,9 @@ pick among those logged trials:
 - ``mean``: the aimed trials' success (a random choice among them).
 
 With ``--checked`` the proposals are only those that pass the descent and grip checks on the
-logged depth (:func:`warpick.grasps.descent_blockage_m`, :func:`warpick.grasps.closing_contacts`,
-the run's descent rule, :data:`warpick.candidates.NARROW_GRIP_SHARE`), where any does: what a planner
-with checked proposals (``evaluate --checked-proposals``) chooses from.
+logged depth (:func:`warpick.candidates.check_grasp`, the policies' own checks, by the run's
+descent rule), where any does: what a planner with checked proposals (``evaluate
+--checked-proposals``) chooses from.
 
 Each share is over piles, with its 95 % Wilson interval. Also: the planner's AUC over every
 proposal it scored and within piles (the share of a pile's (success, failure) pairs it orders
@@ -65,10 +65,10 @@ def main() -> None:
 
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
-    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
+    from warpick.grasps import Grasp, descent_rule
     from warpick.log import read_shards
     from warpick.planner import Planner
-    from warpick.candidates import NARROW_GRIP_SHARE
+    from warpick.candidates import check_grasp
     from warpick.replay import logged_settings
     from warpick.stats import roc_auc, sign_test_p, wilson_interval
     from warpick.tray import Tray
@@ -95,8 +95,7 @@ def main() -> None:
                 for t in trials:
                     scene.opening_m = t["opening_m"]
                     grasp = Grasp(t["x_m"], t["y_m"], t["yaw_rad"], t["opening_m"])
-                    passes.append(descent_blockage_m(points, grasp, scene, **rule) <= 0.0
-                                  and closing_contacts(points, grasp, scene, **rule)[0] <= NARROW_GRIP_SHARE * t["opening_m"])
+                    passes.append(all(check_grasp(points, grasp, scene, rule)))
                 checked_share.append(float(np.mean(passes)))
                 trials = [t for t, ok in zip(trials, passes) if ok] if any(passes) else trials
             labels = np.array([bool(t["success"]) for t in trials])

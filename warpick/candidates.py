@@ -82,6 +82,25 @@ _INDEX_AFTER = 16
 checking that many candidates on it."""
 
 
+def check_grasp(points_m: np.ndarray, grasp: Grasp, scene, rule: dict, *, descent: bool = True,
+                grip: bool = True) -> tuple[bool, bool]:
+    """(clear, narrow) of one grasp on the depth image's world points ``points_m`` [..., 3] (all of
+    them, or those near the grasp), the tips aimed by the descent ``rule``: ``clear``, with
+    ``descent``, the image does not show its descent blocked
+    (:func:`~warpick.grasps.descent_blockage_m` <= 0); ``narrow``, with ``grip``, the closing
+    fingers meet what they close on at most :data:`NARROW_GRIP_SHARE` of ``grasp.opening_m`` apart
+    (:func:`~warpick.grasps.closing_contacts`; nothing met fails), read only when clear. A check
+    not asked for passes."""
+    from .grasps import closing_contacts, descent_blockage_m
+
+    if descent and descent_blockage_m(points_m, grasp, scene, **rule) > 0.0:
+        return False, False
+    if not grip:
+        return True, True
+    width_m, _ = closing_contacts(points_m, grasp, scene, **rule)
+    return True, bool(width_m <= NARROW_GRIP_SHARE * grasp.opening_m)  # NaN (nothing met) fails
+
+
 def _clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
            descent: bool, grip: bool, skip=None):
     """Yield (k, narrow) for each candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats
@@ -89,10 +108,9 @@ def _clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m:
     whose descent the depth does not show blocked; ``narrow``: with ``grip``, the closing fingers
     meet what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart (always True
     without). The checks of :func:`first_clear`, one candidate at a time."""
-    from .grasps import PixelIndex, closing_contacts, descent_blockage_m, footprint_reach_m
+    from .grasps import PixelIndex, footprint_reach_m
 
     tried = _tried(candidates_xy_yaw, view.failed)
-    max_grip_m = NARROW_GRIP_SHARE * opening_m
     pixels, half_m = None, footprint_reach_m(view.scene.gripper, opening_m) + rule["centre_radius_m"]
     checked = 0
     for k in order:
@@ -104,13 +122,9 @@ def _clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m:
         checked += 1
         # the only pixels either check reads
         points_m = view.points_m if pixels is None else pixels.near(grasp.x_m, grasp.y_m, half_m)
-        if descent and descent_blockage_m(points_m, grasp, view.scene, **rule) > 0.0:
-            continue
-        if not grip:
-            yield int(k), True
-            continue
-        width_m, _ = closing_contacts(points_m, grasp, view.scene, **rule)
-        yield int(k), bool(width_m <= max_grip_m)  # NaN (nothing met) fails
+        clear, narrow = check_grasp(points_m, grasp, view.scene, rule, descent=descent, grip=grip)
+        if clear:
+            yield int(k), narrow
 
 
 def first_clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
