@@ -531,29 +531,38 @@ def test_make_ranker_trains_another_ranker_in_its_own_folder(tmp_path, monkeypat
     assert not (tmp_path / "out" / "ranker").exists()
 
 
-def test_make_ranker_onpolicy_aims_its_rounds_with_the_ranker_and_trains_on_both_rounds(tmp_path):
-    """`make ranker-onpolicy`: from `make -n`, each round empties its bins with the ranker of `make
-    ranker` and aims with it, checked (the commands parse as `warpick simulate`'s); the training
-    takes `make ranker`'s shards and the rounds' and writes under its own folder."""
+def _dry_run_rounds(target: str, folder, *variables: str):
+    """`make -n TARGET` with ``variables``: each round's `warpick simulate` command that writes into
+    ``folder``, parsed as simulate's arguments; the training's `warpick-train fit` argv and the
+    shards it trains on; and every line (continuations joined)."""
     import shlex
 
     from warpick._arguments import build_parser
 
-    ranker, onpolicy = tmp_path / "ranker", tmp_path / "onpolicy"
-    dry = subprocess.run(["make", "-n", "-C", str(ROOT), "ranker-onpolicy", f"RANKER={ranker}", "RANKER_SEEDS=5",
-                          "RANKER_PREPICK_SEEDS=6", f"RANKER_ONPOLICY={onpolicy}", "RANKER_ONPOLICY_SEEDS=7 8"],
+    dry = subprocess.run(["make", "-n", "-C", str(ROOT), target, *variables],
                          check=True, capture_output=True, text=True).stdout
     lines = dry.replace("\\\n", " ").splitlines()
-    rounds = [shlex.split(line) for line in lines if "simulate" in line and str(onpolicy) in line]
+    rounds = [shlex.split(line) for line in lines if "simulate" in line and str(folder) in line]
+    rounds = [build_parser().parse_args(argv[argv.index("simulate"):]) for argv in rounds]
+    (train,) = [shlex.split(line) for line in lines if "warpick-train fit" in line and str(folder) in line]
+    shards = train[train.index("--data.paths") + 1].strip("[]").split(",")
+    return rounds, train, shards, lines
+
+
+def test_make_ranker_onpolicy_aims_its_rounds_with_the_ranker_and_trains_on_both_rounds(tmp_path):
+    """`make ranker-onpolicy`: from `make -n`, each round empties its bins with the ranker of `make
+    ranker` and aims with it, checked (the commands parse as `warpick simulate`'s); the training
+    takes `make ranker`'s shards and the rounds' and writes under its own folder."""
+    ranker, onpolicy = tmp_path / "ranker", tmp_path / "onpolicy"
+    rounds, train, shards, lines = _dry_run_rounds("ranker-onpolicy", onpolicy, f"RANKER={ranker}", "RANKER_SEEDS=5",
+                                                   "RANKER_PREPICK_SEEDS=6", f"RANKER_ONPOLICY={onpolicy}",
+                                                   "RANKER_ONPOLICY_SEEDS=7 8")
     assert len(rounds) == 2
-    for seed, argv in zip((7, 8), rounds):
-        args = build_parser().parse_args(argv[argv.index("simulate"):])
+    for seed, args in zip((7, 8), rounds):
         assert str(args.policy) == str(args.prepick_policy) == str(ranker / "planner.pt")
         assert args.policy_descent_check and args.policy_proposals == 16 and args.prepicks == 9
         assert args.seed == seed and str(args.out) == str(onpolicy / f"prepick{seed}.mcap")
-    (train,) = [shlex.split(line) for line in lines if "warpick-train fit" in line and str(onpolicy) in line]
     assert train[train.index("--trainer.default_root_dir") + 1] == str(onpolicy / "train")
-    shards = train[train.index("--data.paths") + 1].strip("[]").split(",")
     assert shards == [f"{ranker}/round5-w*.mcap", f"{ranker}/prepick6-w*.mcap", f"{onpolicy}/prepick7-w*.mcap",
                       f"{onpolicy}/prepick8-w*.mcap"]
     assert any(f"export {onpolicy}/train/last.ckpt --symmetries 4 --out {onpolicy}/planner.pt" in line for line in lines)
@@ -563,26 +572,18 @@ def test_make_ranker_checked_aims_its_rounds_with_the_checked_index_and_trains_o
     """`make ranker-checked`: from `make -n`, each round empties its bins with graspability+dc+gw and
     aims with it (the commands parse as `warpick simulate`'s, and the policy is the baseline, with no
     proposals to rank); the training takes `make ranker`'s shards and the rounds' under its own folder."""
-    import shlex
-
-    from warpick._arguments import build_parser
     from warpick.policies import POLICIES
 
     ranker, checked = tmp_path / "ranker", tmp_path / "checked"
-    dry = subprocess.run(["make", "-n", "-C", str(ROOT), "ranker-checked", f"RANKER={ranker}", "RANKER_SEEDS=5",
-                          "RANKER_PREPICK_SEEDS=6", f"RANKER_CHECKED={checked}", "RANKER_CHECKED_SEEDS=7 8"],
-                         check=True, capture_output=True, text=True).stdout
-    lines = dry.replace("\\\n", " ").splitlines()
-    rounds = [shlex.split(line) for line in lines if "simulate" in line and str(checked) in line]
+    rounds, train, shards, lines = _dry_run_rounds("ranker-checked", checked, f"RANKER={ranker}", "RANKER_SEEDS=5",
+                                                   "RANKER_PREPICK_SEEDS=6", f"RANKER_CHECKED={checked}",
+                                                   "RANKER_CHECKED_SEEDS=7 8")
     assert len(rounds) == 2
-    for seed, argv in zip((7, 8), rounds):
-        args = build_parser().parse_args(argv[argv.index("simulate"):])
+    for seed, args in zip((7, 8), rounds):
         assert args.policy == args.prepick_policy == "graspability+dc+gw" and args.policy in POLICIES
         assert args.policy_proposals == 0 and not args.policy_descent_check and args.prepicks == 9
         assert args.policy_share == 0.8 and args.seed == seed and str(args.out) == str(checked / f"prepick{seed}.mcap")
-    (train,) = [shlex.split(line) for line in lines if "warpick-train fit" in line and str(checked) in line]
     assert train[train.index("--trainer.default_root_dir") + 1] == str(checked / "train")
-    shards = train[train.index("--data.paths") + 1].strip("[]").split(",")
     assert shards == [f"{ranker}/round5-w*.mcap", f"{ranker}/prepick6-w*.mcap", f"{checked}/prepick7-w*.mcap",
                       f"{checked}/prepick8-w*.mcap"]
     assert any(f"export {checked}/train/last.ckpt --symmetries 4 --out {checked}/planner.pt" in line for line in lines)
