@@ -40,7 +40,8 @@ def _aimed_grasps(piles, depths, points, scene, camera, trials: int, rng) -> lis
     --policy graspability --policy-share 0.8`` aims them), then uniformly random ones."""
     from warpick.grasps import sample_grasps
     from warpick.policies import policy_from_spec
-    from warpick.simulate import SimulateConfig, _policy_grasps
+    from warpick._shard import _policy_grasps
+    from warpick.simulate import SimulateConfig
 
     config = SimulateConfig(trials_per_pile=trials, policy="graspability", policy_share=0.8)
     policy = policy_from_spec(config.policy)

@@ -350,7 +350,8 @@ def test_an_unstable_trial_says_why_and_its_record_keeps_it(lone):
     """A penetration bound below any contact's (every overlap counts) makes the trial unstable for
     that reason alone; a stable trial gives none; the logged record carries the reason."""
     from warpick.pick import UNSTABLE_REASONS
-    from warpick.simulate import SimulateConfig, _trial_record
+    from warpick._shard import _trial_record
+    from warpick.simulate import SimulateConfig
 
     scene, piles, points, runner = lone
     strict = TrialRunner(scene, dataclasses.replace(TrialConfig(), penetration_m=-0.05))

@@ -419,7 +419,8 @@ def test_a_policy_aims_its_share_of_the_trials_at_its_best_distinct_candidates(t
     assert "checked proposals are the index's best candidates that pass the checks" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
     # The checked planner aims the trials; a baseline picking before them takes no proposals.
-    from warpick.simulate import SimulateConfig, _policies
+    from warpick._shard import _policies
+    from warpick.simulate import SimulateConfig
 
     config = SimulateConfig(policy=str(planner_path), policy_proposals=4, policy_descent_check=True, prepicks=2)
     policy, prepick = _policies(config)

@@ -182,7 +182,7 @@ def simulate_on_ray(
 
 def _shard_task(parts, path: str, first: int, end: int, config: SimulateConfig, queue, fail_first: bool) -> dict:
     """One shard: the local worker over piles [first, end) (its writer renames the file when whole)."""
-    from .simulate import simulate_shard
+    from ._shard import simulate_shard
 
     final = Path(path)
     marker = final.with_name(final.name + ".failed-once")
