@@ -386,7 +386,7 @@ def test_a_corrupted_planner_is_refused_not_answered(checkpoint, tmp_path):
 
 
 def test_export_refuses_a_checkpoint_whose_weights_do_not_match_its_hash(tmp_path):
-    from warpick.export import checkpoint_weights, weights_sha256
+    from warpick.weights import checkpoint_weights, weights_sha256
 
     path = _save_checkpoint(tmp_path / "m.ckpt")
     saved = torch.load(path, weights_only=False)

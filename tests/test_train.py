@@ -317,7 +317,7 @@ def test_cli_fit_one_step(tmp_path):
     assert saved["warpick_features"]["input_px"] == 125 and saved["warpick_features"]["pixel_size_m"] == 0.002
     assert saved["warpick_gripper"] == {"gripper": Gripper().to_dict(), "sha256": Gripper().sha256(), "opening_m": 0.04,
                                         "descent": descent_rule()}
-    from warpick.export import checkpoint_weights, weights_sha256
+    from warpick.weights import checkpoint_weights, weights_sha256
 
     assert saved["warpick_weights_sha256"] == weights_sha256(checkpoint_weights(saved["state_dict"]))
     module = GraspModule.load_from_checkpoint(ckpt)

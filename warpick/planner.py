@@ -22,7 +22,8 @@ import torch
 from .camera import BinPose, Camera, OrthoCamera
 from .camera_file import read_camera
 from .errors import WarpickError
-from .export import METADATA_FILE, STATUS, descent_rule, planner_camera, weights_sha256
+from .export import METADATA_FILE, STATUS, descent_rule, planner_camera
+from .weights import weights_sha256
 
 PLAN_STATUS = STATUS + ("unseen",)
 """:meth:`Planner.plan`'s statuses: also ``unseen``, every candidate's fingers over cells the camera did not see

@@ -145,7 +145,7 @@ class GraspModule(L.LightningModule):
         if self.features is not None:
             checkpoint["warpick_features"] = self.features.to_dict()
         checkpoint["warpick_net"] = self.net_config.to_dict()
-        from .export import checkpoint_weights, weights_sha256
+        from .weights import checkpoint_weights, weights_sha256
 
         checkpoint["warpick_weights_sha256"] = weights_sha256(checkpoint_weights(checkpoint["state_dict"]))
         if self.gripper is not None:
