@@ -3,10 +3,14 @@
 For each logged pile with its depth image (the first ``--piles`` of the shards), the graspability
 index ranks its candidates, then the ``+dc`` and ``+dc+gw`` choices are made twice: by
 :func:`warpick.candidates.first_clear` (each check reads only the pixels near its candidate,
-through :class:`warpick.grasps.PixelIndex`) and by a reference loop that passes the whole image
-to :func:`warpick.grasps.descent_blockage_m` and :func:`warpick.grasps.closing_contacts` for
-every candidate, in the same order with the same fallback. Printed: the time per decision of
-each (after the ranking, which both share) and how many choices differ (0 expected). Usage::
+through :class:`warpick.grasps.PixelIndex`, past the first few after a screen of many candidates
+at once, :func:`warpick.grasps.screen_checks`) and by a reference loop that passes the whole
+image to :func:`warpick.grasps.descent_blockage_m` and :func:`warpick.grasps.closing_contacts` for
+every candidate, in the same order with the same fallback. The same for the ``--proposals``
+checked proposals (``cg``: :func:`warpick.candidates.clear_distinct`, the index's best distinct
+candidates that pass both checks) against a reference loop over the whole image. Printed: the
+time per decision of each (after the ranking, which all share) and how many choices differ (0
+expected). Usage::
 
     python benchmarks/bench_checks.py 'out/ranker/round43-w*.mcap' [--piles 20]
 
@@ -32,15 +36,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("shards", nargs="+")
     parser.add_argument("--piles", type=int, default=20)
+    parser.add_argument("--proposals", type=int, default=16, help="checked proposals per decision (cg)")
     args = parser.parse_args()
     if args.piles < 1:
         parser.error(f"--piles must be at least 1, got {args.piles}")
+    if args.proposals < 1:
+        parser.error(f"--proposals must be at least 1, got {args.proposals}")
 
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
     from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
     from warpick.log import read_shards
-    from warpick.candidates import NARROW_GRIP_SHARE, first_clear
+    from warpick.candidates import NARROW_GRIP_SHARE, _near, clear_distinct, first_clear
     from warpick.policies import GraspabilityPolicy, View
     from warpick.replay import logged_settings
     from warpick.tray import Tray
@@ -59,8 +66,23 @@ def main() -> None:
                 return k
         return 0 if clear is None else clear
 
+    def whole_image_distinct(view, candidates, rule, count):
+        """clear_distinct's rule (no failed grasps, both checks), each check on the whole image."""
+        taken = []
+        for k in range(len(candidates)):
+            if taken and _near(candidates[k:k + 1], candidates[taken], 0.01, np.pi / 16).any():
+                continue
+            g = Grasp(*map(float, candidates[k]), view.scene.opening_m)
+            if descent_blockage_m(view.points_m, g, view.scene, **rule) > 0.0:
+                continue
+            if closing_contacts(view.points_m, g, view.scene, **rule)[0] <= NARROW_GRIP_SHARE * view.scene.opening_m:
+                taken.append(k)
+                if len(taken) == count:
+                    break
+        return taken
+
     index = GraspabilityPolicy()
-    times = {"dc": ([], []), "dc+gw": ([], [])}
+    times = {"dc": ([], []), "dc+gw": ([], []), "cg": ([], [])}
     differ, piles, image_px = 0, 0, None
     for shard in read_shards(args.shards):
         trial, gripper = logged_settings(json.loads(shard.metadata["config"]))
@@ -85,10 +107,17 @@ def main() -> None:
                 times[name][0].append(indexed_s)
                 times[name][1].append(time.perf_counter() - tick)
                 differ += int(k != reference)
+            tick = time.perf_counter()
+            chosen = clear_distinct(view, candidates, args.proposals, opening_m=scene.opening_m, rule=rule, grip=True)
+            times["cg"][0].append(time.perf_counter() - tick)
+            tick = time.perf_counter()
+            reference = whole_image_distinct(view, candidates, rule, args.proposals)
+            times["cg"][1].append(time.perf_counter() - tick)
+            differ += int(list(chosen) != reference)
             piles += 1
     if not piles:
         raise WarpickError(f"no pile with its depth image in {args.shards}")
-    figures = {"piles": piles, "image_px": image_px, "choices_differing": differ}
+    figures = {"piles": piles, "image_px": image_px, "proposals": args.proposals, "choices_differing": differ}
     for name, (indexed, whole) in times.items():
         figures[name] = {"indexed_mean_s": round(float(np.mean(indexed)), 4), "indexed_max_s": round(float(np.max(indexed)), 4),
                          "whole_image_mean_s": round(float(np.mean(whole)), 4),
@@ -96,7 +125,7 @@ def main() -> None:
                          "ratio": round(float(np.sum(whole) / max(np.sum(indexed), 1e-12)), 2)}
         print(f"{name}: {figures[name]['indexed_mean_s']:.3f} s per decision (whole image: "
               f"{figures[name]['whole_image_mean_s']:.3f} s), {piles} piles")
-    print(f"choices that differ from the whole-image scan: {differ} of {2 * piles}")
+    print(f"choices that differ from the whole-image scan: {differ} of {3 * piles}")
     print(json.dumps(figures))
 
 

@@ -174,3 +174,58 @@ def test_the_grip_check_takes_the_best_candidate_that_grips_narrow_and_falls_bac
     assert first_clear(view(), across, np.array([0, 1]), opening_m=opening, rule=rule, default=1, grip=True) == 0
     assert first_clear(view(), across, np.array([0, 1]), opening_m=opening, rule=rule, default=1, descent=False,
                        grip=True) == 0
+
+
+def _cluttered(seed=0, size=250):
+    """A 250 x 250 mm bin at 1 mm pixels, cluttered with 40 random blocks 5-40 mm high and 8-50 mm
+    across (some on others), a few pixels without a return (NaN): most of the index's candidates
+    are blocked or wide."""
+    rng = np.random.default_rng(seed)
+    depth = np.full((size, size), 0.5, np.float32)
+    for _ in range(40):
+        r, c = rng.integers(0, size - 50, 2)
+        h, w = rng.integers(8, 50, 2)
+        depth[r:r + h, c:c + w] = np.minimum(depth[r:r + h, c:c + w], 0.5 - rng.uniform(0.005, 0.04))
+    depth[rng.integers(0, size, 30), rng.integers(0, size, 30)] = np.nan
+    return OrthoCamera(size, size, 0.001), depth
+
+
+def test_the_screened_checks_choose_as_the_whole_image_checks_and_never_fail_a_passing_candidate():
+    """screen_checks on a cluttered bin: every candidate it calls blocked is blocked by
+    descent_blockage_m, every one it calls wide grips wider than the share (or nothing) by
+    closing_contacts, and it finds some of each; first_clear (+dc, +dc+gw) and clear_distinct, which
+    screen past their first checks, choose as brute-force loops of the full checks on the whole image."""
+    from warpick.candidates import NARROW_GRIP_SHARE, _near, clear_distinct, first_clear
+    from warpick.grasps import Grasp, PixelIndex, closing_contacts, descent_blockage_m, descent_rule, screen_checks
+
+    camera, depth = _cluttered()
+    points = heights_from_depth(depth, camera)
+    opening = 0.05
+
+    class _Scene:
+        tray, gripper, opening_m = Tray(), Gripper(), opening
+
+    rule = descent_rule()
+    view = View(depth, camera, points, None, _Scene(), np.random.default_rng(0))
+    candidates, _, _ = GraspabilityPolicy().ranked(view)
+    grasps = [Grasp(*map(float, c), opening) for c in candidates]
+    blockage = np.array([descent_blockage_m(points, g, _Scene(), **rule) for g in grasps])
+    widths = np.array([closing_contacts(points, g, _Scene(), **rule)[0] for g in grasps])
+    narrow = widths <= NARROW_GRIP_SHARE * opening  # NaN: nothing met, not narrow
+    blocked, wide = screen_checks(points, candidates, camera, _Scene(), opening, max_width_m=NARROW_GRIP_SHARE * opening,
+                                  pixels=PixelIndex(points), **rule)
+    assert not (blocked & (blockage <= 0.0)).any() and not (wide & narrow).any()
+    assert blocked.sum() > 0.3 * (blockage > 0.0).sum() and wide.sum() > 0.3 * (~narrow).sum()
+    assert (blockage > 0.0).sum() > 50  # the first checks do not decide: the screen is used
+
+    clear = np.flatnonzero(blockage <= 0.0)
+    both = np.flatnonzero((blockage <= 0.0) & narrow)
+    order = np.arange(len(candidates))
+    assert first_clear(view, candidates, order, opening_m=opening, rule=rule, default=0) == clear[0]
+    assert first_clear(view, candidates, order, opening_m=opening, rule=rule, default=0, grip=True) == both[0]
+    taken = []
+    for k in both:
+        if not taken or not _near(candidates[k:k + 1], candidates[taken], 0.01, math.pi / 16).any():
+            taken.append(int(k))
+    assert list(clear_distinct(view, candidates, 12, opening_m=opening, rule=rule, grip=True)) == taken[:12]
+    assert len(taken) >= 3

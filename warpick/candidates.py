@@ -82,6 +82,10 @@ _INDEX_AFTER = 16
 checking that many candidates on it."""
 
 
+_SCREEN_CHUNK = 256
+"""Candidates :func:`~warpick.grasps.screen_checks` screens at once, past the first checks."""
+
+
 def check_grasp(points_m: np.ndarray, grasp: Grasp, scene, rule: dict, *, descent: bool = True,
                 grip: bool = True) -> tuple[bool, bool]:
     """(clear, narrow) of one grasp on the depth image's world points ``points_m`` [..., 3] (all of
@@ -102,29 +106,46 @@ def check_grasp(points_m: np.ndarray, grasp: Grasp, scene, rule: dict, *, descen
 
 
 def _clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
-           descent: bool, grip: bool, skip=None):
+           descent: bool, grip: bool, skip=None, wide_wanted=None):
     """Yield (k, narrow) for each candidate ([N, 3] x, y [m], yaw [rad]) in ``order`` that repeats
     no failed grasp, is not ``skip(k)`` (checked before the image is read) and, with ``descent``,
     whose descent the depth does not show blocked; ``narrow``: with ``grip``, the closing fingers
     meet what they close on at most :data:`NARROW_GRIP_SHARE` of the opening apart (always True
-    without). The checks of :func:`first_clear`, one candidate at a time."""
-    from .grasps import PixelIndex, footprint_reach_m
+    without). ``wide_wanted()``: whether the caller still wants the candidates that are not narrow
+    (None: always). The checks of :func:`first_clear`, one candidate at a time; past the first
+    :data:`_INDEX_AFTER`, the candidates are screened together first
+    (:func:`~warpick.grasps.screen_checks`, which never fails a candidate the full check passes),
+    and what the screen fails is not checked again: the outcome is the same."""
+    from .grasps import PixelIndex, footprint_reach_m, screen_checks
 
     tried = _tried(candidates_xy_yaw, view.failed)
     pixels, half_m = None, footprint_reach_m(view.scene.gripper, opening_m) + rule["centre_radius_m"]
+    screen = descent and hasattr(view.camera, "world_to_pixel") and np.ndim(view.points_m) == 3
+    screened: dict[int, tuple[bool, bool]] = {}  # candidate -> (surely blocked, surely wide)
+    max_width_m = NARROW_GRIP_SHARE * opening_m if grip else None
     checked = 0
-    for k in order:
+    for position, k in enumerate(order):
         if tried[k] or (skip is not None and skip(k)):
             continue
-        grasp = as_grasp(candidates_xy_yaw[k], opening_m)
-        if checked == _INDEX_AFTER:  # most often an early one passes; past them, index the pixels once
+        if pixels is None and checked >= _INDEX_AFTER:  # most often an early one passes; past them, index the pixels once
             pixels = PixelIndex(view.points_m)
+        blocked = wide = False
+        if pixels is not None and screen:
+            if int(k) not in screened:  # screen the next candidates together: most fail
+                chunk = np.asarray(order[position:position + _SCREEN_CHUNK], dtype=int)
+                flags = screen_checks(view.points_m, candidates_xy_yaw[chunk], view.camera, view.scene, opening_m,
+                                      max_width_m=max_width_m, pixels=pixels, **rule)
+                screened.update(zip(chunk.tolist(), zip(*(f.tolist() for f in flags))))
+            blocked, wide = screened[int(k)]
+            if blocked or (wide and wide_wanted is not None and not wide_wanted()):
+                continue
+        grasp = as_grasp(candidates_xy_yaw[k], opening_m)
         checked += 1
         # the only pixels either check reads
         points_m = view.points_m if pixels is None else pixels.near(grasp.x_m, grasp.y_m, half_m)
-        clear, narrow = check_grasp(points_m, grasp, view.scene, rule, descent=descent, grip=grip)
+        clear, narrow = check_grasp(points_m, grasp, view.scene, rule, descent=descent, grip=grip and not wide)
         if clear:
-            yield int(k), narrow
+            yield int(k), narrow and not wide
 
 
 def first_clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, opening_m: float, rule: dict,
@@ -139,7 +160,7 @@ def first_clear(view, candidates_xy_yaw: np.ndarray, order: np.ndarray, *, openi
     one: most often an early one passes."""
     clear_descent = None
     for k, narrow in _clear(view, candidates_xy_yaw, order, opening_m=opening_m, rule=rule, descent=descent,
-                            grip=grip):
+                            grip=grip, wide_wanted=lambda: clear_descent is None):
         if narrow:
             return k
         if clear_descent is None:
@@ -162,7 +183,7 @@ def clear_distinct(view, candidates_xy_yaw: np.ndarray, count: int, *, opening_m
                                           yaw_tolerance_rad).any())
 
     for k, narrow in _clear(view, candidates_xy_yaw, np.arange(len(candidates_xy_yaw)), opening_m=opening_m,
-                            rule=rule, descent=descent, grip=grip, skip=near_taken):
+                            rule=rule, descent=descent, grip=grip, skip=near_taken, wide_wanted=lambda: False):
         if narrow:
             taken.append(k)
             if len(taken) == count:

@@ -175,6 +175,89 @@ def descent_blockage_m(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, gras
     return max(h_fingers, h_palm - scene.gripper.palm_underside_m) - z_target
 
 
+SCREEN_SPACING_M = 0.002
+"""How far apart [m] :func:`screen_checks` samples the fingers' footprints and the closing strip,
+at most (the palm's footprint: 2.5 times as far)."""
+
+
+def screen_checks(points_m: np.ndarray, candidates_xy_yaw: np.ndarray, camera, scene: Scene, opening_m: float, *,
+                  grasp_depth_m: float, centre_radius_m: float, min_tip_height_m: float,
+                  max_width_m: float | None = None, pixels: PixelIndex | None = None,
+                  spacing_m: float = SCREEN_SPACING_M) -> tuple[np.ndarray, np.ndarray]:
+    """Which candidates surely fail the descent and the grip checks, read from a sparse sample of
+    the depth image's pixels, for many candidates at once: ``(blocked, wide)``, [N] bool each.
+
+    ``blocked`` is True only where :func:`descent_blockage_m` is > 0 (the same rule, its three
+    settings): each footprint's highest surface is bounded from below by a sample of the pixels
+    under it. ``wide`` (with ``max_width_m``; else all False) is True only where
+    :func:`closing_contacts` meets surfaces more than ``max_width_m`` apart or nothing: the sampled
+    pixels of the closing strip above the tips bound the width from below. The samples lie on a
+    grid ``spacing_m`` apart in the gripper's frame (2.5 times that under the palm), each looked up
+    at its nearest pixel, which counts only if its own point lies inside the region; the tips'
+    target is the exact one (the grasp point's surface, from all the pixels within
+    ``centre_radius_m``). False says nothing: the full check decides. A stacked bin's best-ranked
+    candidates are mostly blocked or wide, and a policy that needs several that pass both reads
+    far fewer pixels this way.
+
+    Args:
+        points_m: world points of the depth image's pixels [H, W, 3] (:func:`warpick.camera.heights_from_depth`).
+        candidates_xy_yaw: [N, 3] x, y [m], yaw [rad].
+        camera: the image's camera (its ``world_to_pixel``).
+        pixels: ``points_m`` indexed (:class:`PixelIndex`), to read each grasp point's surface fast.
+    """
+    candidates_xy_yaw = np.asarray(candidates_xy_yaw, dtype=np.float64).reshape(-1, 3)
+    n = len(candidates_xy_yaw)
+    if n == 0 or np.ndim(points_m) != 3:
+        return np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    fingers_rects, palm_rect = gripper_rects(scene.gripper, opening_m)
+    x, y, yaw = candidates_xy_yaw[:, 0:1], candidates_xy_yaw[:, 1:2], candidates_xy_yaw[:, 2:3]
+    c, s = np.cos(yaw), np.sin(yaw)
+    height, width = points_m.shape[:2]
+    margin, tolerance = 1e-7, 1e-9  # a pixel this close to an edge, or a bound this close, is the full check's
+
+    def sampled(rects, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """[N, S] the sampled pixels' positions along the closing axis [m] and heights [m] (NaN
+        where no return; -inf where the pixel lies outside ``rects``)."""
+        along, across = [], []
+        for a0, a1, c0, c1 in rects:
+            na, nc = (max(2, int(np.ceil((hi - lo) / spacing_m)) + 1) for lo, hi in ((a0, a1), (c0, c1)))
+            aa, cc = np.meshgrid(np.linspace(a0, a1, na), np.linspace(c0, c1, nc))
+            along.append(aa.ravel())
+            across.append(cc.ravel())
+        a, b = np.concatenate(along)[None, :], np.concatenate(across)[None, :]
+        world = np.stack([x + a * c - b * s, y + a * s + b * c, np.zeros((n, a.shape[1]))], axis=-1)
+        uv = np.rint(camera.world_to_pixel(world))
+        u, v = np.clip(uv[..., 0], 0, width - 1).astype(np.int64), np.clip(uv[..., 1], 0, height - 1).astype(np.int64)
+        p = points_m[v, u]
+        dx, dy = p[..., 0] - x, p[..., 1] - y
+        pa, pb = dx * c + dy * s, -dx * s + dy * c
+        inside = np.zeros(pa.shape, dtype=bool)
+        for a0, a1, c0, c1 in rects:
+            inside |= (pa >= a0 + margin) & (pa <= a1 - margin) & (pb >= c0 + margin) & (pb <= c1 - margin)
+        return pa, np.where(inside, p[..., 2], -np.inf)
+
+    def lowest_top(rects, spacing_m: float) -> np.ndarray:
+        """[N] a lower bound of the highest surface under ``rects`` (-inf: no sampled pixel lies in them)."""
+        _, z = sampled(rects, spacing_m)
+        return np.nan_to_num(z, nan=0.0, neginf=-np.inf).max(axis=1)  # no return: the floor, as the full check
+
+    fingers, palm = lowest_top(fingers_rects, spacing_m), lowest_top([palm_rect], 2.5 * spacing_m)
+    positions, back = np.unique(candidates_xy_yaw[:, :2], axis=0, return_inverse=True)
+    centre = np.array([centre_height_m(points_m if pixels is None else pixels.near(px, py, centre_radius_m),
+                                       Grasp(float(px), float(py), 0.0, opening_m), centre_radius_m=centre_radius_m)
+                       for px, py in positions])[np.ravel(back)]
+    target = np.maximum(centre - grasp_depth_m, min_tip_height_m)  # tip_target_m, for every candidate
+    blocked = np.maximum(fingers, palm - scene.gripper.palm_underside_m) - target > tolerance
+    wide = np.zeros(n, dtype=bool)
+    if max_width_m is not None:
+        half = scene.gripper.finger_width_m / 2
+        along, z = sampled([(-opening_m / 2, opening_m / 2, -half, half)], spacing_m)
+        met = z > target[:, None] + tolerance  # NaN (no return) and -inf (outside) meet nothing, as in the full check
+        lo, hi = np.where(met, along, np.inf).min(axis=1), np.where(met, along, -np.inf).max(axis=1)
+        wide = met.any(axis=1) & (hi - lo > max_width_m + tolerance)
+    return blocked, wide
+
+
 def closing_contacts(points_m: np.ndarray, grasp: Grasp, scene: Scene, *, grasp_depth_m: float,
                      centre_radius_m: float, min_tip_height_m: float, rise_m: float = 0.005,
                      max_run_m: float = 0.03) -> tuple[float, float]:
