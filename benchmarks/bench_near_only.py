@@ -53,7 +53,7 @@ def main() -> None:
     parser.add_argument("--reference", choices=("every_part", "plain", "settle_gap", "default"), default="every_part",
                         help="what the default trials are compared with (see the module docstring)")
     parser.add_argument("--dt-ms", type=float, default=None, help="physics step of the first run [ms] (2)")
-    parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (default: SolverConfig's, 30)")
+    parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (default: SolverConfig's, 60)")
     parser.add_argument("--reference-iterations", type=int, default=None,
                         help="XPBD iterations of the reference run (the default SolverConfig's)")
     args = parser.parse_args()
