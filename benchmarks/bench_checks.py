@@ -5,8 +5,8 @@ index ranks its candidates, then the ``+dc`` and ``+dc+gw`` choices are made twi
 :func:`warpick.candidates.first_clear` (each check reads only the pixels near its candidate,
 through :class:`warpick.grasps.PixelIndex`, past the first few after a screen of many candidates
 at once, :func:`warpick.grasps.screen_checks`) and by a reference loop that passes the whole
-image to :func:`warpick.grasps.descent_blockage_m` and :func:`warpick.grasps.closing_contacts` for
-every candidate, in the same order with the same fallback. The same for the ``--proposals``
+image to :func:`warpick.candidates.check_grasp` (:func:`warpick.grasps.descent_blockage_m`, then
+:func:`warpick.grasps.closing_contacts`) for every candidate, in the same order with the same fallback. The same for the ``--proposals``
 checked proposals (``cg``: :func:`warpick.candidates.clear_distinct`, the index's best distinct
 candidates that pass both checks) against a reference loop over the whole image. Printed: the
 time per decision of each (after the ranking, which all share) and how many choices differ (0
@@ -45,9 +45,9 @@ def main() -> None:
 
     from warpick.camera import camera_from_dict, heights_from_depth
     from warpick.errors import WarpickError
-    from warpick.grasps import Grasp, closing_contacts, descent_blockage_m, descent_rule
+    from warpick.grasps import descent_rule
     from warpick.log import read_shards
-    from warpick.candidates import NARROW_GRIP_SHARE, _near, clear_distinct, first_clear
+    from warpick.candidates import _near, as_grasp, check_grasp, clear_distinct, first_clear
     from warpick.policies import GraspabilityPolicy, View
     from warpick.replay import logged_settings
     from warpick.tray import Tray
@@ -56,14 +56,13 @@ def main() -> None:
         """first_clear's rule (no failed grasps), each check on the whole image."""
         clear = None
         for k in range(len(candidates)):
-            g = Grasp(*map(float, candidates[k]), view.scene.opening_m)
-            if descent_blockage_m(view.points_m, g, view.scene, **rule) > 0.0:
+            passed, narrow = check_grasp(view.points_m, as_grasp(candidates[k], view.scene.opening_m), view.scene,
+                                         rule, grip=grip)
+            if not passed:
                 continue
-            if not grip:
+            if narrow:
                 return k
             clear = k if clear is None else clear
-            if closing_contacts(view.points_m, g, view.scene, **rule)[0] <= NARROW_GRIP_SHARE * view.scene.opening_m:
-                return k
         return 0 if clear is None else clear
 
     def whole_image_distinct(view, candidates, rule, count):
@@ -72,10 +71,7 @@ def main() -> None:
         for k in range(len(candidates)):
             if taken and _near(candidates[k:k + 1], candidates[taken], 0.01, np.pi / 16).any():
                 continue
-            g = Grasp(*map(float, candidates[k]), view.scene.opening_m)
-            if descent_blockage_m(view.points_m, g, view.scene, **rule) > 0.0:
-                continue
-            if closing_contacts(view.points_m, g, view.scene, **rule)[0] <= NARROW_GRIP_SHARE * view.scene.opening_m:
+            if check_grasp(view.points_m, as_grasp(candidates[k], view.scene.opening_m), view.scene, rule)[1]:
                 taken.append(k)
                 if len(taken) == count:
                     break

@@ -231,9 +231,7 @@ def screen_checks(points_m: np.ndarray, candidates_xy_yaw: np.ndarray, camera, s
         p = points_m[v, u]
         dx, dy = p[..., 0] - x, p[..., 1] - y
         pa, pb = dx * c + dy * s, -dx * s + dy * c
-        inside = np.zeros(pa.shape, dtype=bool)
-        for a0, a1, c0, c1 in rects:
-            inside |= (pa >= a0 + margin) & (pa <= a1 - margin) & (pb >= c0 + margin) & (pb <= c1 - margin)
+        inside = in_rects(pa, pb, [(a0 + margin, a1 - margin, c0 + margin, c1 - margin) for a0, a1, c0, c1 in rects])
         return pa, np.where(inside, p[..., 2], -np.inf)
 
     def lowest_top(rects, spacing_m: float) -> np.ndarray:
