@@ -3,6 +3,11 @@
 Run:  .venv/bin/python benchmarks/bench_trial_overlap.py [--piles 16] [--trials-per-pile 16] [--iterations 30 60]
       [--reference-iterations 120] [--parts NAME ...] [--seed 47]
 
+Each ``--iterations`` setting is ``ITER[,relax=R][,unweighted]``: XPBD iterations per trial step,
+optionally another contact relaxation (``SolverConfig.rigid_contact_relaxation``, 0.8) and contact
+corrections summed instead of averaged (``SolverConfig.rigid_contact_con_weighting`` off); e.g.
+``30,relax=1.5`` or ``20,unweighted``. The reference keeps the defaults at its iterations.
+
 Settles default stacked bins of the bundled catalogue (all nine parts at their catalogue densities,
 as ``make ranker`` simulates them; ``--parts`` names a subset, ``--steel`` gives every part steel's
 density) once, aims 80 % of each bin's trials as ``make ranker`` does (the graspability index's
@@ -33,6 +38,30 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".cache" / "warp"))
 
 RECORDS = 200_000
 """Deep contacts kept per setting (more are counted, not stored)."""
+
+
+def parse_setting(text: str) -> dict:
+    """``ITER[,relax=R][,unweighted]`` -> the solver's ``iterations``, ``rigid_contact_relaxation``
+    and ``rigid_contact_con_weighting``; a clear error for anything else."""
+    from warpick.scene import SolverConfig
+
+    default = SolverConfig()
+    head, *options = [t.strip() for t in text.split(",")]
+    try:
+        setting = {"iterations": int(head), "rigid_contact_relaxation": default.rigid_contact_relaxation,
+                   "rigid_contact_con_weighting": default.rigid_contact_con_weighting}
+        for option in options:
+            if option == "unweighted":
+                setting["rigid_contact_con_weighting"] = False
+            elif option.startswith("relax="):
+                setting["rigid_contact_relaxation"] = float(option.removeprefix("relax="))
+            else:
+                raise ValueError(option)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"setting {text!r}: expected ITER[,relax=R][,unweighted], e.g. 30,relax=1.5")
+    if setting["iterations"] < 1 or not 0.0 < setting["rigid_contact_relaxation"] < 2.0:
+        raise argparse.ArgumentTypeError(f"setting {text!r}: iterations must be >= 1 and relax in (0, 2)")
+    return setting
 
 
 def _aimed_grasps(piles, depths, points, scene, camera, trials: int, rng) -> list[list]:
@@ -106,15 +135,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--piles", type=int, default=16)
     parser.add_argument("--trials-per-pile", type=int, default=16)
-    parser.add_argument("--iterations", type=int, nargs="+", default=[30, 60])
+    parser.add_argument("--iterations", type=str, nargs="+", default=["30", "60"],
+                        help="settings: ITER[,relax=R][,unweighted]")
     parser.add_argument("--reference-iterations", type=int, default=120)
     parser.add_argument("--parts", nargs="+", default=None, help="bundled part names (default: all)")
     parser.add_argument("--steel", action="store_true", help="every part at steel's density")
     parser.add_argument("--seed", type=int, default=47)
     args = parser.parse_args()
-    for value in [*args.iterations, args.reference_iterations]:
-        if value < 1:
-            parser.error(f"iterations must be >= 1, got {value}")
+    try:
+        settings = {text: parse_setting(text) for text in args.iterations}
+    except argparse.ArgumentTypeError as error:
+        parser.error(str(error))
+    if args.reference_iterations < 1:
+        parser.error(f"--reference-iterations must be >= 1, got {args.reference_iterations}")
+    reference_key = str(args.reference_iterations)
+    settings.setdefault(reference_key, parse_setting(reference_key))
     if args.piles < 1 or args.trials_per_pile < 1:
         parser.error("--piles and --trials-per-pile must be >= 1")
 
@@ -158,36 +193,36 @@ def main() -> None:
 
     config = TrialConfig()
     runs, figures = {}, {}
-    for iterations in [*args.iterations, args.reference_iterations]:
-        if iterations in runs:
-            continue
-        scene.solver.iterations = iterations
+    for key, setting in settings.items():
+        scene.solver.iterations = setting["iterations"]
+        scene.solver.rigid_contact_relaxation = setting["rigid_contact_relaxation"]
+        scene.solver.rigid_contact_con_weighting = setting["rigid_contact_con_weighting"]
         runner = TrialRunner(scene, config)
         probe = _OverlapProbe(scene, runner, config.penetration_m)
         tick = time.perf_counter()
         results = {(w, i): r for w, i, r in runner.run_queues(piles, queues, points)}
         seconds = time.perf_counter() - tick
         probe.remove()
-        runs[iterations] = results
-        figures[str(iterations)] = {
+        runs[key] = results
+        figures[key] = {**setting,
             "trials": len(results), "wall_s": round(seconds, 1),
             "success_rate": round(sum(r.success for r in results.values()) / max(len(results), 1), 3),
             "kinds": dict(Counter(r.kind for r in results.values()).most_common()),
             "unstable": dict(Counter(r.unstable_reason for r in results.values() if r.unstable_reason)),
             **probe.summary(owner)}
-        print(f"{iterations} iterations: {len(results)} trials in {seconds:.0f} s", flush=True)
-    reference = runs[args.reference_iterations]
-    for iterations in args.iterations:
-        if iterations == args.reference_iterations:
+        print(f"{key}: {len(results)} trials in {seconds:.0f} s", flush=True)
+    reference = runs[reference_key]
+    for key in settings:
+        if key == reference_key:
             continue
-        results = runs[iterations]
+        results = runs[key]
         keys = sorted(set(results) & set(reference))
         same = sum(results[k].success == reference[k].success for k in keys)
         kind = sum(results[k].kind == reference[k].kind for k in keys)
-        figures[str(iterations)]["success_labels_agreeing_with_reference"] = {
+        figures[key]["success_labels_agreeing_with_reference"] = {
             "k": same, "n": len(keys), "share": round(same / max(len(keys), 1), 3),
             "ci95": [round(x, 3) for x in wilson_interval(same, len(keys))]}
-        figures[str(iterations)]["kinds_agreeing_with_reference"] = round(kind / max(len(keys), 1), 3)
+        figures[key]["kinds_agreeing_with_reference"] = round(kind / max(len(keys), 1), 3)
     print(json.dumps({"parts": [p.name for p in parts], "densities_kg_m3": [p.density_kg_m3 for p in parts],
                       "parts_per_pile": count, "piles_ok": sum(p.ok for p in piles), "trials_per_pile": args.trials_per_pile,
                       "seed": args.seed, "reference_iterations": args.reference_iterations,

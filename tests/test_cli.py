@@ -191,6 +191,16 @@ def test_label_noise_bench_refuses_a_negative_descent_depth():
         "error: --grasp-depth-mm must be a depth >= 0 below the surface, got -5")
 
 
+@pytest.mark.parametrize("setting, message", [("30,relax", "expected ITER[,relax=R][,unweighted]"),
+                                              ("thirty", "expected ITER[,relax=R][,unweighted]"),
+                                              ("30,relax=2.5", "iterations must be >= 1 and relax in (0, 2)")])
+def test_overlap_bench_names_a_solver_setting_it_cannot_read(setting, message):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_trial_overlap.py"), "--iterations", "60",
+                             setting], capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert f"error: setting {setting!r}: {message}" in result.stderr.strip().splitlines()[-1]
+
+
 def test_grip_rule_bench_refuses_a_steepness_that_is_not_an_angle_of_a_slope():
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_grip_rule.py"), "missing.mcap",
                              "--source", "graspability", "--min-steepness-deg", "95"], capture_output=True, text=True)

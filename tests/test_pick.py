@@ -308,7 +308,8 @@ def test_trials_find_contacts_within_their_own_gap_and_give_the_settles_back(lon
 def test_recorded_steps_replay_the_same_physics():
     """Steps replayed from a recorded launch list (``SolverConfig.capture_steps``) are the steps
     Python launches one by one, bit for bit: a stacked settle, queued trials with sleeping and
-    near-only parts (new buffers, a new gripper callable each run), and a settle after a pick."""
+    near-only parts (new buffers, a new gripper callable each run), and a settle after a pick.
+    Plain steps change the solver's settings between them: each is recorded anew."""
     from warpick.scene import SolverConfig
 
     parts = {p.name: p for p in warpick.bundled_parts()}
@@ -318,8 +319,12 @@ def test_recorded_steps_replay_the_same_physics():
         scene = Scene([parts["hex_nut"], parts["l_bracket"]], part_count=4, worlds=2,
                       solver=SolverConfig(capture_steps=capture))
         piles = settle(scene, [3, 4])
-        for iterations in (10, 10, 30, 30, 10):  # plain steps after a settle (its 30 iterations), then others
+        # plain steps after a settle (its 30 iterations), then other iterations, relaxations, weightings
+        for iterations, relaxation, weighted in ((10, 0.8, True), (10, 0.8, True), (30, 0.8, True), (30, 1.5, True),
+                                                 (10, 0.8, False), (10, 0.8, True)):
             scene.solver.iterations = iterations
+            scene.solver.rigid_contact_relaxation = relaxation
+            scene.solver.rigid_contact_con_weighting = weighted
             scene.step()
         stepped = scene.state.body_q.numpy().copy()
         renderer = scene.depth_renderer(camera)

@@ -84,6 +84,12 @@ class SolverConfig:
     friction: float = 0.8
     """Coulomb friction of parts and tray."""
     rigid_contact_relaxation: float = 0.8
+    """XPBD's relaxation of each contact correction (Newton's ``rigid_contact_relaxation``)."""
+    rigid_contact_con_weighting: bool = True
+    """Divide each body's contact correction by its number of active contacts (Newton's
+    ``rigid_contact_con_weighting``, a Jacobi average). ``False`` sums them: faster to converge
+    where a body has few contacts, an overshoot where it has many
+    (``benchmarks/bench_trial_overlap.py`` measures both against 120 weighted iterations)."""
     angular_damping: float = 0.0
     contacts_per_body: int | None = None
     """Contact buffer capacity per body; ``None``: 20 per collision shape of the part type with
@@ -245,7 +251,7 @@ class Scene:
 
         self.solver = newton.solvers.SolverXPBD(
             model, iterations=s.iterations, rigid_contact_relaxation=s.rigid_contact_relaxation,
-            angular_damping=s.angular_damping,
+            rigid_contact_con_weighting=s.rigid_contact_con_weighting, angular_damping=s.angular_damping,
         )
         self.state, self._next = model.state(), model.state()
         self._first = self.state
@@ -405,9 +411,10 @@ class Scene:
             return
         wp = self.wp
         # What the recorded launches depend on: the callable, the solver's iterations (a settle
-        # runs more), the sleeping settings (scalars and launches), the contact buffer and gap,
-        # and which of the two states is current.
-        key = (self.solver.iterations, self.sleeping, self.rest, self.contact_capacity, self.contact_gap_m,
+        # runs more), relaxation and weighting, the sleeping settings (scalars and launches), the
+        # contact buffer and gap, and which of the two states is current.
+        key = (self.solver.iterations, self.solver.rigid_contact_relaxation, self.solver.rigid_contact_con_weighting,
+               self.sleeping, self.rest, self.contact_capacity, self.contact_gap_m,
                self.state is self._first)
         if before_collide is not self._graph_owner:
             self._graphs.clear()  # the last run's callable and its graphs go
