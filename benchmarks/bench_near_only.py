@@ -10,8 +10,8 @@ part (``near_margin_m=None``); ``--reference plain`` takes every shortcut away: 
 parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the shortcuts and finds
 contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
 ``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
-``--dt-ms`` and ``--iterations`` step the first run (not the reference, nor the settle) with
-another ``SolverConfig`` (default 2 ms, 60 XPBD iterations); ``--reference-iterations`` steps the
+``--dt-ms``, ``--iterations`` and ``--relaxation`` step the first run (not the reference, nor the
+settle) with another ``SolverConfig`` (default 2 ms, 60 XPBD iterations, contact relaxation 0.8); ``--reference-iterations`` steps the
 reference with that many XPBD iterations (``--reference default --reference-iterations 120``: how
 far the default trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
 of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree
@@ -21,6 +21,7 @@ on >= 98 %.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -54,6 +55,8 @@ def main() -> None:
                         help="what the default trials are compared with (see the module docstring)")
     parser.add_argument("--dt-ms", type=float, default=None, help="physics step of the first run [ms] (2)")
     parser.add_argument("--iterations", type=int, default=None, help="XPBD iterations of the first run (default: SolverConfig's, 60)")
+    parser.add_argument("--relaxation", type=float, default=None,
+                        help="XPBD contact relaxation of the first run (default: SolverConfig's)")
     parser.add_argument("--reference-iterations", type=int, default=None,
                         help="XPBD iterations of the reference run (the default SolverConfig's)")
     args = parser.parse_args()
@@ -63,6 +66,8 @@ def main() -> None:
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.relaxation is not None and not 0.0 < args.relaxation < 2.0:
+        parser.error(f"--relaxation must be within (0, 2), got {args.relaxation}")
 
     import numpy as np
 
@@ -96,9 +101,9 @@ def main() -> None:
     if args.reference == "plain":
         reference.update(rest_speed_m_s=None, end_when_decided=False, contact_gap_m=None)
     solver = SolverConfig()
-    if args.dt_ms is not None or args.iterations is not None:
-        solver = SolverConfig(dt_s=solver.dt_s if args.dt_ms is None else args.dt_ms / 1000,
-                              iterations=solver.iterations if args.iterations is None else args.iterations)
+    first = {"dt_s": None if args.dt_ms is None else args.dt_ms / 1000, "iterations": args.iterations,
+             "rigid_contact_relaxation": args.relaxation}
+    solver = dataclasses.replace(solver, **{k: v for k, v in first.items() if v is not None})
     first_scene = scene if solver == scene.solver_config else Scene(parts, part_count=count, worlds=args.piles,
                                                                     solver=solver)
     reference_scene = scene
@@ -142,7 +147,8 @@ def main() -> None:
         "agreeing_trials_with_left_out_movers": sum(bool(_left_out_movers(b, k, ok_piles[b.world])["left_out_moved"])
                                                     for a, b, k in zip(near, full, kept_sets) if a.kind == b.kind),
         "reference": args.reference,
-        "first_run_solver": {"dt_s": solver.dt_s, "iterations": solver.iterations},
+        "first_run_solver": {"dt_s": solver.dt_s, "iterations": solver.iterations,
+                             "relaxation": solver.rigid_contact_relaxation},
         "reference_solver": {"dt_s": reference_scene.solver_config.dt_s,
                              "iterations": reference_scene.solver_config.iterations},
         "sim_s_mean_full": round(float(np.mean([r.sim_s for r in full])), 3),

@@ -40,9 +40,13 @@ def main() -> None:
                         help="launch every kernel from Python each step (SolverConfig.capture_steps off), to compare")
     parser.add_argument("--iterations", type=int, default=None,
                         help="XPBD iterations per trial step (default: SolverConfig's), to compare")
+    parser.add_argument("--relaxation", type=float, default=None,
+                        help="XPBD contact relaxation of the trials (default: SolverConfig's), to compare")
     args = parser.parse_args()
     if args.iterations is not None and args.iterations < 1:
         parser.error(f"--iterations must be >= 1, got {args.iterations}")
+    if args.relaxation is not None and not 0.0 < args.relaxation < 2.0:
+        parser.error(f"--relaxation must be within (0, 2), got {args.relaxation}")
 
     import numpy as np
 
@@ -58,7 +62,9 @@ def main() -> None:
     config = SimulateConfig(piles=args.piles, trials_per_pile=args.trials_per_pile, worlds=args.worlds,
                             part_count=args.parts_per_pile, seed=1,
                             solver=SolverConfig(capture_steps=not args.no_capture,
-                                                **({} if args.iterations is None else {"iterations": args.iterations}))
+                                                **({} if args.iterations is None else {"iterations": args.iterations}),
+                                                **({} if args.relaxation is None else
+                                                   {"rigid_contact_relaxation": args.relaxation}))
                             ).for_parts(parts)
     # Warm-up: compile every kernel once, outside the timings.
     with tempfile.TemporaryDirectory() as tmp:
@@ -105,7 +111,7 @@ def main() -> None:
         "depth_500x500_ms": round(render_ms, 2),
         "worlds": args.worlds,
         "capture_steps": config.solver.capture_steps,
-        "iterations": config.solver.iterations,
+        "iterations": config.solver.iterations, "relaxation": config.solver.rigid_contact_relaxation,
         "peer": PEER,
         "ratio_trials_vs_peer": round(report.trials / hours / PEER["trials_per_core_hour"], 3),
         "python": sys.version.split()[0],

@@ -82,6 +82,19 @@ def test_same_seed_same_pile(three_part_scene):
         np.testing.assert_array_equal(p.poses, q.poses)
 
 
+def test_piles_settle_with_the_settles_solver_settings_whatever_the_trials_use(parts, three_part_scene):
+    """``PileConfig.solver_iterations`` and ``solver_relaxation`` settle the pile; the scene's own
+    (the trials') come back after it."""
+    from warpick.scene import SolverConfig
+
+    trials = SolverConfig(iterations=12, rigid_contact_relaxation=1.5)
+    scene = Scene([parts["hex_prism"], parts["l_bracket"]], counts=[2, 1], worlds=2, solver=trials)
+    a, b = settle(scene, [5, 6]), settle(three_part_scene, [5, 6])
+    for p, q in zip(a, b):
+        np.testing.assert_array_equal(p.poses, q.poses)
+    assert (scene.solver.iterations, scene.solver.rigid_contact_relaxation) == (12, 1.5)
+
+
 def test_worlds_are_independent_piles(three_part_scene):
     piles = settle(three_part_scene, [7, 8])
     assert [p.part_names for p in piles] == [["hex_prism", "hex_prism", "l_bracket"]] * 2
@@ -95,6 +108,16 @@ def test_bad_inputs(parts, three_part_scene):
         Scene([parts["hex_prism"]], proxy="spheres")
     with pytest.raises(WarpickError, match="1 seeds given for 2 worlds"):
         settle(three_part_scene, [1])
+    from warpick.piles import PileConfig
+    from warpick.scene import SolverConfig
+    with pytest.raises(WarpickError, match=r"XPBD contact relaxation must be in \(0, 2\), got 2.0"):
+        SolverConfig(rigid_contact_relaxation=2.0)
+    with pytest.raises(WarpickError, match="XPBD iterations must be >= 1, got 0"):
+        SolverConfig(iterations=0)
+    with pytest.raises(WarpickError, match="physics step must be > 0 s"):
+        SolverConfig(dt_s=0.0)
+    with pytest.raises(WarpickError, match=r"settling needs >= 1 XPBD iterations and a relaxation in \(0, 2\)"):
+        PileConfig(solver_relaxation=0.0)
     assert [p.value for p in Proxy] == ["boxes", "refined", "hulls", "reference"]
     from warpick.proxy import proxy_shapes
 

@@ -75,6 +75,8 @@ class PileConfig:
     solver_iterations: int = 30
     """XPBD iterations per step while settling (trials use ``SolverConfig.iterations``, 60): a heap's weight presses thin stacked boxes deeper than 1 mm into each other at 10
     (the retaining ring's, the hex nut's), and it settles no slower at 30."""
+    solver_relaxation: float = 0.8
+    """XPBD contact relaxation while settling (trials use ``SolverConfig.rigid_contact_relaxation``)."""
     explode_speed_m_s: float = 5.0
     penetration_m: float = 0.001
     """A settled pile whose collision shapes overlap deeper than this [m] is discarded."""
@@ -94,6 +96,9 @@ class PileConfig:
             raise WarpickError(f"drop area fraction must be in (0, 1], got {self.drop_area_fraction}")
         if self.candidates < 1:
             raise WarpickError(f"candidates must be >= 1, got {self.candidates}")
+        if self.solver_iterations < 1 or not 0.0 < self.solver_relaxation < 2.0:
+            raise WarpickError(f"settling needs >= 1 XPBD iterations and a relaxation in (0, 2), got "
+                               f"{self.solver_iterations} and {self.solver_relaxation}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -335,8 +340,8 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
     start = time.perf_counter()
     if poses is None:
         poses = np.stack([drop_poses(scene, int(s), config) for s in seeds])
-    iterations, capacity = scene.solver.iterations, scene.contact_capacity
-    scene.solver.iterations = config.solver_iterations
+    iterations, relaxation, capacity = scene.solver.iterations, scene.solver.rigid_contact_relaxation, scene.contact_capacity
+    scene.solver.iterations, scene.solver.rigid_contact_relaxation = config.solver_iterations, config.solver_relaxation
     try:
         while True:
             scene.use_contact_capacity(scene.pile_capacity)
@@ -346,7 +351,7 @@ def settle(scene: Scene, seeds: Sequence[int], *, config: PileConfig = PileConfi
                 scene.pile_capacity = scene.larger_contact_capacity(
                     setting="SolverConfig.contacts_per_body (warpick simulate --contacts-per-body N)")
     finally:
-        scene.solver.iterations = iterations
+        scene.solver.iterations, scene.solver.rigid_contact_relaxation = iterations, relaxation
         scene.wake_all()
         scene.use_contact_capacity(capacity)
 

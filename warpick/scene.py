@@ -110,6 +110,14 @@ class SolverConfig:
     the step's ~80 launches), most of a trial step's time on a CPU. ``False``: launch every kernel
     from Python, every step."""
 
+    def __post_init__(self):
+        if not self.dt_s > 0.0:
+            raise WarpickError(f"physics step must be > 0 s, got {self.dt_s}")
+        if self.iterations < 1:
+            raise WarpickError(f"XPBD iterations must be >= 1, got {self.iterations}")
+        if not 0.0 < self.rigid_contact_relaxation < 2.0:
+            raise WarpickError(f"XPBD contact relaxation must be in (0, 2), got {self.rigid_contact_relaxation}")
+
     def contacts_for(self, proxy: str, shapes_per_part: int = 1) -> int:
         """The contact buffer capacity per body for a proxy kind (``boxes``, ``refined``, ``hulls``,
         ``reference``) whose part types have at most ``shapes_per_part`` collision shapes."""
