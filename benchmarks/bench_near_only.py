@@ -11,9 +11,10 @@ parts stay awake, the whole lift and hold; ``--reference settle_gap`` keeps the 
 contacts within the settle's 5 mm gap instead of the trials' 2 mm (``contact_gap_m=None``);
 ``--reference default`` keeps the default trials, for comparing a coarser physics step alone.
 ``--dt-ms``, ``--iterations`` and ``--relaxation`` step the first run (not the reference, nor the
-settle) with another ``SolverConfig`` (default 2 ms, 60 XPBD iterations, contact relaxation 0.8); ``--reference-iterations`` steps the
-reference with that many XPBD iterations (``--reference default --reference-iterations 120``: how
-far the default trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
+settle) with another ``SolverConfig`` (default 2 ms, 60 XPBD iterations, contact relaxation 1.5); ``--reference-iterations`` steps the
+reference with that many XPBD iterations, ``--reference-relaxation`` at that contact relaxation
+(``--reference default --reference-iterations 120 --reference-relaxation 0.8``: how far the default
+trials' labels are from a better converged solver's). Prints, last, one JSON line: the share
 of trials whose success label and kind agree, and the speed of each. The issue's bar: labels agree
 on >= 98 %.
 """
@@ -59,6 +60,8 @@ def main() -> None:
                         help="XPBD contact relaxation of the first run (default: SolverConfig's)")
     parser.add_argument("--reference-iterations", type=int, default=None,
                         help="XPBD iterations of the reference run (the default SolverConfig's)")
+    parser.add_argument("--reference-relaxation", type=float, default=None,
+                        help="XPBD contact relaxation of the reference run (the default SolverConfig's)")
     args = parser.parse_args()
     if args.dt_ms is not None and not 0.1 <= args.dt_ms <= 20:
         parser.error(f"--dt-ms must be within 0.1-20 ms, got {args.dt_ms}")
@@ -66,8 +69,10 @@ def main() -> None:
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    if args.relaxation is not None and not 0.0 < args.relaxation < 2.0:
-        parser.error(f"--relaxation must be within (0, 2), got {args.relaxation}")
+    for name in ("relaxation", "reference_relaxation"):
+        value = getattr(args, name)
+        if value is not None and not 0.0 < value < 2.0:
+            parser.error(f"--{name.replace('_', '-')} must be within (0, 2), got {value}")
 
     import numpy as np
 
@@ -106,10 +111,11 @@ def main() -> None:
     solver = dataclasses.replace(solver, **{k: v for k, v in first.items() if v is not None})
     first_scene = scene if solver == scene.solver_config else Scene(parts, part_count=count, worlds=args.piles,
                                                                     solver=solver)
-    reference_scene = scene
-    if args.reference_iterations is not None and args.reference_iterations != scene.solver_config.iterations:
-        reference_scene = Scene(parts, part_count=count, worlds=args.piles,
-                                solver=SolverConfig(iterations=args.reference_iterations))
+    reference_solver = dataclasses.replace(scene.solver_config, **{k: v for k, v in {
+        "iterations": args.reference_iterations, "rigid_contact_relaxation": args.reference_relaxation}.items()
+        if v is not None})
+    reference_scene = scene if reference_solver == scene.solver_config else Scene(
+        parts, part_count=count, worlds=args.piles, solver=reference_solver)
     for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
         runner = TrialRunner(first_scene if name == "near_only" else reference_scene, config)
         if name == "near_only" or args.reference == "default":
@@ -150,7 +156,8 @@ def main() -> None:
         "first_run_solver": {"dt_s": solver.dt_s, "iterations": solver.iterations,
                              "relaxation": solver.rigid_contact_relaxation},
         "reference_solver": {"dt_s": reference_scene.solver_config.dt_s,
-                             "iterations": reference_scene.solver_config.iterations},
+                             "iterations": reference_scene.solver_config.iterations,
+                             "relaxation": reference_scene.solver_config.rigid_contact_relaxation},
         "sim_s_mean_full": round(float(np.mean([r.sim_s for r in full])), 3),
         "sim_s_mean_near_only": round(float(np.mean([r.sim_s for r in near])), 3),
         "bar": 0.98,

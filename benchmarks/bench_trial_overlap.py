@@ -1,12 +1,13 @@
 """Where trials' collision shapes overlap too deep, and how the solver's iterations change it.
 
 Run:  .venv/bin/python benchmarks/bench_trial_overlap.py [--piles 16] [--trials-per-pile 16] [--iterations 30 60]
-      [--reference-iterations 120] [--parts NAME ...] [--seed 47]
+      [--reference-iterations 120] [--reference-relaxation 0.8] [--parts NAME ...] [--seed 47]
 
 Each ``--iterations`` setting is ``ITER[,relax=R][,unweighted]``: XPBD iterations per trial step,
-optionally another contact relaxation (``SolverConfig.rigid_contact_relaxation``, 0.8) and contact
+optionally another contact relaxation (``SolverConfig.rigid_contact_relaxation``, 1.5) and contact
 corrections summed instead of averaged (``SolverConfig.rigid_contact_con_weighting`` off); e.g.
-``30,relax=1.5`` or ``20,unweighted``. The reference keeps the defaults at its iterations.
+``30,relax=0.8`` or ``20,unweighted``. The reference is 120 iterations at Newton's default
+relaxation, 0.8 (``--reference-iterations``, ``--reference-relaxation``).
 
 Settles default stacked bins of the bundled catalogue (all nine parts at their catalogue densities,
 as ``make ranker`` simulates them; ``--parts`` names a subset, ``--steel`` gives every part steel's
@@ -138,6 +139,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=str, nargs="+", default=["30", "60"],
                         help="settings: ITER[,relax=R][,unweighted]")
     parser.add_argument("--reference-iterations", type=int, default=120)
+    parser.add_argument("--reference-relaxation", type=float, default=0.8)
     parser.add_argument("--parts", nargs="+", default=None, help="bundled part names (default: all)")
     parser.add_argument("--steel", action="store_true", help="every part at steel's density")
     parser.add_argument("--seed", type=int, default=47)
@@ -148,8 +150,11 @@ def main() -> None:
         parser.error(str(error))
     if args.reference_iterations < 1:
         parser.error(f"--reference-iterations must be >= 1, got {args.reference_iterations}")
-    reference_key = str(args.reference_iterations)
-    settings.setdefault(reference_key, parse_setting(reference_key))
+    reference_key = f"{args.reference_iterations},relax={args.reference_relaxation:g}"
+    try:
+        settings.setdefault(reference_key, parse_setting(reference_key))
+    except argparse.ArgumentTypeError as error:
+        parser.error(str(error))
     if args.piles < 1 or args.trials_per_pile < 1:
         parser.error("--piles and --trials-per-pile must be >= 1")
 
@@ -225,7 +230,7 @@ def main() -> None:
         figures[key]["kinds_agreeing_with_reference"] = round(kind / max(len(keys), 1), 3)
     print(json.dumps({"parts": [p.name for p in parts], "densities_kg_m3": [p.density_kg_m3 for p in parts],
                       "parts_per_pile": count, "piles_ok": sum(p.ok for p in piles), "trials_per_pile": args.trials_per_pile,
-                      "seed": args.seed, "reference_iterations": args.reference_iterations,
+                      "seed": args.seed, "reference": reference_key,
                       "penetration_m": config.penetration_m, "settings": figures}))
 
 

@@ -69,7 +69,8 @@ class SolverConfig:
 
     dt_s: float = 0.002
     iterations: int = 60
-    """XPBD iterations per trial step (piles settle with ``PileConfig.solver_iterations``, 30).
+    """XPBD iterations per trial step (piles settle with ``PileConfig.solver_iterations``, 30), at
+    ``rigid_contact_relaxation`` 1.5 (what follows was measured at 0.8).
     XPBD caps each iteration's friction by that iteration's normal correction, so few iterations
     grip weakly and let the fingers sink into what they squeeze: at 10, on default bins, trials
     succeed half as often as at 120 and 11 % end with more than 2 mm of overlap (README, "Trials
@@ -83,8 +84,16 @@ class SolverConfig:
     Newton's 0.1 m default makes useless pairs at centimetre scale."""
     friction: float = 0.8
     """Coulomb friction of parts and tray."""
-    rigid_contact_relaxation: float = 0.8
-    """XPBD's relaxation of each contact correction (Newton's ``rigid_contact_relaxation``)."""
+    rigid_contact_relaxation: float = 1.5
+    """XPBD's relaxation of each trial step's contact corrections (Newton's ``rigid_contact_relaxation``,
+    default 0.8; piles settle with ``PileConfig.solver_relaxation``, 0.8). XPBD averages a body's
+    contact corrections (``rigid_contact_con_weighting``), a Jacobi iteration that converges slowly
+    where a part has many contacts; over-relaxing it converges in fewer iterations. On 256 trials of
+    the nine-part catalogue's bins (``benchmarks/bench_trial_overlap.py``), against 120 iterations
+    at 0.8: 60 iterations at 1.5 agree on the success label of 0.96 (0.93-0.98), at 0.8 on 0.88
+    (0.83-0.91), at about the same wall time; 40 at 1.5 agree on 0.88, 1.22x faster than 60 at
+    0.8; 120 at 1.5 agree on 0.94, as close as two converged solvers get. Summing the corrections
+    instead (weighting off) blows up every trial."""
     rigid_contact_con_weighting: bool = True
     """Divide each body's contact correction by its number of active contacts (Newton's
     ``rigid_contact_con_weighting``, a Jacobi average). ``False`` sums them: faster to converge
