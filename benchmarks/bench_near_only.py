@@ -65,14 +65,6 @@ def main() -> None:
     args = parser.parse_args()
     if args.dt_ms is not None and not 0.1 <= args.dt_ms <= 20:
         parser.error(f"--dt-ms must be within 0.1-20 ms, got {args.dt_ms}")
-    for name in ("iterations", "reference_iterations"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    for name in ("relaxation", "reference_relaxation"):
-        value = getattr(args, name)
-        if value is not None and not 0.0 < value < 2.0:
-            parser.error(f"--{name.replace('_', '-')} must be within (0, 2), got {value}")
 
     import numpy as np
 
@@ -80,11 +72,27 @@ def main() -> None:
     from warpick.camera import OrthoCamera
     from warpick.stats import wilson_interval
     from warpick.camera import heights_from_depth
+    from warpick.errors import WarpickError
     from warpick.grasps import sample_grasps
     from warpick.pick import TrialConfig, TrialRunner
     from warpick.piles import PileStatistics, count_for_fill, settle, summarize
     from warpick.scene import Scene, SolverConfig
     from warpick.simulate import DEFAULT_FILL
+
+    def solver_with(options: str, **overrides) -> SolverConfig:
+        """The default SolverConfig with the given settings (None: the default's); SolverConfig's
+        own checks make a bad value a usage error naming ``options``."""
+        try:
+            return dataclasses.replace(SolverConfig(), **{k: v for k, v in overrides.items() if v is not None})
+        except WarpickError as error:
+            parser.error(f"{options}: {error}")
+
+    solver = solver_with("--dt-ms / --iterations / --relaxation",
+                         dt_s=None if args.dt_ms is None else args.dt_ms / 1000, iterations=args.iterations,
+                         rigid_contact_relaxation=args.relaxation)
+    reference_solver = solver_with("--reference-iterations / --reference-relaxation",
+                                   iterations=args.reference_iterations,
+                                   rigid_contact_relaxation=args.reference_relaxation)
 
     by_name = {p.name: p for p in warpick.bundled_parts()}
     parts = [by_name[n] for n in PARTS]
@@ -105,15 +113,8 @@ def main() -> None:
     reference = {"settle_gap": {"contact_gap_m": None}, "default": {}}.get(args.reference, {"near_margin_m": None})
     if args.reference == "plain":
         reference.update(rest_speed_m_s=None, end_when_decided=False, contact_gap_m=None)
-    solver = SolverConfig()
-    first = {"dt_s": None if args.dt_ms is None else args.dt_ms / 1000, "iterations": args.iterations,
-             "rigid_contact_relaxation": args.relaxation}
-    solver = dataclasses.replace(solver, **{k: v for k, v in first.items() if v is not None})
     first_scene = scene if solver == scene.solver_config else Scene(parts, part_count=count, worlds=args.piles,
                                                                     solver=solver)
-    reference_solver = dataclasses.replace(scene.solver_config, **{k: v for k, v in {
-        "iterations": args.reference_iterations, "rigid_contact_relaxation": args.reference_relaxation}.items()
-        if v is not None})
     reference_scene = scene if reference_solver == scene.solver_config else Scene(
         parts, part_count=count, worlds=args.piles, solver=reference_solver)
     for name, config in (("near_only", TrialConfig()), ("full", TrialConfig(**reference))):
